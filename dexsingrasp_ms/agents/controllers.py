@@ -1,0 +1,262 @@
+"""Controllers of the DexSinGrasp action: palm delta translation and smoothed finger targets.
+
+Both are ManiSkill controllers (subclasses of ``BaseController``), batched over ``num_envs`` and
+stateful through their targets, which ``get_state``/``set_state`` expose so that ManiSkill's
+``get_state``/``set_state`` and trajectory replay restore them.
+
+* :class:`PalmDeltaController` drives the 6 dummy root joints of the floating hand. Each step the
+  translation target moves by ``palm_step_scale * dt * a`` metres (``20 / 60 = 0.333`` m for
+  ``a = 1`` at 60 Hz, as in the original method) and is clamped to the joint limits. The rotation
+  part of the action is ignored unless ``enable_rotation`` is set.
+* :class:`PalmEEController` does the same for the xArm6 through ManiSkill's end-effector IK.
+* :class:`SmoothedFingerController` maps an action in ``[-1, 1]^k`` linearly onto the finger joint
+  limits through a (16 x k) coupling matrix (identity for the full hand; fewer columns for the
+  lower-dexterity hands, whose fixed joints are held at ``fixed_qpos``) and smooths the result:
+  ``target = lambda * new + (1 - lambda) * previous`` with ``lambda = 0.1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence, Union
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from mani_skill.agents.controllers.base_controller import BaseController, ControllerConfig
+from mani_skill.agents.controllers.pd_ee_pose import PDEEPosController, PDEEPosControllerConfig
+from mani_skill.agents.controllers.pd_joint_pos import PDJointPosController
+from mani_skill.utils.geometry.rotation_conversions import (
+    euler_angles_to_matrix,
+    matrix_to_quaternion,
+    quaternion_multiply,
+)
+from mani_skill.utils.structs import Pose
+
+
+def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str) -> torch.Tensor:
+    """Validate a batched action: shape ``(num_envs, dim)`` and finite. Raises ValueError naming it."""
+    if not isinstance(action, torch.Tensor):
+        action = torch.as_tensor(np.asarray(action, dtype=np.float32))
+    if action.ndim == 1:
+        action = action[None]
+    if tuple(action.shape) != (num_envs, dim):
+        raise ValueError(f"{name}: expected an action of shape ({num_envs}, {dim}), got {tuple(action.shape)}")
+    if not torch.isfinite(action).all():
+        bad = (~torch.isfinite(action)).nonzero()[:, -1].unique().tolist()
+        raise ValueError(f"{name}: action has NaN/inf entries at dimensions {bad}: {action}")
+    return action
+
+
+class _TargetJointController(PDJointPosController):
+    """A PD joint position controller whose target persists across steps (state = target qpos)."""
+
+    def _initialize_action_space(self):
+        raise NotImplementedError
+
+    def reset(self):
+        # Targets restart at the current qpos of the envs being reset (partial resets supported).
+        BaseController.reset(self)
+        self._step = 0
+        qpos = self.qpos.clone()
+        if self._target_qpos is None:
+            self._target_qpos = qpos
+        else:
+            mask = self.scene._reset_mask
+            self._target_qpos[mask] = qpos[mask]
+        self._start_qpos = self._target_qpos.clone()
+        self.set_drive_targets(self._target_qpos)
+
+    def _preprocess_action(self, action):
+        return check_action(action, self.scene.num_envs, self.single_action_space.shape[0], type(self).__name__)
+
+    def before_simulation_step(self):
+        self._step += 1  # targets are set once per control step (no interpolation)
+
+    def get_state(self) -> dict:
+        return {"target_qpos": self._target_qpos}
+
+    def set_state(self, state: dict):
+        self._target_qpos = state["target_qpos"].clone()
+        self.set_drive_targets(self._target_qpos)
+
+
+# --------------------------------------------------------------------------------------------- #
+# Palm (floating hand)
+# --------------------------------------------------------------------------------------------- #
+class PalmDeltaController(_TargetJointController):
+    config: "PalmDeltaControllerConfig"
+
+    def _initialize_action_space(self):
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+        limits = self.articulation.get_qlimits()[0, self.active_joint_indices]
+        self._lower, self._upper = limits[:, 0].to(self.device), limits[:, 1].to(self.device)
+        dt = 1.0 / self._control_freq
+        step = torch.zeros(6, device=self.device)
+        step[:3] = self.config.palm_step_scale * dt
+        if self.config.enable_rotation:
+            step[3:] = self.config.rot_step_scale * dt
+        self._step_size_per_unit = step
+
+    @property
+    def translation_step(self) -> float:
+        """Metres the translation target moves for an action of 1."""
+        return float(self._step_size_per_unit[0])
+
+    def set_action(self, action):
+        action = self._preprocess_action(action).to(self.device)
+        self._step = 0
+        self._start_qpos = self.qpos
+        target = self._target_qpos + action.clamp(-1, 1) * self._step_size_per_unit
+        self._target_qpos = torch.maximum(torch.minimum(target, self._upper), self._lower)
+        self.set_drive_targets(self._target_qpos)
+
+
+@dataclass
+class PalmDeltaControllerConfig(ControllerConfig):
+    stiffness: Union[float, Sequence[float]] = (50.0, 50.0, 150.0, 100.0, 100.0, 100.0)
+    damping: Union[float, Sequence[float]] = 20.0
+    force_limit: Union[float, Sequence[float]] = 1e3
+    friction: Union[float, Sequence[float]] = 0.0
+    palm_step_scale: float = 20.0
+    """Translation target step per unit action is ``palm_step_scale / control_freq`` metres."""
+    enable_rotation: bool = False
+    rot_step_scale: float = 3.0
+    """Rotation target step per unit action is ``rot_step_scale / control_freq`` radians."""
+    drive_mode: str = "force"
+    lower: None = None
+    upper: None = None
+    controller_cls = PalmDeltaController
+
+
+# --------------------------------------------------------------------------------------------- #
+# Palm (xArm6, through end-effector IK)
+# --------------------------------------------------------------------------------------------- #
+class PalmEEController(PDEEPosController):
+    """Palm delta pose on an arm: the palm link's target pose moves like the floating hand's."""
+
+    config: "PalmEEControllerConfig"
+
+    def _initialize_action_space(self):
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+        dt = 1.0 / self._control_freq
+        self._pos_step = self.config.palm_step_scale * dt
+        self._rot_step = self.config.rot_step_scale * dt if self.config.enable_rotation else 0.0
+
+    @property
+    def translation_step(self) -> float:
+        return float(self._pos_step)
+
+    def _preprocess_action(self, action):
+        return check_action(action, self.scene.num_envs, 6, type(self).__name__)
+
+    def set_action(self, action):
+        action = self._preprocess_action(action).to(self.device).clamp(-1, 1)
+        self._step = 0
+        self._start_qpos = self.qpos
+        prev = self._target_pose
+        p = prev.p + action[:, :3] * self._pos_step
+        q = prev.q
+        if self._rot_step > 0:
+            dq = matrix_to_quaternion(euler_angles_to_matrix(action[:, 3:] * self._rot_step, "XYZ"))
+            q = quaternion_multiply(dq, q)
+        self._target_pose = Pose.create_from_pq(p, q)
+        qpos = self.kinematics.compute_ik(
+            pose=self._target_pose,
+            q0=self.articulation.get_qpos(),
+            is_delta_pose=False,
+            current_pose=self.ee_pose_at_base,
+            solver_config=self.config.delta_solver_config,
+        )
+        if qpos is not None:
+            self._target_qpos = qpos
+        self.set_drive_targets(self._target_qpos)
+
+    def get_state(self) -> dict:
+        return {"target_pose": self._target_pose.raw_pose, "target_qpos": self._target_qpos}
+
+    def set_state(self, state: dict):
+        raw = state["target_pose"]
+        self._target_pose = Pose.create_from_pq(raw[:, :3], raw[:, 3:])
+        self._target_qpos = state["target_qpos"].clone()
+        self.set_drive_targets(self._target_qpos)
+
+
+@dataclass
+class PalmEEControllerConfig(PDEEPosControllerConfig):
+    pos_lower: float = -1.0
+    pos_upper: float = 1.0
+    stiffness: Union[float, Sequence[float]] = 1000.0
+    damping: Union[float, Sequence[float]] = 100.0
+    force_limit: Union[float, Sequence[float]] = (50.0, 50.0, 32.0, 32.0, 32.0, 20.0)
+    palm_step_scale: float = 20.0
+    enable_rotation: bool = False
+    rot_step_scale: float = 3.0
+    use_target: bool = True
+    normalize_action: bool = False
+    controller_cls = PalmEEController
+
+
+# --------------------------------------------------------------------------------------------- #
+# Fingers
+# --------------------------------------------------------------------------------------------- #
+class SmoothedFingerController(_TargetJointController):
+    config: "SmoothedFingerControllerConfig"
+
+    def _initialize_action_space(self):
+        n = len(self.config.joint_names)
+        coupling = np.asarray(self.config.coupling, dtype=np.float32)
+        if coupling.ndim != 2 or coupling.shape[0] != n:
+            raise ValueError(f"coupling must be ({n}, k), got {coupling.shape}")
+        k = coupling.shape[1]
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(k,), dtype=np.float32)
+        limits = self.articulation.get_qlimits()[0, self.active_joint_indices].to(self.device)
+        self._lower, self._upper = limits[:, 0], limits[:, 1]
+        self._coupling = torch.as_tensor(coupling, device=self.device)
+        self._actuated = self._coupling.abs().sum(1) > 0
+        self._fixed = torch.as_tensor(
+            np.broadcast_to(np.asarray(self.config.fixed_qpos, dtype=np.float32), (n,)).copy(),
+            device=self.device,
+        )
+
+    def action_to_joint_target(self, action: torch.Tensor) -> torch.Tensor:
+        """The unsmoothed joint target of an action in [-1, 1]^k: a linear map onto the limits."""
+        u = (action.clamp(-1, 1) @ self._coupling.T).clamp(-1, 1)
+        target = self._lower + (u + 1.0) * 0.5 * (self._upper - self._lower)
+        return torch.where(self._actuated, target, self._fixed)
+
+    def reset(self):
+        super().reset()
+        mask = self.scene._reset_mask
+        # Fixed joints are held at their fixed value from the first step on.
+        held = torch.where(self._actuated, self._target_qpos, self._fixed)
+        self._target_qpos[mask] = held[mask]
+        self.set_drive_targets(self._target_qpos)
+
+    def set_action(self, action):
+        action = self._preprocess_action(action).to(self.device)
+        self._step = 0
+        self._start_qpos = self.qpos
+        lam = self.config.smoothing
+        new = self.action_to_joint_target(action)
+        self._target_qpos = lam * new + (1.0 - lam) * self._target_qpos
+        self.set_drive_targets(self._target_qpos)
+
+
+@dataclass
+class SmoothedFingerControllerConfig(ControllerConfig):
+    coupling: np.ndarray = None
+    """(n_joints, n_actions) matrix from normalised actions to normalised joint targets."""
+    fixed_qpos: Union[float, Sequence[float]] = 0.0
+    """Target of the joints no action drives (rows of ``coupling`` that are all zero)."""
+    smoothing: float = 0.1
+    """lambda of ``target = lambda * new + (1 - lambda) * previous``."""
+    stiffness: Union[float, Sequence[float]] = 100.0
+    damping: Union[float, Sequence[float]] = 5.0
+    force_limit: Union[float, Sequence[float]] = 0.95
+    friction: Union[float, Sequence[float]] = 0.0
+    drive_mode: str = "force"
+    lower: None = None
+    upper: None = None
+    extra: dict = field(default_factory=dict)
+    controller_cls = SmoothedFingerController

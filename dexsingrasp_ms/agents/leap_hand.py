@@ -1,0 +1,292 @@
+"""LEAP hand agents: floating (6 dummy root joints) and on an xArm6, in three dexterity variants.
+
+Registered uids: ``floating_leap_hand``, ``floating_leap_hand_mid``, ``floating_leap_hand_low``,
+``xarm6_leap_hand``, ``xarm6_leap_hand_mid``, ``xarm6_leap_hand_low``.
+
+Default control mode ``dexsingrasp``: the 22-D DexSinGrasp action (6 palm + 16 fingers; 6 + 13 for
+"mid", 6 + 6 for "low"). Also ``pd_joint_pos`` and ``pd_joint_delta_pos`` over all active joints,
+so ManiSkill's own tools (its benchmark harness defaults to ``pd_joint_delta_pos``) work.
+
+PD gains and friction (why these):
+* Fingers: stiffness 100, damping 5, torque limit 0.95 N m: the original method's position drive,
+  and the real LEAP motors' current limit. Finger links weigh 3-50 g, so the drive is overdamped
+  (time constant about d / k = 0.05 s) and settles within a few control steps without ringing.
+* Floating root: stiffness (50, 50, 150) N/m on x, y, z and 100 on the rotations, damping 20: the
+  original's dummy-joint drive. With the hand's 0.75 kg this is an overdamped system whose slow
+  pole is about 2.8 1/s, so the palm reaches a new target within about 1.5 s and never overshoots
+  into the clutter. z is stiffer so lifting a 0.36 kg target sags less than 2.5 cm.
+* Friction 1.0 (static and dynamic) on every hand link, as Isaac Gym's default used by the paper;
+  ManiSkill's default 0.3 is too slippery to lift a cube with a fingertip grasp.
+* Hand gravity is off (ManiSkill's ``balance_passive_force``), as in the original floating hand;
+  on the arm it compensates the arm's gravity the same way.
+* Self-collisions inside the hand are disabled: the primitive boxes fitted to neighbouring link
+  extents touch at the joints, and the original hand ran without self-collision as well.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.agents.base_agent import BaseAgent, Keyframe
+from mani_skill.agents.controllers.pd_joint_pos import PDJointPosControllerConfig
+from mani_skill.agents.registration import register_agent
+
+from dexsingrasp_ms.geometry import quat_apply
+from dexsingrasp_ms.agents.controllers import (
+    PalmDeltaControllerConfig,
+    PalmEEControllerConfig,
+    SmoothedFingerControllerConfig,
+)
+
+ASSET_DIR = Path(__file__).resolve().parents[2] / "assets" / "leap_xarm"
+
+#: Hand joints by hardware motor id 0..15 (per finger: MCP abduction, MCP flexion, PIP, DIP).
+HAND_JOINTS = [f"joint_{i}" for i in range(16)]
+ROOT_JOINTS = [
+    "root_x_joint",
+    "root_y_joint",
+    "root_z_joint",
+    "root_roll_joint",
+    "root_pitch_joint",
+    "root_yaw_joint",
+]
+ARM_JOINTS = [f"joint{i}" for i in range(1, 7)]
+
+PALM_LINK = "palm_lower"
+FINGERTIP_LINKS = ["fingertip", "fingertip_2", "fingertip_3", "thumb_fingertip"]
+HAND_LINKS = [
+    "palm_lower",
+    "mcp_joint", "pip", "dip", "fingertip",
+    "mcp_joint_2", "pip_2", "dip_2", "fingertip_2",
+    "mcp_joint_3", "pip_3", "dip_3", "fingertip_3",
+    "pip_4", "thumb_pip", "thumb_dip", "thumb_fingertip",
+]  # fmt: skip
+
+#: Palm reference point in ``palm_lower`` (the original method's palm point).
+PALM_POINT_OFFSET = (-0.01, -0.05, -0.04)
+#: Fingertip reference point: tip link origin + 0.02 along the tip's local z.
+FINGERTIP_POINT_OFFSET = (0.0, 0.0, 0.02)
+
+#: The 21 points the reward's d^J uses: 17 link origins + the 4 fingertip points.
+REWARD_POINTS: list[tuple[str, tuple[float, float, float]]] = [(name, (0.0, 0.0, 0.0)) for name in HAND_LINKS] + [
+    (name, FINGERTIP_POINT_OFFSET) for name in FINGERTIP_LINKS
+]
+REWARD_POINT_NAMES = HAND_LINKS + [f"{name}_point" for name in FINGERTIP_LINKS]
+
+#: Motor ids of the joints per role.
+ABDUCTION_JOINTS = [0, 4, 8]
+FINGER_FLEXION_JOINTS = [[1, 2, 3], [5, 6, 7], [9, 10, 11]]
+THUMB_JOINTS = [12, 13, 14, 15]
+
+
+def coupling_matrix(dexterity: str) -> np.ndarray:
+    """(16, k) map from finger actions to normalised joint targets for a dexterity variant.
+
+    * ``full``: 16 actions, identity.
+    * ``mid``: 13 actions; the abduction joints 0, 4, 8 are fixed (held at 0 rad).
+    * ``low``: 6 actions; index, middle and ring each move their 3 flexion joints together with one
+      action (abduction fixed); the thumb keeps 3: swing (12), rotation (13), and one action for its
+      two flexion joints (14, 15).
+    """
+    if dexterity == "full":
+        return np.eye(16, dtype=np.float32)
+    if dexterity == "mid":
+        cols = [j for j in range(16) if j not in ABDUCTION_JOINTS]
+        m = np.zeros((16, len(cols)), dtype=np.float32)
+        for c, j in enumerate(cols):
+            m[j, c] = 1.0
+        return m
+    if dexterity == "low":
+        groups = FINGER_FLEXION_JOINTS + [[12], [13], [14, 15]]
+        m = np.zeros((16, len(groups)), dtype=np.float32)
+        for c, joints in enumerate(groups):
+            m[joints, c] = 1.0
+        return m
+    raise ValueError(f"unknown dexterity {dexterity!r}; expected 'full', 'mid' or 'low'")
+
+
+@dataclass(frozen=True)
+class ActionConfig:
+    """Parameters of the DexSinGrasp action shared by both agents."""
+
+    palm_step_scale: float = 20.0
+    """Palm translation target moves ``palm_step_scale * dt * a`` metres a control step."""
+    enable_rotation: bool = False
+    """Use the rotation part of the palm action (the original method keeps it off)."""
+    finger_smoothing: float = 0.1
+    """lambda of the finger target smoothing."""
+
+
+def _materials(links: list[str]) -> dict:
+    return dict(
+        _materials=dict(hand=dict(static_friction=1.0, dynamic_friction=1.0, restitution=0.0)),
+        link={name: dict(material="hand", patch_radius=0.02, min_patch_radius=0.005) for name in links},
+    )
+
+
+class _LeapHandBase(BaseAgent):
+    dexterity: str = "full"
+    action_config: ActionConfig = ActionConfig()
+    urdf_config = _materials(HAND_LINKS)
+    disable_self_collisions = True
+    palm_joints: list[str] = ROOT_JOINTS
+
+    @classmethod
+    def with_action_config(cls, **overrides) -> type:
+        """A subclass of this agent with some :class:`ActionConfig` fields changed."""
+        cfg = replace(cls.action_config, **overrides)
+        return type(cls.__name__, (cls,), dict(action_config=cfg))
+
+    def _finger_config(self) -> SmoothedFingerControllerConfig:
+        return SmoothedFingerControllerConfig(
+            joint_names=HAND_JOINTS,
+            coupling=coupling_matrix(self.dexterity),
+            smoothing=self.action_config.finger_smoothing,
+        )
+
+    def _palm_config(self):
+        raise NotImplementedError
+
+    @property
+    def _controller_configs(self):
+        all_joints = self.palm_joints + HAND_JOINTS
+        stiffness = list(self._palm_pd[0]) + [100.0] * 16
+        damping = list(self._palm_pd[1]) + [5.0] * 16
+        force = list(self._palm_pd[2]) + [0.95] * 16
+        return dict(
+            dexsingrasp=dict(palm=self._palm_config(), fingers=self._finger_config()),
+            pd_joint_pos=PDJointPosControllerConfig(
+                all_joints, None, None, stiffness, damping, force, normalize_action=False
+            ),
+            pd_joint_delta_pos=PDJointPosControllerConfig(
+                all_joints, -0.1, 0.1, stiffness, damping, force, use_delta=True
+            ),
+        )
+
+    def _after_init(self):
+        self.palm_link = self.robot.links_map[PALM_LINK]
+        self.hand_links = [self.robot.links_map[n] for n in HAND_LINKS]
+        self.fingertip_links = [self.robot.links_map[n] for n in FINGERTIP_LINKS]
+        # the 21 reward points as (index into hand_links, offset in that link's frame)
+        self._point_link_index = torch.tensor([HAND_LINKS.index(n) for n, _ in REWARD_POINTS], device=self.device)
+        self._point_offsets = torch.tensor([off for _, off in REWARD_POINTS], dtype=torch.float32, device=self.device)
+        self._palm_offset = torch.tensor(PALM_POINT_OFFSET, dtype=torch.float32, device=self.device)
+        # Joint order of observations and of the 22-D action: palm joints, then motors 0..15.
+        names = [j.name for j in self.robot.active_joints]
+        self.obs_joint_indices = torch.tensor(
+            [names.index(n) for n in self.palm_joints + HAND_JOINTS], device=self.device
+        )
+
+    # ------------------------------------------------------------------ batched kinematic queries
+    def hand_keypoints(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World positions of the palm reference point (B, 3) and the 21 reward points (B, 21, 3).
+
+        The 21 points are the 17 link origins, then the 4 fingertip points (``REWARD_POINT_NAMES``).
+        """
+        poses = [link.pose for link in self.hand_links]
+        p = torch.stack([x.p for x in poses], dim=1)
+        q = torch.stack([x.q for x in poses], dim=1)
+        idx = self._point_link_index
+        points = p[:, idx] + quat_apply(q[:, idx], self._point_offsets.expand(p.shape[0], -1, -1))
+        palm = p[:, 0] + quat_apply(q[:, 0], self._palm_offset.expand(p.shape[0], 3))
+        return palm, points
+
+    def palm_point(self) -> torch.Tensor:
+        """(B, 3) world position of the palm reference point."""
+        pose = self.palm_link.pose
+        return pose.p + quat_apply(pose.q, self._palm_offset.expand(pose.p.shape[0], 3))
+
+    def joint_state(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """qpos, qvel, qf (B, 22) in observation order, and the (22, 2) limits."""
+        idx = self.obs_joint_indices
+        limits = self.robot.get_qlimits()[0, idx]
+        return self.robot.get_qpos()[:, idx], self.robot.get_qvel()[:, idx], self.robot.get_qf()[:, idx], limits
+
+
+# ------------------------------------------------------------------------------------------- floating
+@register_agent()
+class FloatingLeapHand(_LeapHandBase):
+    """LEAP hand on 6 dummy joints (x, y, z prismatic; roll, pitch, yaw revolute), fixed world root.
+
+    Place the root where the palm should start (``initial_pose``): all-zero qpos is the start.
+    """
+
+    uid = "floating_leap_hand"
+    urdf_path = str(ASSET_DIR / "floating_leap_hand_right.urdf")
+    keyframes = dict(rest=Keyframe(pose=sapien.Pose(p=[0, 0, 0.3]), qpos=np.zeros(22)))
+    _palm_pd = ((50.0, 50.0, 150.0, 100.0, 100.0, 100.0), (20.0,) * 6, (1e3,) * 6)
+
+    def _palm_config(self):
+        cfg = self.action_config
+        return PalmDeltaControllerConfig(
+            joint_names=ROOT_JOINTS,
+            palm_step_scale=cfg.palm_step_scale,
+            enable_rotation=cfg.enable_rotation,
+        )
+
+
+@register_agent()
+class FloatingLeapHandMid(FloatingLeapHand):
+    uid = "floating_leap_hand_mid"
+    dexterity = "mid"
+
+
+@register_agent()
+class FloatingLeapHandLow(FloatingLeapHand):
+    uid = "floating_leap_hand_low"
+    dexterity = "low"
+
+
+# ------------------------------------------------------------------------------------------- xArm6
+#: xArm6 qpos that puts the palm 0.3 m above the table centre, palm down, fingers along +x, when
+#: the arm base stands at ``XARM_BASE_POSE`` (solved once by IK; see ``tests/test_agents.py``).
+XARM_BASE_POSE = sapien.Pose(p=[-0.45, 0.0, 0.0])
+XARM_REST_QPOS = np.zeros(6)
+
+
+@register_agent()
+class XArm6LeapHand(_LeapHandBase):
+    """The LEAP hand on our xArm6 at the flange; the palm action goes through end-effector IK."""
+
+    uid = "xarm6_leap_hand"
+    urdf_path = str(ASSET_DIR / "xarm6_leap_hand_right.urdf")
+    urdf_config = _materials(HAND_LINKS + [f"link{i}" for i in range(1, 7)])
+    palm_joints = ARM_JOINTS
+    _palm_pd = ((1000.0,) * 6, (100.0,) * 6, (50.0, 50.0, 32.0, 32.0, 32.0, 20.0))
+    keyframes = dict(rest=Keyframe(pose=XARM_BASE_POSE, qpos=np.concatenate([XARM_REST_QPOS, np.zeros(16)])))
+
+    def _palm_config(self):
+        cfg = self.action_config
+        return PalmEEControllerConfig(
+            joint_names=ARM_JOINTS,
+            ee_link=PALM_LINK,
+            urdf_path=self.urdf_path,
+            palm_step_scale=cfg.palm_step_scale,
+            enable_rotation=cfg.enable_rotation,
+        )
+
+
+@register_agent()
+class XArm6LeapHandMid(XArm6LeapHand):
+    uid = "xarm6_leap_hand_mid"
+    dexterity = "mid"
+
+
+@register_agent()
+class XArm6LeapHandLow(XArm6LeapHand):
+    uid = "xarm6_leap_hand_low"
+    dexterity = "low"
+
+
+AGENT_UIDS = {
+    ("floating", "full"): "floating_leap_hand",
+    ("floating", "mid"): "floating_leap_hand_mid",
+    ("floating", "low"): "floating_leap_hand_low",
+    ("xarm6", "full"): "xarm6_leap_hand",
+    ("xarm6", "mid"): "xarm6_leap_hand_mid",
+    ("xarm6", "low"): "xarm6_leap_hand_low",
+}

@@ -1,0 +1,460 @@
+"""DexSinGrasp tasks: singulate a target cube out of clutter with a LEAP hand, grasp it, lift it.
+
+One parameterised task class, registered as ``DexSinGrasp-SO``, ``-D4``, ``-D6``, ``-D8``, ``-R4``,
+``-R6`` and ``-R8`` (300 control steps).
+
+**Scene.** A 1 x 1 m table whose top is at ``TABLE_HEIGHT``; a 9 cm target cube at the table
+centre; up to 8 neighbours. Dense D-n: 9 cm cubes in n of the 8 outer cells of a 3 x 3 grid at
+10 cm spacing (1 cm gaps), drawn per episode. Random R-n: a pre-generated arrangement of 1x1 /
+1x2 / 1x3 cuboids with yaw (``split`` "train" or "test"), drawn per episode. Every sub-scene holds
+the same actors (8 neighbour slots x the piece types the task uses), so layouts change by moving
+poses only: unused pieces rest on a parking shelf under the table, out of every camera's view.
+
+**Robot.** ``robot_uids`` picks the floating hand or the xArm6 hand (``dexterity`` "full", "mid",
+"low" picks the variant); the palm starts 0.3 m above the table, all joints at 0.
+
+**Success.** Target centre within 0.05 m of the goal (0, 0, 0.305) above the table, latched for
+the rest of the episode. ``info`` has ``success``, ``fail`` (never: episodes end on timeout),
+``elapsed_steps``, ``first_success_step`` (-1 until success; the AS metric) and the reward terms.
+
+**Observations.** ``state``: the 168-D teacher vector (see :mod:`dexsingrasp_ms.envs.observation`,
+``OBS_SLICES``); ``state_dict``: the same pieces by name; ``pointcloud``: the fused cloud of two
+side cameras, cropped to the clutter, table removed, exactly ``num_points`` (1024) points per env,
+plus the non-privileged pieces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.agents.registration import REGISTERED_AGENTS
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import GPUMemoryConfig, SceneConfig, SimConfig
+
+from dexsingrasp_ms import scene_config as sc
+from dexsingrasp_ms.agents.leap_hand import AGENT_UIDS, ActionConfig
+from dexsingrasp_ms.clutter.dense import DENSE_CELLS, sample_dense_cells
+from dexsingrasp_ms.clutter.specs import MAX_NEIGHBOURS, TYPE_HALF_SIZES
+from dexsingrasp_ms.envs import observation as ob
+from dexsingrasp_ms.envs.pointcloud import CropBox, process_pointcloud
+from dexsingrasp_ms.envs.reward import RewardConfig, hand_target_distances, singulation_term, unified_reward
+from dexsingrasp_ms.geometry import box_surface_points, quat_apply, quat_to_euler_xyz, yaw_to_quat
+
+#: Task id suffix -> (layout kind, number of neighbours).
+TASKS: dict[str, tuple[str, int]] = {
+    "SO": ("dense", 0),
+    "D4": ("dense", 4),
+    "D6": ("dense", 6),
+    "D8": ("dense", 8),
+    "R4": ("random", 4),
+    "R6": ("random", 6),
+    "R8": ("random", 8),
+}
+MAX_EPISODE_STEPS = 300
+CUBE_HALF = float(TYPE_HALF_SIZES[0][0])
+#: Paper cameras (eye, look-at) relative to the table centre.
+CAMERAS = {
+    "left": ((-0.34, -0.04, 0.18), (0.20, 0.01, 0.0)),
+    "right": ((0.34, 0.03, 0.21), (-0.38, -0.04, 0.0)),
+}
+PARK_SHELF_TOP = -0.30
+
+
+def park_position(slot: int, ptype: int) -> tuple[float, float, float]:
+    """Resting place of an unused piece on the parking shelf under the table."""
+    y = (-0.36, -0.15, 0.15)[ptype]
+    return (-0.385 + 0.11 * slot, y, PARK_SHELF_TOP + float(TYPE_HALF_SIZES[ptype][2]))
+
+
+class DexSinGraspEnv(BaseEnv):
+    SUPPORTED_ROBOTS = list(AGENT_UIDS.values())
+    SUPPORTED_REWARD_MODES = ["dense", "normalized_dense", "sparse", "none"]
+    SUPPORTED_OBS_MODES = ["state", "state_dict", "pointcloud", "none", "sensor_data", "rgb", "depth", "rgbd"]
+
+    def __init__(
+        self,
+        *args,
+        layout: str = "dense",
+        num_neighbours: int = 8,
+        robot_uids: str = "floating_leap_hand",
+        dexterity: str | None = None,
+        split: str = "train",
+        reward_config: dict | None = None,
+        action_config: dict | None = None,
+        domain_randomization: dict | None = None,
+        num_points: int = 1024,
+        camera_resolution: tuple[int, int] = (160, 120),
+        reconfiguration_freq: int | None = None,
+        **kwargs,
+    ):
+        if layout not in ("dense", "random"):
+            raise ValueError(f"layout must be 'dense' or 'random', got {layout!r}")
+        if not 0 <= num_neighbours <= MAX_NEIGHBOURS:
+            raise ValueError(f"num_neighbours must be in [0, {MAX_NEIGHBOURS}], got {num_neighbours}")
+        if split not in ("train", "test"):
+            raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+        if layout == "random" and num_neighbours not in (4, 6, 8):
+            raise ValueError(f"random layouts exist for 4, 6 or 8 neighbours, got {num_neighbours}")
+        if dexterity is not None:
+            base = "xarm6" if robot_uids.startswith("xarm6") else "floating"
+            if (base, dexterity) not in AGENT_UIDS:
+                raise ValueError(f"unknown dexterity {dexterity!r}; expected 'full', 'mid' or 'low'")
+            robot_uids = AGENT_UIDS[(base, dexterity)]
+        if robot_uids not in self.SUPPORTED_ROBOTS:
+            raise ValueError(f"unsupported robot_uids {robot_uids!r}; supported: {self.SUPPORTED_ROBOTS}")
+        obs_mode = kwargs.get("obs_mode", "state")
+        if obs_mode is not None and obs_mode not in self.SUPPORTED_OBS_MODES:
+            raise ValueError(f"unsupported obs_mode {obs_mode!r}; supported: {self.SUPPORTED_OBS_MODES}")
+        self.layout = layout
+        self.num_neighbours = num_neighbours
+        self.split = split
+        self.reward_cfg = RewardConfig(**(reward_config or {}))
+        self.action_cfg = replace(ActionConfig(), **(action_config or {}))
+        self.dr = dict(object_pos_noise=0.0, object_yaw_noise=0.0, hand_pos_noise=0.0)
+        if domain_randomization:
+            unknown = set(domain_randomization) - set(self.dr)
+            if unknown:
+                raise ValueError(f"unknown domain_randomization keys {sorted(unknown)}; known: {sorted(self.dr)}")
+            self.dr.update(domain_randomization)
+        self.num_points = num_points
+        self.camera_resolution = tuple(camera_resolution)
+        self.piece_types = [] if num_neighbours == 0 else ([0] if layout == "dense" else [0, 1, 2])
+        if layout == "random":
+            from dexsingrasp_ms.clutter.arrangements import load_random_arrangements
+
+            self._arrangements_np = load_random_arrangements(num_neighbours, split)
+        num_envs = kwargs.get("num_envs", 1)
+        if reconfiguration_freq is None:
+            reconfiguration_freq = 0  # layouts change by poses; nothing needs rebuilding
+        del num_envs
+        super().__init__(*args, robot_uids=robot_uids, reconfiguration_freq=reconfiguration_freq, **kwargs)
+
+    # ------------------------------------------------------------------------------- configuration
+    @property
+    def _default_sim_config(self):
+        return SimConfig(
+            sim_freq=sc.SIM_FREQ,
+            control_freq=sc.CONTROL_FREQ,
+            scene_config=SceneConfig(
+                solver_position_iterations=sc.SOLVER_POSITION_ITERATIONS,
+                solver_velocity_iterations=sc.SOLVER_VELOCITY_ITERATIONS,
+                contact_offset=sc.CONTACT_OFFSET,
+                rest_offset=sc.REST_OFFSET,
+                bounce_threshold=2.0,
+            ),
+            gpu_memory_config=GPUMemoryConfig(
+                max_rigid_contact_count=2**21, max_rigid_patch_count=2**19, found_lost_pairs_capacity=2**25
+            ),
+        )
+
+    @property
+    def _default_sensor_configs(self):
+        w, h = self.camera_resolution
+        h_table = sc.TABLE_HEIGHT
+        cfgs = []
+        for name, (eye, target) in CAMERAS.items():
+            pose = sapien_utils.look_at(
+                eye=[eye[0], eye[1], eye[2] + h_table], target=[target[0], target[1], target[2] + h_table]
+            )
+            cfgs.append(CameraConfig(name, pose, width=w, height=h, fov=1.2, near=0.01, far=2.0))
+        return cfgs
+
+    @property
+    def _default_human_render_camera_configs(self):
+        pose = sapien_utils.look_at(eye=[0.55, -0.45, 0.55], target=[0.0, 0.0, 0.1])
+        return CameraConfig("render_camera", pose, width=512, height=512, fov=1.0, near=0.01, far=10.0)
+
+    # ----------------------------------------------------------------------------------- loading
+    def _load_agent(self, options: dict):
+        cls = REGISTERED_AGENTS[self.robot_uids].agent_cls
+        if self.action_cfg != cls.action_config:
+            cls = cls.with_action_config(**self.action_cfg.__dict__)
+        pose = cls.keyframes["rest"].pose
+        pose = sapien.Pose(p=np.asarray(pose.p) + [0, 0, sc.TABLE_HEIGHT], q=pose.q)
+        self.agent = cls(self.scene, self._control_freq, self._control_mode, initial_pose=pose)
+
+    def _box(self, name, half, density, color, pose, static=False, friction=sc.FRICTION):
+        builder = self.scene.create_actor_builder()
+        mat = sapien.pysapien.physx.PhysxMaterial(static_friction=friction, dynamic_friction=friction, restitution=0.0)
+        builder.add_box_collision(half_size=half, material=mat, density=density)
+        builder.add_box_visual(half_size=half, material=sapien.render.RenderMaterial(base_color=color))
+        builder.initial_pose = pose
+        return builder.build_static(name=name) if static else builder.build(name=name)
+
+    def _load_scene(self, options: dict):
+        h = sc.TABLE_HEIGHT
+        tx, ty, tz = sc.TABLE_SIZE
+        self.table = self._box(
+            "table", [tx / 2, ty / 2, tz / 2], 1000, [0.75, 0.7, 0.62, 1], sapien.Pose(p=[0, 0, h - tz / 2]), static=True
+        )
+        self.park_shelf = self._box(
+            "park_shelf", [0.48, 0.48, 0.01], 1000, [0.3, 0.3, 0.3, 1], sapien.Pose(p=[0, 0, h + PARK_SHELF_TOP - 0.01]),
+            static=True,
+        )  # fmt: skip
+        self.target = self._box(
+            "target", [CUBE_HALF] * 3, sc.TARGET_DENSITY, [0.55, 0.2, 0.75, 1], sapien.Pose(p=[0, 0, h + CUBE_HALF])
+        )
+        # pieces[s][k]: neighbour slot s, piece type self.piece_types[k]
+        self.pieces = []
+        colours = ([0.2, 0.55, 0.85, 1], [0.25, 0.7, 0.45, 1], [0.9, 0.6, 0.2, 1])
+        for s in range(MAX_NEIGHBOURS if self.piece_types else 0):
+            row = []
+            for t in self.piece_types:
+                park = park_position(s, t)
+                row.append(
+                    self._box(
+                        f"piece_{s}_type{t}", TYPE_HALF_SIZES[t].tolist(), sc.OBSTACLE_DENSITY, colours[t],
+                        sapien.Pose(p=[park[0], park[1], h + park[2]]),
+                    )
+                )  # fmt: skip
+            self.pieces.append(row)
+        self._target_surface = torch.as_tensor(box_surface_points([CUBE_HALF] * 3, 1024), device=self.device)
+        self._goal = torch.tensor(sc.GOAL_POS, device=self.device) + torch.tensor([0, 0, h], device=self.device)
+        self._park = torch.tensor(
+            [[park_position(s, t) for t in self.piece_types] for s in range(len(self.pieces))], device=self.device
+        ).reshape(len(self.pieces), len(self.piece_types), 3) + torch.tensor([0, 0, h], device=self.device)
+        if self.layout == "random":
+            self._arrangements = torch.as_tensor(self._arrangements_np, device=self.device)
+        self._exclude_seg_ids = torch.tensor(
+            [int(self.table.per_scene_id[0]), int(self.park_shelf.per_scene_id[0])], device=self.device
+        )
+        b = self.num_envs
+        self._prev_action = torch.zeros(b, 22, device=self.device)
+        self._slot_type = torch.full((b, MAX_NEIGHBOURS), -1, dtype=torch.long, device=self.device)
+        self._neigh_init = torch.zeros(b, MAX_NEIGHBOURS, 3, device=self.device)
+        self._target_init = torch.zeros(b, 3, device=self.device)
+        self._success = torch.zeros(b, dtype=torch.bool, device=self.device)
+        self._first_success = torch.full((b,), -1, dtype=torch.long, device=self.device)
+
+    # ------------------------------------------------------------------------------ episodes
+    def sample_layout(self, n_envs: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A batch of layouts: neighbour xy (n, 8, 2), yaw (n, 8), piece type (n, 8) with -1 unused."""
+        k, dev = self.num_neighbours, self.device
+        xy = torch.zeros(n_envs, MAX_NEIGHBOURS, 2, device=dev)
+        yaw = torch.zeros(n_envs, MAX_NEIGHBOURS, device=dev)
+        types = torch.full((n_envs, MAX_NEIGHBOURS), -1, dtype=torch.long, device=dev)
+        if k == 0:
+            return xy, yaw, types
+        if self.layout == "dense":
+            cells = sample_dense_cells(k, n_envs, device=dev)
+            xy[:, :k] = torch.as_tensor(DENSE_CELLS, dtype=torch.float32, device=dev)[cells]
+            types[:, :k] = 0
+        else:
+            idx = torch.randint(len(self._arrangements), (n_envs,), device=dev)
+            arr = self._arrangements[idx, 1:]  # (n, 8, 4): x, y, yaw, type
+            xy, yaw, types = arr[..., :2].clone(), arr[..., 2].clone(), arr[..., 3].round().long()
+        if self.dr["object_pos_noise"] > 0:
+            xy = xy + (torch.rand_like(xy) * 2 - 1) * self.dr["object_pos_noise"]
+        if self.dr["object_yaw_noise"] > 0:
+            yaw = yaw + (torch.rand_like(yaw) * 2 - 1) * self.dr["object_yaw_noise"]
+        return xy, yaw, types
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            n = len(env_idx)
+            h = sc.TABLE_HEIGHT
+            xy, yaw, types = self.sample_layout(n)
+            self.target.set_pose(Pose.create_from_pq(torch.tensor([0.0, 0.0, h + CUBE_HALF]).expand(n, 3)))
+            for s, row in enumerate(self.pieces):
+                for k, (t, actor) in enumerate(zip(self.piece_types, row)):
+                    active = (types[:, s] == t)[:, None]
+                    pos = torch.cat([xy[:, s], torch.full((n, 1), h + float(TYPE_HALF_SIZES[t][2]))], dim=1)
+                    p = torch.where(active, pos, self._park[s, k].expand(n, 3))
+                    q = torch.where(active, yaw_to_quat(yaw[:, s]), torch.tensor([1.0, 0, 0, 0]).expand(n, 4))
+                    actor.set_pose(Pose.create_from_pq(p, q))
+                    actor.set_linear_velocity(torch.zeros(n, 3))
+                    actor.set_angular_velocity(torch.zeros(n, 3))
+            for actor in [self.target]:
+                actor.set_linear_velocity(torch.zeros(n, 3))
+                actor.set_angular_velocity(torch.zeros(n, 3))
+            self._slot_type[env_idx] = types
+            self._neigh_init[env_idx] = torch.cat([xy, torch.full((n, MAX_NEIGHBOURS, 1), h + CUBE_HALF)], dim=-1)
+            self._target_init[env_idx] = torch.tensor([0.0, 0.0, h + CUBE_HALF])
+            self._prev_action[env_idx] = 0.0
+            self._success[env_idx] = False
+            self._first_success[env_idx] = -1
+
+            kf = self.agent.keyframes["rest"]
+            root = torch.tensor(np.asarray(kf.pose.p), dtype=torch.float32) + torch.tensor([0.0, 0.0, h])
+            root = root.expand(n, 3).clone()
+            qpos = torch.as_tensor(kf.qpos, dtype=torch.float32).expand(n, -1).clone()
+            if self.dr["hand_pos_noise"] > 0 and self.robot_uids.startswith("floating"):
+                qpos[:, :3] += (torch.rand(n, 3) * 2 - 1) * self.dr["hand_pos_noise"]
+            self.agent.robot.set_pose(Pose.create_from_pq(root, torch.tensor(kf.pose.q, dtype=torch.float32).expand(n, 4)))
+            self.agent.robot.set_qpos(qpos)
+            self.agent.robot.set_qvel(torch.zeros_like(qpos))
+
+    # ----------------------------------------------------------------------------------- stepping
+    def _step_action(self, action):
+        if action is not None and not isinstance(action, dict):
+            a = torch.as_tensor(action, device=self.device) if not isinstance(action, torch.Tensor) else action
+            if not torch.isfinite(a).all():
+                raise ValueError(f"action contains NaN or inf: {action}")
+        action = super()._step_action(action)
+        if isinstance(action, torch.Tensor) and self.agent.control_mode == "dexsingrasp":
+            a = action.reshape(self.num_envs, -1).to(self.device, torch.float32)
+            self._prev_action = ob.pad_to(a.clamp(-1, 1), 22)
+        return action
+
+    def neighbour_positions(self) -> torch.Tensor:
+        """(B, 8, 3) centre of the active piece of each neighbour slot (parked pieces for unused slots)."""
+        if not self.pieces:
+            return torch.zeros(self.num_envs, 0, 3, device=self.device)
+        pos = torch.stack([torch.stack([a.pose.p for a in row], dim=1) for row in self.pieces], dim=1)  # (B,8,T,3)
+        kind = torch.as_tensor(self.piece_types, device=self.device)
+        sel = (self._slot_type[..., None] == kind).float()  # (B, 8, T)
+        return (pos * sel[..., None]).sum(2) + pos[:, :, 0] * (1 - sel.sum(-1, keepdim=True))
+
+    def _neighbour_mask(self) -> torch.Tensor:
+        return self._slot_type >= 0
+
+    def evaluate(self) -> dict[str, Any]:
+        tpose = self.target.pose
+        target_pos = tpose.p
+        target_points = target_pos[:, None] + _rotate(tpose.q, self._target_surface)
+        palm, hand_points = self.agent.hand_keypoints()
+        tips = hand_points[:, -4:]
+        d = hand_target_distances(palm, tips, hand_points, target_points)
+        self._palm_point = palm
+        mask = self._neighbour_mask()
+        if self.pieces:
+            neigh = self.neighbour_positions()
+        else:
+            neigh = torch.zeros(self.num_envs, MAX_NEIGHBOURS, 3, device=self.device)
+        r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask)
+        action_up = self._prev_action[:, 2]
+        terms = unified_reward(
+            self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal[None],
+            action_up, r_sing,
+        )  # fmt: skip
+        at_goal = terms["d_goal"] <= sc.SUCCESS_RADIUS
+        newly = at_goal & ~self._success
+        self._first_success = torch.where(newly, self._elapsed_steps.to(torch.long), self._first_success)
+        self._success = self._success | at_goal
+        sing = torch.where(mask, (neigh - target_pos[:, None]).norm(dim=-1), torch.zeros_like(mask, dtype=torch.float))
+        return dict(
+            success=self._success.clone(),
+            fail=torch.zeros_like(self._success),
+            first_success_step=self._first_success.clone(),
+            at_goal=at_goal,
+            hand_object_dist=d["hand"],
+            singulation_dist=sing,
+            reward_terms={k: v for k, v in terms.items() if k != "reward"},
+            _dense_reward=terms["reward"],
+        )
+
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return info["_dense_reward"]
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return info["_dense_reward"] / self.reward_cfg.max_reward
+
+    # -------------------------------------------------------------------------------- observations
+    def _get_obs_agent(self):
+        qpos, qvel, _, limits = self.agent.joint_state()
+        ppos = self._palm_point.clone()
+        ppos[:, 2] -= sc.TABLE_HEIGHT
+        pieces = dict(
+            joint_pos=ob.normalize_joint_pos(qpos, limits),
+            joint_vel=0.2 * qvel,
+            joint_force=10.0 * self.joint_drive_forces(),
+            palm_pos=ppos,
+            palm_euler=quat_to_euler_xyz(self.agent.palm_link.pose.q),
+            prev_action=self._prev_action,
+        )
+        return ob.clip_pieces(pieces)
+
+    def joint_drive_forces(self) -> torch.Tensor:
+        """(B, 22) PD drive force of each joint in observation order, clamped to its force limit."""
+        robot = self.agent.robot
+        idx = self.agent.obs_joint_indices
+        if not hasattr(self, "_drive_gains"):
+            joints = [robot.active_joints[i] for i in idx.tolist()]
+            k = torch.tensor([float(j.stiffness[0]) for j in joints], device=self.device)
+            dmp = torch.tensor([float(j.damping[0]) for j in joints], device=self.device)
+            lim = torch.tensor([float(j.force_limit[0]) for j in joints], device=self.device)
+            self._drive_gains = (k, dmp, lim)
+        k, dmp, lim = self._drive_gains
+        target = robot.get_drive_targets()[:, idx]
+        f = k * (target - robot.get_qpos()[:, idx]) - dmp * robot.get_qvel()[:, idx]
+        return torch.maximum(torch.minimum(f, lim), -lim)
+
+    def _get_obs_extra(self, info: dict):
+        extra = dict(time=ob.time_encoding(self._elapsed_steps))
+        if self.obs_mode_struct.use_state:
+            tpose = self.target.pose
+            pos = tpose.p.clone()
+            pos[:, 2] -= sc.TABLE_HEIGHT
+            extra = dict(
+                object_pos=pos,
+                object_quat=tpose.q,
+                object_linvel=self.target.linear_velocity,
+                object_angvel=0.2 * self.target.angular_velocity,
+                goal_rel=self._goal[None] - tpose.p,
+                hand_object_dist=info["hand_object_dist"],
+                time=extra["time"],
+                singulation_dist=info["singulation_dist"],
+            )
+        return ob.clip_pieces(extra)
+
+    def get_obs(self, info: dict | None = None, unflattened: bool = False):
+        obs = super().get_obs(info, unflattened=unflattened)
+        if self._obs_mode == "pointcloud" and isinstance(obs, dict) and "pointcloud" in obs:
+            obs["pointcloud"] = process_pointcloud(
+                obs["pointcloud"], self.num_points, CropBox(), sc.TABLE_HEIGHT, self._exclude_seg_ids
+            )
+        return obs
+
+    # ---------------------------------------------------------------------------------- state
+    def get_state_dict(self):
+        state = super().get_state_dict()
+        # Task state that is not in the simulator, as float32 so that it flattens with the rest.
+        state["task"] = dict(
+            prev_action=self._prev_action.clone(),
+            slot_type=self._slot_type.float(),
+            neighbour_init=self._neigh_init.clone(),
+            target_init=self._target_init.clone(),
+            success=self._success.float(),
+            first_success_step=self._first_success.float(),
+        )
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor = None):
+        task = state.get("task")
+        if task is not None:
+            sel = slice(None) if env_idx is None else env_idx
+            self._prev_action[sel] = _to(task["prev_action"], self.device, torch.float32)
+            self._slot_type[sel] = _to(task["slot_type"], self.device, torch.long)
+            self._neigh_init[sel] = _to(task["neighbour_init"], self.device, torch.float32)
+            self._target_init[sel] = _to(task["target_init"], self.device, torch.float32)
+            self._success[sel] = _to(task["success"], self.device, torch.bool)
+            self._first_success[sel] = _to(task["first_success_step"], self.device, torch.long)
+        super().set_state_dict({k: v for k, v in state.items() if k != "task"}, env_idx)
+
+
+def _to(x, device, dtype):
+    x = torch.as_tensor(x, device=device)
+    return x.round().to(dtype) if dtype in (torch.long, torch.bool) else x.to(dtype)
+
+
+def _rotate(q: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Rotate model points (P, 3) by per-env quaternions (B, 4) -> (B, P, 3)."""
+    return quat_apply(q[:, None], points[None].expand(q.shape[0], -1, -1))
+
+
+def _register_all():
+    for suffix, (kind, n) in TASKS.items():
+        register_env(f"DexSinGrasp-{suffix}", max_episode_steps=MAX_EPISODE_STEPS, layout=kind, num_neighbours=n)(
+            type(f"DexSinGrasp{suffix}Env", (DexSinGraspEnv,), {"__doc__": f"DexSinGrasp-{suffix}. " + (DexSinGraspEnv.__doc__ or "")})
+        )
+
+
+_register_all()

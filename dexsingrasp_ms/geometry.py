@@ -1,0 +1,87 @@
+"""Small batched geometry helpers (torch, no simulator): rotations, point sampling, distances."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def quat_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate vectors ``v`` (..., 3) by wxyz quaternions ``q`` (..., 4), broadcasting."""
+    w, xyz = q[..., :1], q[..., 1:]
+    t = 2.0 * torch.cross(xyz.expand_as(v), v, dim=-1)
+    return v + w * t + torch.cross(xyz.expand_as(v), t, dim=-1)
+
+
+def yaw_to_quat(yaw: torch.Tensor) -> torch.Tensor:
+    """wxyz quaternions (..., 4) of rotations by ``yaw`` about +z."""
+    half = 0.5 * yaw
+    zeros = torch.zeros_like(half)
+    return torch.stack([torch.cos(half), zeros, zeros, torch.sin(half)], dim=-1)
+
+
+def quat_to_euler_xyz(q: torch.Tensor) -> torch.Tensor:
+    """Roll, pitch, yaw (..., 3) of wxyz quaternions (extrinsic x-y-z, as Isaac Gym's get_euler_xyz)."""
+    w, x, y, z = q.unbind(-1)
+    roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = torch.asin((2 * (w * y - z * x)).clamp(-1.0, 1.0))
+    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return torch.stack([roll, pitch, yaw], dim=-1)
+
+
+def farthest_point_sample(points: torch.Tensor, k: int, valid: torch.Tensor | None = None) -> torch.Tensor:
+    """Indices (B, k) of ``k`` farthest-point samples of ``points`` (B, N, 3), batched over B.
+
+    Deterministic: starts from the first valid point. Rows with fewer than ``k`` valid points
+    repeat points (every valid point is taken first). ``valid`` (B, N) masks candidates; rows with
+    no valid point return index 0 everywhere.
+    """
+    b, n, _ = points.shape
+    if valid is None:
+        valid = torch.ones(b, n, dtype=torch.bool, device=points.device)
+    dist = torch.where(valid, 1e10, -1.0).to(points.dtype)
+    idx = torch.zeros(b, k, dtype=torch.long, device=points.device)
+    current = valid.float().argmax(dim=1)  # first valid point
+    rows = torch.arange(b, device=points.device)
+    for i in range(k):
+        idx[:, i] = current
+        d = ((points - points[rows, current][:, None]) ** 2).sum(-1)
+        dist = torch.where(valid, torch.minimum(dist, d), dist)
+        current = dist.argmax(dim=1)
+    return idx
+
+
+def box_surface_points(half_size, n: int = 1024, seed: int = 0) -> np.ndarray:
+    """``n`` points (n, 3) on the surface of an axis-aligned box, farthest-point sampled.
+
+    Deterministic for a given seed: a dense area-weighted random sample, then FPS.
+    """
+    hx, hy, hz = (float(v) for v in half_size)
+    rng = np.random.default_rng(seed)
+    areas = np.array([hy * hz, hy * hz, hx * hz, hx * hz, hx * hy, hx * hy])
+    m = 8 * n
+    faces = rng.choice(6, size=m, p=areas / areas.sum())
+    uv = rng.uniform(-1.0, 1.0, size=(m, 2))
+    pts = np.zeros((m, 3))
+    h = np.array([hx, hy, hz])
+    for f in range(6):
+        sel = faces == f
+        axis, sign = f // 2, 1.0 if f % 2 == 0 else -1.0
+        others = [a for a in range(3) if a != axis]
+        pts[sel, axis] = sign * h[axis]
+        pts[sel, others[0]] = uv[sel, 0] * h[others[0]]
+        pts[sel, others[1]] = uv[sel, 1] * h[others[1]]
+    idx = farthest_point_sample(torch.as_tensor(pts, dtype=torch.float64)[None], n)[0].numpy()
+    return pts[idx].astype(np.float32)
+
+
+def min_distances(queries: torch.Tensor, cloud: torch.Tensor) -> torch.Tensor:
+    """(B, Q) distance of each query point (B, Q, 3) to its nearest point of ``cloud`` (B, N, 3).
+
+    Uses |a - b|^2 = |a|^2 - 2 a.b + |b|^2 with one batched matmul: on a CPU with several torch
+    threads this is 20-100x faster than ``torch.cdist`` for these small sizes, and on the GPU it
+    needs only the (B, Q, N) distance matrix.
+    """
+    sq = (queries * queries).sum(-1, keepdim=True) - 2.0 * queries @ cloud.transpose(1, 2)
+    sq = sq + (cloud * cloud).sum(-1)[:, None]
+    return sq.min(dim=-1).values.clamp(min=0.0).sqrt()
