@@ -39,14 +39,16 @@ def farthest_point_sample(points: torch.Tensor, k: int, valid: torch.Tensor | No
     b, n, _ = points.shape
     if valid is None:
         valid = torch.ones(b, n, dtype=torch.bool, device=points.device)
+    # invalid candidates start (and stay) at distance -1, so argmax never picks them while a
+    # valid one is left
     dist = torch.where(valid, 1e10, -1.0).to(points.dtype)
-    idx = torch.zeros(b, k, dtype=torch.long, device=points.device)
-    current = valid.float().argmax(dim=1)  # first valid point
+    idx = torch.empty(b, k, dtype=torch.long, device=points.device)
+    current = valid.to(torch.int8).argmax(dim=1)  # first valid point
     rows = torch.arange(b, device=points.device)
     for i in range(k):
         idx[:, i] = current
-        d = ((points - points[rows, current][:, None]) ** 2).sum(-1)
-        dist = torch.where(valid, torch.minimum(dist, d), dist)
+        d = (points - points[rows, current][:, None]).square_().sum(-1)
+        torch.minimum(dist, d, out=dist)
         current = dist.argmax(dim=1)
     return idx
 

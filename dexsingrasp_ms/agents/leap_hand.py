@@ -4,8 +4,10 @@ Registered uids: ``floating_leap_hand``, ``floating_leap_hand_mid``, ``floating_
 ``xarm6_leap_hand``, ``xarm6_leap_hand_mid``, ``xarm6_leap_hand_low``.
 
 Default control mode ``dexsingrasp``: the 22-D DexSinGrasp action (6 palm + 16 fingers; 6 + 13 for
-"mid", 6 + 6 for "low"). Also ``pd_joint_pos`` and ``pd_joint_delta_pos`` over all active joints,
-so ManiSkill's own tools (its benchmark harness defaults to ``pd_joint_delta_pos``) work.
+"mid", 6 + 6 for "low"). Also ``pd_joint_pos``, ``pd_joint_delta_pos`` (+-0.02 per step from the
+current position, ManiSkill's convention) and ``pd_joint_target_delta_pos`` (from the previous
+target) over all 22 active joints, so ManiSkill's own tools (its benchmark harness defaults to
+``pd_joint_delta_pos``) work.
 
 PD gains and friction (why these):
 * Fingers: stiffness 100, damping 5, torque limit 0.95 N m: the original method's position drive,
@@ -163,7 +165,10 @@ class _LeapHandBase(BaseAgent):
                 all_joints, None, None, stiffness, damping, force, normalize_action=False
             ),
             pd_joint_delta_pos=PDJointPosControllerConfig(
-                all_joints, -0.1, 0.1, stiffness, damping, force, use_delta=True
+                all_joints, -0.02, 0.02, stiffness, damping, force, use_delta=True
+            ),
+            pd_joint_target_delta_pos=PDJointPosControllerConfig(
+                all_joints, -0.02, 0.02, stiffness, damping, force, use_delta=True, use_target=True
             ),
         )
 
@@ -245,7 +250,7 @@ class FloatingLeapHandLow(FloatingLeapHand):
 #: xArm6 qpos that puts the palm 0.3 m above the table centre, palm down, fingers along +x, when
 #: the arm base stands at ``XARM_BASE_POSE`` (solved once by IK; see ``tests/test_agents.py``).
 XARM_BASE_POSE = sapien.Pose(p=[-0.45, 0.0, 0.0])
-XARM_REST_QPOS = np.zeros(6)
+XARM_REST_QPOS = np.array([-0.10219, -0.19177, -0.71672, -0.0001, 0.90849, -1.67289])
 
 
 @register_agent()

@@ -30,7 +30,7 @@ import numpy as np
 
 from .geometry import polygon_distance, polygons_overlap
 from .layout import Layout, footprints, rect_corners, to_array
-from .snc import certify_snc
+from .snc import certify_snc, free_slots, perimeter_samples
 from .specs import CUBE, FINGERTIP_WIDTH, MAX_NEIGHBOURS, MAX_OBJECTS, TYPE_1X1, TYPE_HALF_SIZES
 
 GENERATOR_VERSION = "dexsingrasp_ms.random_layout/1"
@@ -59,6 +59,7 @@ class RandomLayoutParams:
     #: n >= snc_from_n must pass certify_snc (with fingertip_width)
     snc_from_n: int = 8
     fingertip_width: float = FINGERTIP_WIDTH
+    #: pose redraws per (slot, type) before the type is dropped for that slot
     piece_tries: int = 30
     max_attempts: int = 2000
 
@@ -99,17 +100,22 @@ def _set_gap(target_poly, xy, yaw, half, gap, iters: int = 6):
 
 
 def _side_piece(i, typ, free_adjacent, rng, p):
-    """Rough pose (xy, yaw) of a piece on side i, before the gap correction."""
+    """Rough pose (xy, yaw) and gap of a piece on side i, before the gap correction; None if the
+    type cannot sit on this side (a long piece that fits neither along nor radially)."""
     hx, hy = TYPE_HALF_SIZES[typ, :2]
     jit = np.deg2rad(p.yaw_jitter_deg) * rng.uniform(-1, 1)
     plus_free, minus_free = free_adjacent
-    along = typ != TYPE_1X1 and (plus_free or minus_free) and rng.random() < p.p_along
-    if along:  # long axis along the side tangent (the side's local y)
+    can_along = typ != TYPE_1X1 and (plus_free or minus_free)
+    can_radial = typ == TYPE_1X1 or CUBE / 2 + p.gap_min + 2 * hy <= p.region / 2
+    if not (can_along or can_radial):
+        return None
+    along = can_along and (not can_radial or rng.random() < p.p_along)
+    if along:  # long axis along the side tangent (the side's local y), spanning it
         yaw_l = 0.0
         excess = hy - CUBE / 2
         if plus_free and minus_free:
             s = rng.uniform(-excess - p.side_shift, excess + p.side_shift)
-        else:
+        else:  # extend towards the free corner only
             sign = 1.0 if plus_free else -1.0
             s = sign * excess + rng.uniform(-p.side_shift, p.side_shift)
         depth = hx
@@ -124,7 +130,10 @@ def _side_piece(i, typ, free_adjacent, rng, p):
 
 
 def _corner_piece(c, typ, rng, p):
+    """Rough pose and gap of a piece at corner c (long axis pointing away along x or y)."""
     hx, hy = TYPE_HALF_SIZES[typ, :2]
+    if CUBE / 2 + 2 * hy > p.region / 2:  # a long piece that cannot fit the region here
+        return None
     jit = np.deg2rad(p.yaw_jitter_deg) * rng.uniform(-1, 1)
     along_x = typ != TYPE_1X1 and rng.random() < 0.5
     yaw_l = np.pi / 2 if along_x else 0.0
@@ -137,6 +146,21 @@ def _corner_piece(c, typ, rng, p):
     return _rot(a) @ local, _wrap(a + yaw_l + jit), g
 
 
+def _corner_sample_mask(pts, c):
+    """Perimeter samples of the target that belong to corner c (its fan and the two half edges)."""
+    a = c * np.pi / 2 + np.pi / 4
+    v = np.array([np.cos(a), np.sin(a)]) * np.sqrt(2) * CUBE / 2  # the target's corner c
+    return np.abs(pts - v).max(1) <= CUBE / 2 + 1e-9
+
+
+def _draw_type(rng, probs, excluded):
+    w = np.array(probs, dtype=np.float64)
+    w[list(excluded)] = 0.0
+    if w.sum() <= 0:
+        return None
+    return int(rng.choice(len(w), p=w / w.sum()))
+
+
 def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams):
     target_poly = rect_corners(np.zeros(2), p.target_yaw, TYPE_HALF_SIZES[TYPE_1X1, :2])
     if n <= 4:
@@ -146,38 +170,58 @@ def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams):
         sides = np.arange(4)
         corners = np.sort(rng.choice(4, size=n - 4, replace=False))
     corner_set = set(corners.tolist())
+    want_snc = n >= p.snc_from_n
+    if want_snc:
+        pts, nrm = perimeter_samples(target_poly)
     half_region = p.region / 2
     xy, yaw, types, polys = [np.zeros(2)], [p.target_yaw], [TYPE_1X1], [target_poly]
     slots = [("side", int(i)) for i in sides] + [("corner", int(c)) for c in corners]
     for kind, idx in slots:
-        for _ in range(p.piece_tries):
-            typ = int(rng.choice(3, p=p.type_probs))
+        excluded = set()
+        placed = False
+        # the drawn type keeps its pose redraws; a type that cannot be placed is dropped and the
+        # type redrawn from the remaining ones (so infeasible types do not sink the attempt)
+        while not placed:
+            typ = _draw_type(rng, p.type_probs, excluded)
+            if typ is None:
+                return None
             half = TYPE_HALF_SIZES[typ, :2]
-            if kind == "side":
-                free = ((idx % 4) not in corner_set, ((idx - 1) % 4) not in corner_set)
-                c_xy, c_yaw, g = _side_piece(idx, typ, free, rng, p)
-            else:
-                c_xy, c_yaw, g = _corner_piece(idx, typ, rng, p)
-            c_xy = _set_gap(target_poly, c_xy, c_yaw, half, g)
-            if c_xy is None:
-                continue
-            poly = rect_corners(c_xy, c_yaw, half)
-            if np.abs(poly).max() > half_region:
-                continue
-            gap = polygon_distance(target_poly, poly)
-            if not p.gap_min - 1e-9 <= gap <= p.gap_max + 1e-9:
-                continue
-            if any(polygons_overlap(poly, q, p.clearance) for q in polys[1:]):
-                continue
-            xy.append(c_xy)
-            yaw.append(c_yaw)
-            types.append(typ)
-            polys.append(poly)
-            break
-        else:
-            return None
+            for _ in range(p.piece_tries):
+                if kind == "side":
+                    free = ((idx % 4) not in corner_set, ((idx - 1) % 4) not in corner_set)
+                    rough = _side_piece(idx, typ, free, rng, p)
+                else:
+                    rough = _corner_piece(idx, typ, rng, p)
+                if rough is None:
+                    break
+                c_xy, c_yaw, g = rough
+                c_xy = _set_gap(target_poly, c_xy, c_yaw, half, g)
+                if c_xy is None:
+                    continue
+                poly = rect_corners(c_xy, c_yaw, half)
+                if np.abs(poly).max() > half_region:
+                    continue
+                gap = polygon_distance(target_poly, poly)
+                if not p.gap_min - 1e-9 <= gap <= p.gap_max + 1e-9:
+                    continue
+                if any(polygons_overlap(poly, q, p.clearance) for q in polys[1:]):
+                    continue
+                if want_snc and kind == "corner":
+                    # the corner and its two half edges are now final: no fingertip slot there
+                    m = _corner_sample_mask(pts, idx)
+                    obstacles = np.stack(polys[1:] + [poly])
+                    if free_slots(pts[m], nrm[m], obstacles).max() >= p.fingertip_width:
+                        continue
+                placed = True
+                break
+            if not placed:
+                excluded.add(typ)
+        xy.append(c_xy)
+        yaw.append(c_yaw)
+        types.append(typ)
+        polys.append(poly)
     layout = Layout(xy=np.array(xy), yaw=np.array(yaw), types=np.array(types))
-    if n >= p.snc_from_n and not certify_snc(layout, fingertip_width=p.fingertip_width).ok:
+    if want_snc and not certify_snc(layout, fingertip_width=p.fingertip_width).ok:
         return None
     return layout
 

@@ -15,7 +15,9 @@ Condition (1) is made concrete for a fingertip of width ``w``:
 * **no line of sight out**: rays from the target centre in ``num_rays`` directions, plus rays just
   either side of the direction of every neighbour vertex (so that thin radial corridors between
   neighbours are not missed), must all hit a neighbour.
-* **centred**: the centre of the clutter's bounding box is within ``centre_tol`` of the target.
+* **centred**: along x and along y the target centre lies in the central part of the clutter's
+  bounding box: its offset from the box centre is at most ``centre_frac`` (default 1/6, i.e. the
+  middle third) of the box width.
 """
 
 from __future__ import annotations
@@ -46,8 +48,10 @@ class SNCReport:
     max_free_slot: float = float("nan")
     #: fraction of the rays from the target centre that hit a neighbour
     ray_coverage: float = float("nan")
-    #: distance between the target centre and the centre of the clutter's bounding box
+    #: distance between the target centre and the centre of the clutter's bounding box (m)
     centre_offset: float = float("nan")
+    #: largest per-axis offset of the target from the bounding-box centre, over the box width
+    centre_rel_offset: float = float("nan")
     #: per-neighbour gaps (n,)
     gaps: tuple = ()
 
@@ -117,7 +121,7 @@ def certify_snc(
     height_tol: float = 1e-6,
     heights=None,
     num_rays: int = 360,
-    centre_tol: float = 0.05,
+    centre_frac: float = 1.0 / 6.0,
     per_edge: int = 24,
     corner_fan: int = 5,
 ) -> SNCReport:
@@ -137,7 +141,7 @@ def certify_snc(
     if layout.n == 0:
         return SNCReport(enclosed=False, max_gap=float("inf"), min_free_slot=SLOT_CAP, same_height=same_height,
                          ok=False, reason="no neighbours (single object)", max_free_slot=SLOT_CAP,
-                         ray_coverage=0.0, centre_offset=0.0, gaps=())
+                         ray_coverage=0.0, centre_offset=0.0, centre_rel_offset=0.0, gaps=())
 
     gaps = tuple(polygon_distance(target, p) for p in others)
     max_gap = float(max(gaps))
@@ -152,16 +156,18 @@ def certify_snc(
     coverage = float(hit.mean())
 
     allp = polys.reshape(-1, 2)
-    bbox_centre = 0.5 * (allp.min(0) + allp.max(0))
-    centre_offset = float(np.linalg.norm(bbox_centre - centre))
+    lo, hi = allp.min(0), allp.max(0)
+    off = 0.5 * (lo + hi) - centre
+    centre_offset = float(np.linalg.norm(off))
+    centre_rel = float((np.abs(off) / (hi - lo)).max())
 
     reasons = []
     if max_slot >= fingertip_width:
         reasons.append(f"free slot of {max_slot * 100:.2f} cm >= fingertip {fingertip_width * 100:.2f} cm")
     if not hit.all():
         reasons.append(f"rays from the target escape ({(1 - coverage) * 100:.1f}% of directions)")
-    if centre_offset > centre_tol:
-        reasons.append(f"target {centre_offset * 100:.1f} cm off the clutter centre")
+    if centre_rel > centre_frac:
+        reasons.append(f"target off the clutter centre ({centre_rel:.2f} of its width > {centre_frac:.2f})")
     enclosed = not reasons
     if max_gap >= fingertip_width:
         reasons.append(f"gap {max_gap * 100:.2f} cm >= fingertip {fingertip_width * 100:.2f} cm")
@@ -178,6 +184,7 @@ def certify_snc(
         max_free_slot=max_slot,
         ray_coverage=coverage,
         centre_offset=centre_offset,
+        centre_rel_offset=centre_rel,
         gaps=gaps,
     )
 

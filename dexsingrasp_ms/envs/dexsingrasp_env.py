@@ -91,6 +91,7 @@ class DexSinGraspEnv(BaseEnv):
         action_config: dict | None = None,
         domain_randomization: dict | None = None,
         num_points: int = 1024,
+        pointcloud_sampler: str = "voxel",
         camera_resolution: tuple[int, int] = (160, 120),
         reconfiguration_freq: int | None = None,
         **kwargs,
@@ -125,6 +126,9 @@ class DexSinGraspEnv(BaseEnv):
                 raise ValueError(f"unknown domain_randomization keys {sorted(unknown)}; known: {sorted(self.dr)}")
             self.dr.update(domain_randomization)
         self.num_points = num_points
+        if pointcloud_sampler not in ("voxel", "fps"):
+            raise ValueError(f"pointcloud_sampler must be 'voxel' or 'fps', got {pointcloud_sampler!r}")
+        self.pointcloud_sampler = pointcloud_sampler
         self.camera_resolution = tuple(camera_resolution)
         self.piece_types = [] if num_neighbours == 0 else ([0] if layout == "dense" else [0, 1, 2])
         if layout == "random":
@@ -313,6 +317,23 @@ class DexSinGraspEnv(BaseEnv):
         sel = (self._slot_type[..., None] == kind).float()  # (B, 8, T)
         return (pos * sel[..., None]).sum(2) + pos[:, :, 0] * (1 - sel.sum(-1, keepdim=True))
 
+    def layout_arrays(self) -> torch.Tensor:
+        """(B, 9, 4) current clutter as [x, y, yaw, type] rows (target first; type -1 for unused slots),
+        read from the simulator: the format of the shipped random arrangements."""
+        out = torch.zeros(self.num_envs, MAX_NEIGHBOURS + 1, 4, device=self.device)
+        tp = self.target.pose
+        out[:, 0, :2] = tp.p[:, :2]
+        out[:, 0, 2] = quat_to_euler_xyz(tp.q)[:, 2]
+        if self.pieces:
+            kind = torch.as_tensor(self.piece_types, device=self.device)
+            sel = (self._slot_type[..., None] == kind).float()  # (B, 8, T)
+            p = torch.stack([torch.stack([a.pose.p for a in row], 1) for row in self.pieces], 1)
+            q = torch.stack([torch.stack([a.pose.q for a in row], 1) for row in self.pieces], 1)
+            out[:, 1:, :2] = (p[..., :2] * sel[..., None]).sum(2)
+            out[:, 1:, 2] = (quat_to_euler_xyz(q)[..., 2] * sel).sum(2)
+        out[:, 1:, 3] = self._slot_type.float()
+        return out
+
     def _neighbour_mask(self) -> torch.Tensor:
         return self._slot_type >= 0
 
@@ -409,7 +430,8 @@ class DexSinGraspEnv(BaseEnv):
         obs = super().get_obs(info, unflattened=unflattened)
         if self._obs_mode == "pointcloud" and isinstance(obs, dict) and "pointcloud" in obs:
             obs["pointcloud"] = process_pointcloud(
-                obs["pointcloud"], self.num_points, CropBox(), sc.TABLE_HEIGHT, self._exclude_seg_ids
+                obs["pointcloud"], self.num_points, CropBox(), sc.TABLE_HEIGHT, self._exclude_seg_ids,
+                sampler=self.pointcloud_sampler,
             )
         return obs
 
@@ -420,10 +442,11 @@ class DexSinGraspEnv(BaseEnv):
         state["task"] = dict(
             prev_action=self._prev_action.clone(),
             slot_type=self._slot_type.float(),
-            neighbour_init=self._neigh_init.clone(),
+            neighbour_init=self._neigh_init.reshape(self.num_envs, -1).clone(),
             target_init=self._target_init.clone(),
             success=self._success.float(),
             first_success_step=self._first_success.float(),
+            elapsed_steps=self._elapsed_steps.float()[:, None],
         )
         return state
 
@@ -433,11 +456,60 @@ class DexSinGraspEnv(BaseEnv):
             sel = slice(None) if env_idx is None else env_idx
             self._prev_action[sel] = _to(task["prev_action"], self.device, torch.float32)
             self._slot_type[sel] = _to(task["slot_type"], self.device, torch.long)
-            self._neigh_init[sel] = _to(task["neighbour_init"], self.device, torch.float32)
+            self._neigh_init[sel] = _to(task["neighbour_init"], self.device, torch.float32).reshape(-1, MAX_NEIGHBOURS, 3)
             self._target_init[sel] = _to(task["target_init"], self.device, torch.float32)
             self._success[sel] = _to(task["success"], self.device, torch.bool)
             self._first_success[sel] = _to(task["first_success_step"], self.device, torch.long)
+            if "elapsed_steps" in task:
+                self._elapsed_steps[sel] = _to(task["elapsed_steps"], self.device, torch.long).reshape(-1)
         super().set_state_dict({k: v for k, v in state.items() if k != "task"}, env_idx)
+        if "controller" in state:
+            # ManiSkill's BaseEnv does not restore controller targets; do it (for env_idx rows only)
+            self._set_controller_state(state["controller"], env_idx)
+
+    def set_state(self, state, env_idx: torch.Tensor = None):
+        """Set the state from a flat vector of ``get_state()``, task and controller state included.
+
+        (ManiSkill's own ``set_state`` parses only actors and articulations.)
+        """
+        state = torch.as_tensor(state, device=self.device)
+        if state.ndim == 1:
+            state = state[None]
+        template = self.get_state_dict()
+        start = 0
+
+        def unflatten(node):
+            nonlocal start
+            if isinstance(node, dict):
+                return {k: unflatten(v) for k, v in node.items()}
+            width = node.shape[-1] if node.ndim > 1 else 1
+            out = state[:, start : start + width]
+            start += width
+            return out
+
+        rebuilt = unflatten(template)
+        if start != state.shape[-1]:
+            raise ValueError(f"state vector has {state.shape[-1]} entries, this env's state has {start}")
+        self.set_state_dict(rebuilt, env_idx)
+
+    def _set_controller_state(self, state: dict, env_idx: torch.Tensor | None):
+        ctrl = self.agent.controller
+        subs = ctrl.controllers if hasattr(ctrl, "controllers") else {"": ctrl}
+        for uid, sub in subs.items():
+            given = state.get(uid) if uid else state
+            if not given:
+                continue
+            current = sub.get_state()
+            merged = {}
+            for k, v in current.items():
+                v = v.clone()
+                new = _to(given[k], self.device, v.dtype)
+                if env_idx is None:
+                    v[:] = new.reshape(v.shape)
+                else:
+                    v[env_idx] = new.reshape(-1, *v.shape[1:])
+                merged[k] = v
+            sub.set_state(merged)
 
 
 def _to(x, device, dtype):

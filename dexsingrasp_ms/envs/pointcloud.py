@@ -1,7 +1,15 @@
 """Point-cloud post-processing for the fused camera cloud: crop, drop the table, sample N points.
 
-Pure batched torch over envs (no loop over environments). Sampling is farthest-point sampling
-starting at the first valid point, so the same scene gives the same cloud.
+Pure batched torch over envs (no loop over environments); deterministic, so the same scene gives
+the same cloud. Two samplers:
+
+* ``"voxel"`` (default): keep one point per occupied 1 cm voxel (the first in the cameras' pixel
+  order), then take ``num_points`` evenly spaced ones of those. One sort, no per-point loop: about
+  1-2 ms per env on a CPU and a few kernels on the GPU for thousands of envs.
+* ``"fps"``: farthest-point sampling (the original method's), after thinning the valid points to
+  ``2 * num_points`` evenly spaced ones; its 1024 sequential passes cost ~45 ms per step on a CPU.
+
+Both cover the visible surfaces evenly; voxel sampling spaces points by at least about a voxel.
 """
 
 from __future__ import annotations
@@ -31,12 +39,42 @@ def crop_mask(xyz: torch.Tensor, box: CropBox, table_height: float) -> torch.Ten
     )
 
 
+def thin_valid(valid: torch.Tensor, m: int) -> torch.Tensor:
+    """(B, M) indices of up to ``m`` evenly spaced valid entries of ``valid`` (B, N) per row.
+
+    Rows with fewer than ``m`` valid entries repeat some; rows with none point at invalid ones.
+    """
+    b, n = valid.shape
+    m = min(m, n)
+    order = torch.argsort((~valid).to(torch.int8), dim=1, stable=True)  # valid entries first, in order
+    count = valid.sum(dim=1, keepdim=True).clamp(min=1)
+    ranks = (torch.arange(m, device=valid.device)[None] * count) // m
+    return torch.gather(order, 1, ranks)
+
+
+def voxel_sample(xyz: torch.Tensor, valid: torch.Tensor, k: int, voxel: float = 0.01) -> torch.Tensor:
+    """(B, k) indices: one point per occupied voxel (the first in index order), k evenly spaced."""
+    b, n, _ = xyz.shape
+    cells = torch.floor((xyz - xyz.new_tensor([-2.0, -2.0, -2.0])) / voxel).to(torch.long).clamp(0, 2**20 - 1)
+    key = (cells[..., 0] << 40) | (cells[..., 1] << 20) | cells[..., 2]
+    key = torch.where(valid, key, torch.full_like(key, 2**62))
+    sorted_key, order = torch.sort(key, dim=1, stable=True)
+    first = torch.ones_like(valid)
+    first[:, 1:] = sorted_key[:, 1:] != sorted_key[:, :-1]
+    first &= sorted_key < 2**62
+    # rows with fewer occupied voxels than k fall back to all their valid points
+    few = first.sum(1, keepdim=True) < k
+    keep = torch.where(few, sorted_key < 2**62, first)
+    return torch.gather(order, 1, thin_valid(keep, k))
+
+
 def process_pointcloud(
     pcd: dict[str, torch.Tensor],
     num_points: int,
     box: CropBox,
     table_height: float,
     exclude_ids: torch.Tensor,
+    sampler: str = "voxel",
 ) -> dict[str, torch.Tensor]:
     """Crop ManiSkill's fused cloud to ``box``, drop background and ``exclude_ids`` segments
     (the table), and reduce it to exactly ``num_points`` points per env.
@@ -51,7 +89,15 @@ def process_pointcloud(
     if "segmentation" in pcd and exclude_ids.numel() > 0:
         seg = pcd["segmentation"][..., 0].to(torch.long)
         valid &= ~torch.isin(seg, exclude_ids.to(seg.device))
-    idx = farthest_point_sample(xyz, num_points, valid)
+    if sampler == "voxel":
+        idx = voxel_sample(xyz, valid, num_points)
+    elif sampler == "fps":
+        cand = thin_valid(valid, 2 * num_points)  # (B, M) indices into N
+        cand_valid = torch.gather(valid, 1, cand)
+        sub = farthest_point_sample(torch.gather(xyz, 1, cand[..., None].expand(-1, -1, 3)), num_points, cand_valid)
+        idx = torch.gather(cand, 1, sub)
+    else:
+        raise ValueError(f"pointcloud sampler must be 'voxel' or 'fps', got {sampler!r}")
     any_valid = valid.any(dim=1, keepdim=True)
     out = {}
     for key, value in pcd.items():

@@ -1,0 +1,3 @@
+"""Hand-written policies that act on the 168-D state observation (no access to task internals)."""
+
+from dexsingrasp_ms.policies.scripted import TopDownGraspPolicy  # noqa: F401

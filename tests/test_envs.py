@@ -1,0 +1,286 @@
+"""The registered DexSinGrasp tasks on the CPU (physx_cpu, 1 env)."""
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import dexsingrasp_ms
+from dexsingrasp_ms.clutter.layout import Layout
+from dexsingrasp_ms.clutter.snc import certify_snc
+from dexsingrasp_ms.envs.observation import OBS_PIECES, OBS_SLICES
+from dexsingrasp_ms.envs.pointcloud import CropBox
+from dexsingrasp_ms.policies import TopDownGraspPolicy
+
+IDS = dexsingrasp_ms.ENV_IDS
+_CACHE = {}
+
+
+def get_env(env_id, obs_mode="state", **kwargs):
+    key = (env_id, obs_mode, repr(sorted(kwargs.items())))
+    if key not in _CACHE:
+        render = "none" if obs_mode in ("state", "state_dict") else "cpu"
+        _CACHE[key] = gym.make(
+            env_id, obs_mode=obs_mode, num_envs=1, sim_backend="physx_cpu", render_backend=render, **kwargs
+        )
+    return _CACHE[key]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _close_envs():
+    yield
+    for env in _CACHE.values():
+        env.close()
+    _CACHE.clear()
+
+
+def random_actions(env, n, seed=0):
+    rng = np.random.default_rng(seed)
+    return [torch.as_tensor(rng.uniform(-1, 1, env.action_space.shape), dtype=torch.float32) for _ in range(n)]
+
+
+def test_all_ids_registered():
+    assert IDS == [f"DexSinGrasp-{k}" for k in ("SO", "D4", "D6", "D8", "R4", "R6", "R8")]
+    for env_id in IDS:
+        assert gym.spec(env_id).max_episode_steps == 300
+
+
+def test_prefixed_id_works_without_import():
+    code = (
+        "import gymnasium as gym; "
+        "env = gym.make('dexsingrasp_ms:DexSinGrasp-D8', num_envs=1, sim_backend='physx_cpu', render_backend='none'); "
+        "obs, _ = env.reset(seed=0); print(tuple(obs.shape))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "(1, 168)" in out.stdout
+
+
+@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("obs_mode", ["state", "state_dict", "pointcloud"])
+def test_make_reset_step(env_id, obs_mode):
+    env = get_env(env_id, obs_mode)
+    obs, info = env.reset(seed=3)
+    for a in random_actions(env, 5):
+        obs, rew, term, trunc, info = env.step(a)
+        assert torch.isfinite(rew).all()
+    assert env.action_space.shape == (22,)
+    if obs_mode == "state":
+        assert obs.shape == (1, 168)
+        assert (obs.abs() <= 5.0).all()
+    elif obs_mode == "state_dict":
+        names = [n for n, _ in OBS_PIECES]
+        flat = {**obs["agent"], **obs["extra"]}
+        assert sorted(flat) == sorted(names)
+    else:
+        assert obs["pointcloud"]["xyzw"].shape == (1, 1024, 4)
+    for key in ("success", "fail", "elapsed_steps", "first_success_step", "reward_terms"):
+        assert key in info
+    assert int(info["elapsed_steps"][0]) == 5
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_seeded_reset_is_deterministic_and_state_round_trips(env_id):
+    env = get_env(env_id)
+    obs_a, _ = env.reset(seed=11)
+    obs_b, _ = env.reset(seed=12)
+    obs_c, _ = env.reset(seed=11)
+    assert torch.equal(obs_a, obs_c)
+    if env_id != "DexSinGrasp-SO":
+        assert not torch.equal(obs_a, obs_b)  # a different layout
+    u = env.unwrapped
+    for a in random_actions(env, 3, seed=1):
+        env.step(a)
+    state = u.get_state()
+    acts = random_actions(env, 4, seed=2)
+    first = [env.step(a)[0] for a in acts]
+    u.set_state(state)
+    second = [env.step(a)[0] for a in acts]
+    # PhysX does not restore its solver warm-start cache, so replayed steps agree to ~1e-5 in
+    # positions; the 10x-scaled joint forces then differ by up to ~2e-4
+    for x, y in zip(first, second):
+        assert torch.allclose(x, y, atol=1e-3)
+
+
+def test_state_and_state_dict_agree():
+    a = get_env("DexSinGrasp-D6", "state").reset(seed=5)[0]
+    d = get_env("DexSinGrasp-D6", "state_dict").reset(seed=5)[0]
+    flat = {**d["agent"], **d["extra"]}
+    for name, _ in OBS_PIECES:
+        assert torch.allclose(a[:, OBS_SLICES[name]], flat[name]), name
+
+
+def test_nan_action_raises():
+    env = get_env("DexSinGrasp-D4")
+    env.reset(seed=0)
+    a = torch.zeros(22)
+    a[3] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(a)
+
+
+def test_bad_arguments_name_the_bad_value():
+    with pytest.raises(gym.error.Error, match="DexSinGrasp-D9"):
+        gym.make("DexSinGrasp-D9")
+    with pytest.raises(ValueError, match="rgbx"):
+        gym.make("DexSinGrasp-D8", obs_mode="rgbx", sim_backend="physx_cpu")
+    with pytest.raises(ValueError, match="split"):
+        gym.make("DexSinGrasp-R8", split="val", sim_backend="physx_cpu")
+    with pytest.raises(ValueError, match="dexterity"):
+        gym.make("DexSinGrasp-D8", dexterity="ultra", sim_backend="physx_cpu")
+
+
+def _layouts(env, seeds):
+    u = env.unwrapped
+    out = []
+    for s in seeds:
+        env.reset(seed=s)
+        arr = u.layout_arrays()[0].numpy()
+        keep = arr[:, 3] >= 0
+        keep[0] = True
+        out.append(Layout(xy=arr[keep, :2], yaw=arr[keep, 2], types=np.where(arr[keep, 3] < 0, 0, arr[keep, 3]).astype(int)))
+    return out
+
+
+@pytest.mark.parametrize("env_id", ["DexSinGrasp-D8", "DexSinGrasp-R8"])
+def test_every_8_neighbour_layout_is_singulation_necessary(env_id):
+    for layout in _layouts(get_env(env_id), range(12)):
+        report = certify_snc(layout)
+        assert report.ok, report.reason
+
+
+@pytest.mark.parametrize("n", [4, 6, 8])
+def test_dense_gaps_are_one_centimetre(n):
+    from dexsingrasp_ms.clutter.geometry import polygon_distance
+    from dexsingrasp_ms.clutter.layout import footprints
+
+    for layout in _layouts(get_env(f"DexSinGrasp-D{n}"), range(6)):
+        assert len(layout.xy) == n + 1
+        polys = footprints(layout)
+        gaps = [polygon_distance(polys[0], p) for p, (x, y) in zip(polys[1:], layout.xy[1:]) if abs(x) < 1e-3 or abs(y) < 1e-3]
+        assert gaps and all(abs(g - 0.01) <= 1e-3 for g in gaps), gaps
+
+
+@pytest.mark.parametrize("env_id", IDS[1:])
+def test_no_two_objects_overlap_at_reset(env_id):
+    from dexsingrasp_ms.clutter.geometry import polygons_overlap
+    from dexsingrasp_ms.clutter.layout import footprints
+
+    for layout in _layouts(get_env(env_id), range(6)):
+        polys = footprints(layout)
+        for i in range(len(polys)):
+            for j in range(i + 1, len(polys)):
+                assert not polygons_overlap(polys[i], polys[j]), (i, j)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_zero_hand_action_moves_no_object(env_id):
+    env = get_env(env_id)
+    env.reset(seed=7)
+    u = env.unwrapped
+    p0 = torch.cat([u.target.pose.p[:, None], u.neighbour_positions()], dim=1).clone()
+    for _ in range(60):
+        env.step(torch.zeros(22))
+    p1 = torch.cat([u.target.pose.p[:, None], u.neighbour_positions()], dim=1)
+    moved = (p1 - p0).norm(dim=-1).max().item()
+    assert moved < 2e-3, moved
+
+
+def topdown_success_rate(env_id, seeds):
+    env = get_env(env_id)
+    wins = 0
+    for s in seeds:
+        obs, _ = env.reset(seed=s)
+        policy = TopDownGraspPolicy(1)
+        for _ in range(300):
+            obs, _, term, trunc, info = env.step(policy(obs))
+            if term.any() or trunc.any():
+                break
+        wins += int(info["success"][0])
+    return wins / len(seeds)
+
+
+def test_target_is_not_graspable_without_singulation(capsys):
+    so = topdown_success_rate("DexSinGrasp-SO", range(4))
+    d8 = topdown_success_rate("DexSinGrasp-D8", range(8))
+    with capsys.disabled():
+        print(f"\n[top-down close-and-lift] SO success {so:.0%}, D-8 success {d8:.0%}")
+    assert so >= 0.75
+    assert d8 <= 0.125
+
+
+def test_success_latches_and_records_first_step():
+    env = get_env("DexSinGrasp-SO")
+    obs, _ = env.reset(seed=0)
+    u = env.unwrapped
+    policy = TopDownGraspPolicy(1)
+    first = None
+    for t in range(300):
+        obs, rew, term, _, info = env.step(policy(obs))
+        if info["success"][0] and first is None:
+            first = t + 1
+            assert int(info["first_success_step"][0]) == first
+            break
+    assert first is not None
+    # move the target away from the goal: success stays latched
+    state = u.get_state_dict()
+    u.target.set_pose(u.target.pose.__class__.create_from_pq(torch.tensor([[0.3, 0.3, 0.045]])))
+    info = u.get_info()
+    assert bool(info["success"][0]) and int(info["first_success_step"][0]) == first
+    u.set_state_dict(state)
+
+
+@pytest.mark.parametrize("mode", ["dense", "normalized_dense", "sparse"])
+def test_reward_modes(mode):
+    env = get_env("DexSinGrasp-D4", reward_mode=mode)
+    env.reset(seed=0)
+    _, rew, *_ = env.step(torch.zeros(22))
+    if mode == "sparse":
+        assert rew.item() == 0.0
+    elif mode == "dense":
+        assert -5.0 < rew.item() < 0.0  # approach stage: negative distances
+    else:
+        assert -1.5 < rew.item() < 0.0
+
+
+def test_singulation_reward_can_be_switched_off():
+    on = get_env("DexSinGrasp-D8")
+    off = get_env("DexSinGrasp-D8", reward_config=dict(singulation=False))
+    for env in (on, off):
+        env.reset(seed=0)
+        u = env.unwrapped
+        # push one neighbour 3 cm sideways: r_sing needs *every* neighbour moved, so move all
+        for row in u.pieces:
+            a = row[0]
+            p = a.pose.p.clone()
+            p[:, :2] *= 1.3
+            a.set_pose(a.pose.__class__.create_from_pq(p, a.pose.q))
+    r_on = on.unwrapped.get_info()["reward_terms"]["r_sing"].item()
+    r_off = off.unwrapped.get_info()["reward_terms"]["r_sing"].item()
+    assert r_on == pytest.approx(1.0, abs=1e-4) and r_off == 0.0
+
+
+@pytest.mark.parametrize("env_id", ["DexSinGrasp-D8", "DexSinGrasp-R6", "DexSinGrasp-SO"])
+def test_point_cloud_is_cropped_table_free_and_sees_the_clutter(env_id):
+    env = get_env(env_id, "pointcloud")
+    obs, _ = env.reset(seed=2)
+    u = env.unwrapped
+    pc = obs["pointcloud"]
+    xyz, seg = pc["xyzw"][0, :, :3], pc["segmentation"][0, :, 0].long()
+    assert xyz.shape == (1024, 3) and (pc["xyzw"][0, :, 3] == 1).all()
+    box = CropBox()
+    assert (xyz[:, 0] >= box.x[0]).all() and (xyz[:, 0] <= box.x[1]).all()
+    assert (xyz[:, 1] >= box.y[0]).all() and (xyz[:, 1] <= box.y[1]).all()
+    assert (xyz[:, 2] >= box.z[0]).all() and (xyz[:, 2] <= box.z[1]).all()
+    assert not (seg == int(u.table.per_scene_id[0])).any()
+    assert (seg == int(u.target.per_scene_id[0])).sum() >= 20
+    mask = u._slot_type[0] >= 0
+    types = u.piece_types
+    for s in torch.nonzero(mask).flatten().tolist():
+        actor = u.pieces[s][types.index(int(u._slot_type[0, s]))]
+        assert (seg == int(actor.per_scene_id[0])).sum() >= 5, f"neighbour {s} not seen"
+    assert len(torch.unique(xyz, dim=0)) >= 1000  # distinct points, not one point repeated
+    assert env.observation_space["pointcloud"]["xyzw"].shape == (1, 1024, 4)

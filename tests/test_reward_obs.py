@@ -1,0 +1,178 @@
+"""Reward and observation functions on synthetic batched tensors (64 envs), against hand computations."""
+
+import math
+
+import pytest
+import torch
+
+from dexsingrasp_ms.envs import observation as ob
+from dexsingrasp_ms.envs.reward import RewardConfig, hand_target_distances, singulation_term, unified_reward
+from dexsingrasp_ms.geometry import box_surface_points, farthest_point_sample, min_distances, quat_apply
+
+B = 64
+
+
+def reference_reward(d_palm, d_tips, d_hand, target, target0, goal, a_up, r_sing):
+    """The facts file's reward, written out per env in plain Python."""
+    dp = min(d_palm, 0.5)
+    df = min(sum(d_tips), 3.0)
+    dj = min(5.0 / 21.0 * sum(d_hand), 3.0)
+    dg = math.dist(goal, target)
+    if dj <= 0.20 and dp <= 0.06:
+        if target[2] - target0[2] >= 0.19:
+            rl = 0.2 + (0.2 - dg)
+        else:
+            rl = 0.1 + 0.3 * a_up
+        rb = 1.0 / (1.0 + 10.0 * dg) if dg <= 0.05 else 0.0
+        return -dj - df - 2 * dp - 0.5 * dg + (0.9 - 2 * dg) + 2 * rl + rb + r_sing
+    return -2 * dp - dj + r_sing
+
+
+def test_unified_reward_matches_reference_on_64_envs():
+    g = torch.Generator().manual_seed(0)
+    d_palm = torch.rand(B, generator=g) * 0.12
+    d_tips = torch.rand(B, 4, generator=g) * 0.1
+    d_hand = torch.rand(B, 21, generator=g) * 0.06  # d_joints around the 0.2 threshold
+    target = torch.rand(B, 3, generator=g) * torch.tensor([0.02, 0.02, 0.3]) + torch.tensor([0, 0, 0.045])
+    target0 = torch.tensor([0.0, 0.0, 0.045]).expand(B, 3)
+    goal = torch.tensor([0.0, 0.0, 0.305])
+    a_up = torch.rand(B, generator=g) * 2 - 1
+    r_sing = torch.rand(B, generator=g)
+    target[:4, 2] = 0.29  # some envs near the goal: bonus branch
+    terms = unified_reward(RewardConfig(), d_palm, d_tips, d_hand, target, target0, goal[None], a_up, r_sing)
+    expected = torch.tensor(
+        [
+            reference_reward(
+                d_palm[i].item(), d_tips[i].tolist(), d_hand[i].tolist(), target[i].tolist(), target0[i].tolist(),
+                goal.tolist(), a_up[i].item(), r_sing[i].item(),
+            )
+            for i in range(B)
+        ]
+    )  # fmt: skip
+    assert torch.allclose(terms["reward"], expected, atol=1e-5)
+    # both stages and the lifted/bonus branches were exercised
+    assert 0 < terms["holding"].sum() < B
+    assert terms["lifted"].any() and (terms["r_bonus"] > 0).any()
+
+
+def test_reward_hand_computed_cases():
+    cfg = RewardConfig()
+    goal = torch.tensor([[0.0, 0.0, 0.305]])
+    # approach stage: d_palm 0.1 -> -0.2; 21 points at 0.21 -> d_joints 5/21*21*0.21 = 1.05
+    t = unified_reward(
+        cfg, torch.tensor([0.1]), torch.zeros(1, 4), torch.full((1, 21), 0.21), torch.tensor([[0, 0, 0.045]]),
+        torch.tensor([[0, 0, 0.045]]), goal, torch.tensor([1.0]), torch.tensor([0.5]),
+    )  # fmt: skip
+    assert t["reward"].item() == pytest.approx(-0.2 - 1.05 + 0.5)
+    # holding at the goal: d_goal 0, lifted -> r_lift 0.4 (x2), bonus 1; d's zero
+    t = unified_reward(
+        cfg, torch.zeros(1), torch.zeros(1, 4), torch.zeros(1, 21), goal, torch.tensor([[0, 0, 0.045]]), goal,
+        torch.zeros(1), torch.zeros(1),
+    )  # fmt: skip
+    assert t["reward"].item() == pytest.approx(0.9 + 2 * 0.4 + 1.0)
+    assert t["reward"].item() <= cfg.max_reward
+    # caps: d_palm capped at 0.5, d_joints at 3
+    t = unified_reward(
+        cfg, torch.tensor([2.0]), torch.zeros(1, 4), torch.full((1, 21), 1.0), goal, goal, goal, torch.zeros(1),
+        torch.zeros(1),
+    )  # fmt: skip
+    assert t["reward"].item() == pytest.approx(-1.0 - 3.0)
+
+
+def test_grasp_reward_only_drops_singulation():
+    cfg = RewardConfig(singulation=False)
+    t = unified_reward(
+        cfg, torch.tensor([0.1]), torch.zeros(1, 4), torch.full((1, 21), 0.21), torch.tensor([[0, 0, 0.045]]),
+        torch.tensor([[0, 0, 0.045]]), torch.tensor([[0, 0, 0.305]]), torch.zeros(1), torch.tensor([0.7]),
+    )  # fmt: skip
+    assert t["r_sing"].item() == 0.0 and t["reward"].item() == pytest.approx(-0.2 - 1.05)
+
+
+def test_singulation_term_both_forms_on_batch():
+    g = torch.Generator().manual_seed(1)
+    init = torch.rand(B, 8, 3, generator=g) * 0.2
+    disp = torch.rand(B, 8, 2, generator=g) * 0.03
+    now = init.clone()
+    now[..., :2] += disp
+    now[..., 2] += 0.05  # vertical motion does not count
+    mask = torch.rand(B, 8, generator=g) > 0.3
+    mask[0] = False  # a scene without neighbours
+    target = torch.zeros(B, 3)
+    r = singulation_term(RewardConfig(), target, now, init, mask)
+    d = disp.norm(dim=-1).masked_fill(~mask, float("inf")).min(1).values
+    expected = torch.where(torch.isfinite(d), 50 * d.clamp(0, 0.02), torch.zeros_like(d))
+    assert torch.allclose(r, expected, atol=1e-6)
+    assert r[0] == 0 and r.max() <= 1.0 + 1e-6
+    r_paper = singulation_term(RewardConfig(singulation_form="paper"), target, now, init, mask)
+    dp = now.norm(dim=-1).masked_fill(~mask, float("inf")).min(1).values
+    assert torch.allclose(r_paper[1:], 50 * dp[1:], atol=1e-5)
+    with pytest.raises(ValueError, match="singulation_form"):
+        RewardConfig(singulation_form="other")
+
+
+def test_hand_target_distances_and_min_distances():
+    target = torch.as_tensor(box_surface_points([0.045] * 3, 1024))[None].expand(B, -1, -1)
+    palm = torch.zeros(B, 3)
+    palm[:, 2] = 0.045 + torch.linspace(0.0, 0.2, B)  # straight above the top face
+    tips = torch.zeros(B, 4, 3)
+    tips[..., 0] = 0.1  # 0.055 m from the +x face, at the face centre height
+    hand = torch.zeros(B, 21, 3)
+    hand[..., 1] = -0.045 - 0.03
+    d = hand_target_distances(palm, tips, hand, target)
+    # 1024 points on a 9 cm cube lie ~7 mm apart, so a surface point is < 5 mm from its nearest sample
+    tol = 5e-3
+    assert torch.allclose(d["palm"], torch.linspace(0.0, 0.2, B), atol=tol)
+    assert torch.allclose(d["tips"], torch.full((B, 4), 0.055), atol=tol)
+    assert torch.allclose(d["hand"], torch.full((B, 21), 0.03), atol=tol)
+    assert (d["palm"] >= torch.linspace(0.0, 0.2, B) - 1e-6).all()  # never closer than the true surface
+    q = torch.rand(B, 5, 3)
+    c = torch.rand(B, 100, 3)
+    assert torch.allclose(min_distances(q, c), torch.cdist(q, c).min(-1).values, atol=1e-5)
+
+
+def test_box_surface_points_on_surface_and_spread():
+    pts = box_surface_points([0.045, 0.09, 0.045], 512)
+    a = abs(torch.as_tensor(pts))
+    on_face = (a - torch.tensor([0.045, 0.09, 0.045])).abs().min(-1).values
+    assert pts.shape == (512, 3) and on_face.max() < 1e-6
+    assert (box_surface_points([0.045] * 3, 64, seed=3) == box_surface_points([0.045] * 3, 64, seed=3)).all()
+
+
+def test_farthest_point_sample_masks_and_covers():
+    pts = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0], [0.5, 0, 0], [10.0, 0, 0]]])
+    valid = torch.tensor([[True, True, True, False]])
+    idx = farthest_point_sample(pts, 3, valid)
+    assert sorted(idx[0].tolist()) == [0, 1, 2]  # never the invalid far point
+
+
+def test_quat_apply_rotates():
+    q = torch.tensor([[math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)]])  # 90 deg about z
+    assert torch.allclose(quat_apply(q, torch.tensor([[1.0, 0, 0]])), torch.tensor([[0.0, 1, 0]]), atol=1e-6)
+
+
+def test_time_encoding_values():
+    t = ob.time_encoding(torch.tensor([0, 3, 250]))
+    assert t.shape == (3, 29)
+    assert t[1, 0] == 3
+    for k in range(14):
+        f = math.exp(-math.log(10000.0) * 2 * k / 28)
+        assert t[2, 1 + 2 * k].item() == pytest.approx(math.sin(250 * f), abs=1e-5)
+        assert t[2, 2 + 2 * k].item() == pytest.approx(math.cos(250 * f), abs=1e-5)
+
+
+def test_168_slices_land_where_the_map_says():
+    pieces = {name: torch.full((B, n), float(i)) for i, (name, n) in enumerate(ob.OBS_PIECES)}
+    flat = ob.flatten_pieces(pieces)
+    assert flat.shape == (B, 168) and ob.OBS_DIM == 168
+    for i, (name, n) in enumerate(ob.OBS_PIECES):
+        assert (flat[:, ob.OBS_SLICES[name]] == i).all()
+    widths = {k: s.stop - s.start for k, s in ob.OBS_GROUPS.items()}
+    assert widths == {"robot": 72, "prev_action": 22, "object": 16, "hand_object_dist": 21, "time": 29,
+                      "singulation_dist": 8}  # fmt: skip
+    clipped = ob.clip_pieces({"x": torch.tensor([[-9.0, 0.5, 9.0]])})["x"]
+    assert clipped.tolist() == [[-5.0, 0.5, 5.0]]
+
+
+def test_normalize_joint_pos():
+    limits = torch.tensor([[-1.0, 1.0], [0.0, 2.0]])
+    assert ob.normalize_joint_pos(torch.tensor([[0.0, 2.0]]), limits).tolist() == [[0.0, 1.0]]
