@@ -10,8 +10,10 @@ import os
 
 os.environ.setdefault("MS_SKIP_ASSET_DOWNLOAD_PROMPT", "1")
 
-from dexsingrasp_ms import agents  # noqa: E402,F401
-from dexsingrasp_ms import envs  # noqa: E402,F401
+from dexsingrasp_ms import (
+    agents,  # noqa: E402,F401
+    envs,  # noqa: E402,F401
+)
 from dexsingrasp_ms.envs import OBS_DIM, OBS_GROUPS, OBS_SLICES, TASKS, RewardConfig  # noqa: E402,F401
 
 ENV_IDS = [f"DexSinGrasp-{k}" for k in TASKS]

@@ -118,8 +118,8 @@ HAND_LINK_EXTENTS: dict[str, tuple[tuple[float, float, float], tuple[float, floa
 def hand_collision_box(link: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(centre, size) of the collision box of a hand link, fitted exactly to the link extents."""
     lo, hi = HAND_LINK_EXTENTS[link]
-    centre = tuple(0.5 * (a + b) for a, b in zip(lo, hi))
-    size = tuple(b - a for a, b in zip(lo, hi))
+    centre = tuple(0.5 * (a + b) for a, b in zip(lo, hi, strict=False))
+    size = tuple(b - a for a, b in zip(lo, hi, strict=False))
     return centre, size  # type: ignore[return-value]
 
 
@@ -275,7 +275,7 @@ def shapes_inertial(shapes, mass: float) -> tuple[np.ndarray, np.ndarray]:
     centres = np.array([s[1] for s in shapes], dtype=float)
     com = (masses[:, None] * centres).sum(axis=0) / masses.sum()
     inertia = np.zeros((3, 3))
-    for (kind, xyz, rpy, dims), m in zip(shapes, masses):
+    for (kind, xyz, rpy, dims), m in zip(shapes, masses, strict=False):
         rot = rpy_to_matrix(rpy)
         d = np.asarray(xyz, dtype=float) - com
         inertia += rot @ _shape_inertia(kind, dims, m) @ rot.T + m * (d @ d * np.eye(3) - np.outer(d, d))

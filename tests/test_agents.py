@@ -88,7 +88,9 @@ def test_rotation_ignored_unless_enabled(floating):
     env.step(a)
     assert torch.all(agent.controller.controllers["palm"]._target_qpos[0, 3:] == 0)
     cls = lh.FloatingLeapHand.with_action_config(enable_rotation=True, palm_step_scale=10.0)
-    env2 = gym.make("DexSinGraspTestHandOnly-v0", num_envs=1, sim_backend="physx_cpu", render_backend="none", robot_uids=cls)
+    env2 = gym.make(
+        "DexSinGraspTestHandOnly-v0", num_envs=1, sim_backend="physx_cpu", render_backend="none", robot_uids=cls
+    )
     env2.reset(seed=0)
     palm2 = env2.unwrapped.agent.controller.controllers["palm"]
     assert palm2.translation_step == pytest.approx(10.0 / 60.0)
@@ -119,7 +121,9 @@ def test_finger_targets_follow_smoothing_law(floating):
     assert torch.allclose(q, fingers._target_qpos[0], atol=0.02)
 
 
-@pytest.mark.parametrize("uid,dim", [("floating_leap_hand", 22), ("floating_leap_hand_mid", 19), ("floating_leap_hand_low", 12)])
+@pytest.mark.parametrize(
+    "uid,dim", [("floating_leap_hand", 22), ("floating_leap_hand_mid", 19), ("floating_leap_hand_low", 12)]
+)
 def test_dexterity_variants_action_dims_and_coupling(uid, dim):
     env, agent = make(uid)
     assert env.action_space.shape == (dim,)

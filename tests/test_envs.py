@@ -101,7 +101,7 @@ def test_seeded_reset_is_deterministic_and_state_round_trips(env_id):
     second = [env.step(a)[0] for a in acts]
     # PhysX does not restore its solver warm-start cache, so replayed steps agree to ~1e-5 in
     # positions; the 10x-scaled joint forces then differ by up to ~2e-4
-    for x, y in zip(first, second):
+    for x, y in zip(first, second, strict=False):
         assert torch.allclose(x, y, atol=1e-3)
 
 
@@ -141,7 +141,9 @@ def _layouts(env, seeds):
         arr = u.layout_arrays()[0].numpy()
         keep = arr[:, 3] >= 0
         keep[0] = True
-        out.append(Layout(xy=arr[keep, :2], yaw=arr[keep, 2], types=np.where(arr[keep, 3] < 0, 0, arr[keep, 3]).astype(int)))
+        out.append(
+            Layout(xy=arr[keep, :2], yaw=arr[keep, 2], types=np.where(arr[keep, 3] < 0, 0, arr[keep, 3]).astype(int))
+        )
     return out
 
 
@@ -160,7 +162,11 @@ def test_dense_gaps_are_one_centimetre(n):
     for layout in _layouts(get_env(f"DexSinGrasp-D{n}"), range(6)):
         assert len(layout.xy) == n + 1
         polys = footprints(layout)
-        gaps = [polygon_distance(polys[0], p) for p, (x, y) in zip(polys[1:], layout.xy[1:]) if abs(x) < 1e-3 or abs(y) < 1e-3]
+        gaps = [
+            polygon_distance(polys[0], p)
+            for p, (x, y) in zip(polys[1:], layout.xy[1:], strict=False)
+            if abs(x) < 1e-3 or abs(y) < 1e-3
+        ]
         assert gaps and all(abs(g - 0.01) <= 1e-3 for g in gaps), gaps
 
 
@@ -284,3 +290,22 @@ def test_point_cloud_is_cropped_table_free_and_sees_the_clutter(env_id):
         assert (seg == int(actor.per_scene_id[0])).sum() >= 5, f"neighbour {s} not seen"
     assert len(torch.unique(xyz, dim=0)) >= 1000  # distinct points, not one point repeated
     assert env.observation_space["pointcloud"]["xyzw"].shape == (1, 1024, 4)
+
+
+def test_hand_pressed_down_does_not_tunnel_into_the_clutter():
+    env = get_env("DexSinGrasp-D8")
+    env.reset(seed=0)
+    u = env.unwrapped
+    down = torch.zeros(22)
+    down[2] = -1.0  # full-speed descent onto the 3x3 block, fingers at mid-range
+    lowest = 1.0
+    for _ in range(90):
+        env.step(down)
+        _, points = u.agent.hand_keypoints()
+        lowest = min(lowest, points[0, :, 2].min().item())
+    # the cubes' tops are at 9 cm: every hand point stays above them, the palm joint stopped far
+    # above its -0.32 m limit, and no cube was pushed into the table
+    assert lowest > 0.09, lowest
+    assert u.agent.robot.get_qpos()[0, 2].item() > -0.15
+    z = torch.cat([u.target.pose.p[:, None], u.neighbour_positions()], dim=1)[0, :, 2]
+    assert (z > 0.044).all(), z

@@ -164,7 +164,7 @@ def test_168_slices_land_where_the_map_says():
     pieces = {name: torch.full((B, n), float(i)) for i, (name, n) in enumerate(ob.OBS_PIECES)}
     flat = ob.flatten_pieces(pieces)
     assert flat.shape == (B, 168) and ob.OBS_DIM == 168
-    for i, (name, n) in enumerate(ob.OBS_PIECES):
+    for i, (name, _n) in enumerate(ob.OBS_PIECES):
         assert (flat[:, ob.OBS_SLICES[name]] == i).all()
     widths = {k: s.stop - s.start for k, s in ob.OBS_GROUPS.items()}
     assert widths == {"robot": 72, "prev_action": 22, "object": 16, "hand_object_dist": 21, "time": 29,

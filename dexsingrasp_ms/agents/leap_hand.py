@@ -37,12 +37,13 @@ from mani_skill.agents.base_agent import BaseAgent, Keyframe
 from mani_skill.agents.controllers.pd_joint_pos import PDJointPosControllerConfig
 from mani_skill.agents.registration import register_agent
 
-from dexsingrasp_ms.geometry import quat_apply
 from dexsingrasp_ms.agents.controllers import (
     PalmDeltaControllerConfig,
     PalmEEControllerConfig,
     SmoothedFingerControllerConfig,
 )
+from dexsingrasp_ms.geometry import quat_apply
+from dexsingrasp_ms.pose_reader import PoseReader
 
 ASSET_DIR = Path(__file__).resolve().parents[2] / "assets" / "leap_xarm"
 
@@ -180,6 +181,7 @@ class _LeapHandBase(BaseAgent):
         self._point_link_index = torch.tensor([HAND_LINKS.index(n) for n, _ in REWARD_POINTS], device=self.device)
         self._point_offsets = torch.tensor([off for _, off in REWARD_POINTS], dtype=torch.float32, device=self.device)
         self._palm_offset = torch.tensor(PALM_POINT_OFFSET, dtype=torch.float32, device=self.device)
+        self._pose_reader = None  # built lazily: GPU body indices exist only after the sim starts
         # Joint order of observations and of the 22-D action: palm joints, then motors 0..15.
         names = [j.name for j in self.robot.active_joints]
         self.obs_joint_indices = torch.tensor(
@@ -192,9 +194,10 @@ class _LeapHandBase(BaseAgent):
 
         The 21 points are the 17 link origins, then the 4 fingertip points (``REWARD_POINT_NAMES``).
         """
-        poses = [link.pose for link in self.hand_links]
-        p = torch.stack([x.p for x in poses], dim=1)
-        q = torch.stack([x.q for x in poses], dim=1)
+        if self._pose_reader is None:
+            self._pose_reader = PoseReader(self.scene, self.hand_links)
+        raw = self._pose_reader()
+        p, q = raw[..., :3], raw[..., 3:]
         idx = self._point_link_index
         points = p[:, idx] + quat_apply(q[:, idx], self._point_offsets.expand(p.shape[0], -1, -1))
         palm = p[:, 0] + quat_apply(q[:, 0], self._palm_offset.expand(p.shape[0], 3))

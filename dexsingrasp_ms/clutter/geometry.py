@@ -21,34 +21,38 @@ def edge_normals(poly) -> np.ndarray:
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
 
-def sat_separation(a, b) -> float:
+def sat_separation(a, b):
     """Largest separation of the projections of ``a`` and ``b`` over the edge normals of both.
 
     Positive: the polygons are disjoint and at least that far apart (a lower bound on their
     distance, exact when the closest features are parallel edges). Zero or negative: they
-    intersect, and ``-value`` is the penetration depth (minimum translation distance)."""
+    intersect, and ``-value`` is the penetration depth (minimum translation distance).
+    Batched: ``a`` (..., V, 2) and ``b`` (..., W, 2) broadcast over leading dims; returns a float
+    for single polygons, else an array."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    axes = np.concatenate([edge_normals(a), edge_normals(b)], axis=0)
-    pa = a @ axes.T  # (Va, m)
-    pb = b @ axes.T
-    sep = np.maximum(pb.min(0) - pa.max(0), pa.min(0) - pb.max(0))
-    return float(sep.max())
+    lead = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
+    a = np.broadcast_to(a, lead + a.shape[-2:])
+    b = np.broadcast_to(b, lead + b.shape[-2:])
+    axes = np.concatenate([edge_normals(a), edge_normals(b)], axis=-2)  # (..., M, 2)
+    pa = np.einsum("...vd,...md->...vm", a, axes)
+    pb = np.einsum("...vd,...md->...vm", b, axes)
+    sep = np.maximum(pb.min(-2) - pa.max(-2), pa.min(-2) - pb.max(-2))
+    out = sep.max(-1)
+    return float(out) if out.ndim == 0 else out
 
 
-def polygons_intersect(a, b) -> bool:
-    """Separating-axis test: True when the closed polygons share at least one point."""
-    return sat_separation(a, b) <= 0.0
+def polygons_intersect(a, b):
+    """Separating-axis test: True when the closed polygons share at least one point (batched like
+    :func:`sat_separation`)."""
+    out = np.asarray(sat_separation(a, b)) <= 0.0
+    return bool(out) if out.ndim == 0 else out
 
 
 def point_segment_distance(p, s0, s1) -> np.ndarray:
     """Distance from points ``p`` to segments ``s0 -> s1`` (broadcast over leading dims)."""
     p, s0, s1 = (np.asarray(x, dtype=np.float64) for x in (p, s0, s1))
-    d = s1 - s0
-    L2 = np.maximum((d * d).sum(-1), 1e-300)
-    t = np.clip(((p - s0) * d).sum(-1) / L2, 0.0, 1.0)
-    q = s0 + t[..., None] * d
-    return np.linalg.norm(p - q, axis=-1)
+    return np.linalg.norm(p - _closest_on_segments(p, s0, s1), axis=-1)
 
 
 def _closest_on_segments(p, s0, s1):
@@ -58,29 +62,51 @@ def _closest_on_segments(p, s0, s1):
     return s0 + t[..., None] * d
 
 
+def polygon_distance_batch(a, b):
+    """Batched :func:`polygon_distance`: ``a`` (..., V, 2), ``b`` (..., W, 2) broadcast over the
+    leading dims -> ``(d, pa, pb)``: distances (...) (0 where they intersect) and the closest
+    points (..., 2) on ``a`` and ``b`` (NaN where they intersect)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    lead = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])
+    a = np.broadcast_to(a, lead + a.shape[-2:])
+    b = np.broadcast_to(b, lead + b.shape[-2:])
+    inter = np.asarray(sat_separation(a, b)) <= 0.0
+    # vertices of a against edges of b: (..., V, W, 2), and vertices of b against edges of a
+    qa = _closest_on_segments(a[..., :, None, :], b[..., None, :, :], np.roll(b, -1, -2)[..., None, :, :])
+    da = np.linalg.norm(a[..., :, None, :] - qa, axis=-1).reshape(lead + (-1,))
+    qb = _closest_on_segments(b[..., :, None, :], a[..., None, :, :], np.roll(a, -1, -2)[..., None, :, :])
+    db = np.linalg.norm(b[..., :, None, :] - qb, axis=-1).reshape(lead + (-1,))
+    ia, ib = da.argmin(-1), db.argmin(-1)
+    dmin_a = np.take_along_axis(da, ia[..., None], -1)[..., 0]
+    dmin_b = np.take_along_axis(db, ib[..., None], -1)[..., 0]
+    W, V = b.shape[-2], a.shape[-2]
+    va = np.take_along_axis(a, (ia // W)[..., None, None].repeat(2, -1), -2)[..., 0, :]
+    qa_min = np.take_along_axis(qa.reshape(lead + (-1, 2)), ia[..., None, None].repeat(2, -1), -2)[..., 0, :]
+    vb = np.take_along_axis(b, (ib // V)[..., None, None].repeat(2, -1), -2)[..., 0, :]
+    qb_min = np.take_along_axis(qb.reshape(lead + (-1, 2)), ib[..., None, None].repeat(2, -1), -2)[..., 0, :]
+    use_a = (dmin_a <= dmin_b)[..., None]
+    pa = np.where(use_a, va, qb_min)
+    pb = np.where(use_a, qa_min, vb)
+    d = np.minimum(dmin_a, dmin_b)
+    d = np.where(inter, 0.0, d)
+    pa = np.where(inter[..., None], np.nan, pa)
+    pb = np.where(inter[..., None], np.nan, pb)
+    return d, pa, pb
+
+
 def polygon_distance(a, b, return_points: bool = False):
     """Minimum distance (the gap) between convex polygons ``a`` and ``b``; 0 if they intersect.
 
-    With ``return_points`` also returns the closest points ``(pa, pb)`` (equal-ish when touching,
-    ``None`` when they intersect)."""
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    if polygons_intersect(a, b):
-        return (0.0, None, None) if return_points else 0.0
-    # vertices of a against edges of b, and vertices of b against edges of a
-    qa = _closest_on_segments(a[:, None, :], b[None, :, :], np.roll(b, -1, 0)[None, :, :])  # (Va,Vb,2)
-    da = np.linalg.norm(a[:, None, :] - qa, axis=-1)
-    qb = _closest_on_segments(b[:, None, :], a[None, :, :], np.roll(a, -1, 0)[None, :, :])
-    db = np.linalg.norm(b[:, None, :] - qb, axis=-1)
-    ia = np.unravel_index(np.argmin(da), da.shape)
-    ib = np.unravel_index(np.argmin(db), db.shape)
-    if da[ia] <= db[ib]:
-        d, pa, pb = da[ia], a[ia[0]], qa[ia]
-    else:
-        d, pa, pb = db[ib], qb[ib], b[ib[0]]
-    if return_points:
-        return float(d), pa.copy(), pb.copy()
-    return float(d)
+    With ``return_points`` also returns the closest points ``(pa, pb)`` (``None`` when they
+    intersect)."""
+    d, pa, pb = polygon_distance_batch(a, b)
+    d = float(d)
+    if not return_points:
+        return d
+    if d == 0.0 and np.isnan(pa).any():
+        return 0.0, None, None
+    return d, pa, pb
 
 
 def polygons_overlap(a, b, clearance: float = 0.0) -> bool:
@@ -143,6 +169,7 @@ __all__ = [
     "polygons_intersect",
     "polygons_overlap",
     "polygon_distance",
+    "polygon_distance_batch",
     "point_segment_distance",
     "points_in_polygons",
     "point_polygon_distance",

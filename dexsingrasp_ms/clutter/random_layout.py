@@ -153,6 +153,15 @@ def _corner_sample_mask(pts, c):
     return np.abs(pts - v).max(1) <= CUBE / 2 + 1e-9
 
 
+def _side_middle_mask(pts, i, margin):
+    """Perimeter samples on side i farther than ``margin`` from both of its corners."""
+    a = _SIDE_ANGLES[i]
+    u = np.array([np.cos(a), np.sin(a)])
+    t = np.array([-u[1], u[0]])
+    on_side = np.abs(pts @ u - CUBE / 2) < 1e-9
+    return on_side & (np.abs(pts @ t) <= CUBE / 2 - margin)
+
+
 def _draw_type(rng, probs, excluded):
     w = np.array(probs, dtype=np.float64)
     w[list(excluded)] = 0.0
@@ -161,7 +170,11 @@ def _draw_type(rng, probs, excluded):
     return int(rng.choice(len(w), p=w / w.sum()))
 
 
-def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams):
+def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams, diag=None):
+    def rej(why):
+        if diag is not None:
+            diag[why] = diag.get(why, 0) + 1
+
     target_poly = rect_corners(np.zeros(2), p.target_yaw, TYPE_HALF_SIZES[TYPE_1X1, :2])
     if n <= 4:
         sides = np.sort(rng.choice(4, size=n, replace=False))
@@ -184,6 +197,7 @@ def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams):
         while not placed:
             typ = _draw_type(rng, p.type_probs, excluded)
             if typ is None:
+                rej(f"ATTEMPT FAILED at {kind}")
                 return None
             half = TYPE_HALF_SIZES[typ, :2]
             for _ in range(p.piece_tries):
@@ -197,24 +211,36 @@ def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams):
                 c_xy, c_yaw, g = rough
                 c_xy = _set_gap(target_poly, c_xy, c_yaw, half, g)
                 if c_xy is None:
+                    rej(f"{kind}: gap correction")
                     continue
                 poly = rect_corners(c_xy, c_yaw, half)
                 if np.abs(poly).max() > half_region:
+                    rej(f"{kind}: region")
                     continue
                 gap = polygon_distance(target_poly, poly)
                 if not p.gap_min - 1e-9 <= gap <= p.gap_max + 1e-9:
+                    rej(f"{kind}: gap range")
                     continue
                 if any(polygons_overlap(poly, q, p.clearance) for q in polys[1:]):
+                    rej(f"{kind}: overlap")
                     continue
+                if want_snc and kind == "side":
+                    # early pruning: the middle of this side must already leave no fingertip slot
+                    m = _side_middle_mask(pts, idx, p.fingertip_width)
+                    if free_slots(pts[m], nrm[m], poly[None]).max() >= p.fingertip_width:
+                        rej("side: slot")
+                        continue
                 if want_snc and kind == "corner":
                     # the corner and its two half edges are now final: no fingertip slot there
                     m = _corner_sample_mask(pts, idx)
                     obstacles = np.stack(polys[1:] + [poly])
                     if free_slots(pts[m], nrm[m], obstacles).max() >= p.fingertip_width:
+                        rej("corner: slot")
                         continue
                 placed = True
                 break
             if not placed:
+                rej(f"{kind}: type {typ} dropped")
                 excluded.add(typ)
         xy.append(c_xy)
         yaw.append(c_yaw)
@@ -222,6 +248,7 @@ def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams):
         polys.append(poly)
     layout = Layout(xy=np.array(xy), yaw=np.array(yaw), types=np.array(types))
     if want_snc and not certify_snc(layout, fingertip_width=p.fingertip_width).ok:
+        rej("ATTEMPT FAILED final SNC")
         return None
     return layout
 

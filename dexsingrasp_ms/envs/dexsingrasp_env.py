@@ -47,6 +47,7 @@ from dexsingrasp_ms.envs import observation as ob
 from dexsingrasp_ms.envs.pointcloud import CropBox, process_pointcloud
 from dexsingrasp_ms.envs.reward import RewardConfig, hand_target_distances, singulation_term, unified_reward
 from dexsingrasp_ms.geometry import box_surface_points, quat_apply, quat_to_euler_xyz, yaw_to_quat
+from dexsingrasp_ms.pose_reader import PoseReader
 
 #: Task id suffix -> (layout kind, number of neighbours).
 TASKS: dict[str, tuple[str, int]] = {
@@ -197,12 +198,15 @@ class DexSinGraspEnv(BaseEnv):
         h = sc.TABLE_HEIGHT
         tx, ty, tz = sc.TABLE_SIZE
         self.table = self._box(
-            "table", [tx / 2, ty / 2, tz / 2], 1000, [0.75, 0.7, 0.62, 1], sapien.Pose(p=[0, 0, h - tz / 2]), static=True
-        )
-        self.park_shelf = self._box(
-            "park_shelf", [0.48, 0.48, 0.01], 1000, [0.3, 0.3, 0.3, 1], sapien.Pose(p=[0, 0, h + PARK_SHELF_TOP - 0.01]),
+            "table",
+            [tx / 2, ty / 2, tz / 2],
+            1000,
+            [0.75, 0.7, 0.62, 1],
+            sapien.Pose(p=[0, 0, h - tz / 2]),
             static=True,
-        )  # fmt: skip
+        )
+        shelf_pose = sapien.Pose(p=[0, 0, h + PARK_SHELF_TOP - 0.01])
+        self.park_shelf = self._box("park_shelf", [0.48, 0.48, 0.01], 1000, [0.3, 0.3, 0.3, 1], shelf_pose, static=True)
         self.target = self._box(
             "target", [CUBE_HALF] * 3, sc.TARGET_DENSITY, [0.55, 0.2, 0.75, 1], sapien.Pose(p=[0, 0, h + CUBE_HALF])
         )
@@ -227,6 +231,7 @@ class DexSinGraspEnv(BaseEnv):
         ).reshape(len(self.pieces), len(self.piece_types), 3) + torch.tensor([0, 0, h], device=self.device)
         if self.layout == "random":
             self._arrangements = torch.as_tensor(self._arrangements_np, device=self.device)
+        self._pose_reader = None
         self._exclude_seg_ids = torch.tensor(
             [int(self.table.per_scene_id[0]), int(self.park_shelf.per_scene_id[0])], device=self.device
         )
@@ -268,7 +273,7 @@ class DexSinGraspEnv(BaseEnv):
             xy, yaw, types = self.sample_layout(n)
             self.target.set_pose(Pose.create_from_pq(torch.tensor([0.0, 0.0, h + CUBE_HALF]).expand(n, 3)))
             for s, row in enumerate(self.pieces):
-                for k, (t, actor) in enumerate(zip(self.piece_types, row)):
+                for k, (t, actor) in enumerate(zip(self.piece_types, row, strict=False)):
                     active = (types[:, s] == t)[:, None]
                     pos = torch.cat([xy[:, s], torch.full((n, 1), h + float(TYPE_HALF_SIZES[t][2]))], dim=1)
                     p = torch.where(active, pos, self._park[s, k].expand(n, 3))
@@ -292,7 +297,9 @@ class DexSinGraspEnv(BaseEnv):
             qpos = torch.as_tensor(kf.qpos, dtype=torch.float32).expand(n, -1).clone()
             if self.dr["hand_pos_noise"] > 0 and self.robot_uids.startswith("floating"):
                 qpos[:, :3] += (torch.rand(n, 3) * 2 - 1) * self.dr["hand_pos_noise"]
-            self.agent.robot.set_pose(Pose.create_from_pq(root, torch.tensor(kf.pose.q, dtype=torch.float32).expand(n, 4)))
+            self.agent.robot.set_pose(
+                Pose.create_from_pq(root, torch.tensor(kf.pose.q, dtype=torch.float32).expand(n, 4))
+            )
             self.agent.robot.set_qpos(qpos)
             self.agent.robot.set_qvel(torch.zeros_like(qpos))
 
@@ -308,11 +315,21 @@ class DexSinGraspEnv(BaseEnv):
             self._prev_action = ob.pad_to(a.clamp(-1, 1), 22)
         return action
 
-    def neighbour_positions(self) -> torch.Tensor:
+    def _object_poses(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Target pose (B, 7) and every piece's pose (B, 8, T, 7) in one read."""
+        if self._pose_reader is None:
+            self._pose_reader = PoseReader(self.scene, [self.target] + [a for row in self.pieces for a in row])
+        raw = self._pose_reader()
+        t = len(self.piece_types)
+        return raw[:, 0], raw[:, 1:].reshape(self.num_envs, len(self.pieces), t, 7)
+
+    def neighbour_positions(self, piece_poses: torch.Tensor | None = None) -> torch.Tensor:
         """(B, 8, 3) centre of the active piece of each neighbour slot (parked pieces for unused slots)."""
         if not self.pieces:
             return torch.zeros(self.num_envs, 0, 3, device=self.device)
-        pos = torch.stack([torch.stack([a.pose.p for a in row], dim=1) for row in self.pieces], dim=1)  # (B,8,T,3)
+        if piece_poses is None:
+            piece_poses = self._object_poses()[1]
+        pos = piece_poses[..., :3]  # (B, 8, T, 3)
         kind = torch.as_tensor(self.piece_types, device=self.device)
         sel = (self._slot_type[..., None] == kind).float()  # (B, 8, T)
         return (pos * sel[..., None]).sum(2) + pos[:, :, 0] * (1 - sel.sum(-1, keepdim=True))
@@ -338,16 +355,17 @@ class DexSinGraspEnv(BaseEnv):
         return self._slot_type >= 0
 
     def evaluate(self) -> dict[str, Any]:
-        tpose = self.target.pose
-        target_pos = tpose.p
-        target_points = target_pos[:, None] + _rotate(tpose.q, self._target_surface)
+        traw, piece_poses = self._object_poses()
+        target_pos, target_q = traw[:, :3], traw[:, 3:]
+        target_points = target_pos[:, None] + _rotate(target_q, self._target_surface)
         palm, hand_points = self.agent.hand_keypoints()
         tips = hand_points[:, -4:]
         d = hand_target_distances(palm, tips, hand_points, target_points)
         self._palm_point = palm
+        self._target_raw = traw
         mask = self._neighbour_mask()
         if self.pieces:
-            neigh = self.neighbour_positions()
+            neigh = self.neighbour_positions(piece_poses)
         else:
             neigh = torch.zeros(self.num_envs, MAX_NEIGHBOURS, 3, device=self.device)
         r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask)
@@ -411,15 +429,15 @@ class DexSinGraspEnv(BaseEnv):
     def _get_obs_extra(self, info: dict):
         extra = dict(time=ob.time_encoding(self._elapsed_steps))
         if self.obs_mode_struct.use_state:
-            tpose = self.target.pose
-            pos = tpose.p.clone()
+            traw = self._target_raw  # read by evaluate() this step
+            pos = traw[:, :3].clone()
             pos[:, 2] -= sc.TABLE_HEIGHT
             extra = dict(
                 object_pos=pos,
-                object_quat=tpose.q,
+                object_quat=traw[:, 3:],
                 object_linvel=self.target.linear_velocity,
                 object_angvel=0.2 * self.target.angular_velocity,
-                goal_rel=self._goal[None] - tpose.p,
+                goal_rel=self._goal[None] - traw[:, :3],
                 hand_object_dist=info["hand_object_dist"],
                 time=extra["time"],
                 singulation_dist=info["singulation_dist"],
@@ -430,7 +448,11 @@ class DexSinGraspEnv(BaseEnv):
         obs = super().get_obs(info, unflattened=unflattened)
         if self._obs_mode == "pointcloud" and isinstance(obs, dict) and "pointcloud" in obs:
             obs["pointcloud"] = process_pointcloud(
-                obs["pointcloud"], self.num_points, CropBox(), sc.TABLE_HEIGHT, self._exclude_seg_ids,
+                obs["pointcloud"],
+                self.num_points,
+                CropBox(),
+                sc.TABLE_HEIGHT,
+                self._exclude_seg_ids,
                 sampler=self.pointcloud_sampler,
             )
         return obs
@@ -456,7 +478,9 @@ class DexSinGraspEnv(BaseEnv):
             sel = slice(None) if env_idx is None else env_idx
             self._prev_action[sel] = _to(task["prev_action"], self.device, torch.float32)
             self._slot_type[sel] = _to(task["slot_type"], self.device, torch.long)
-            self._neigh_init[sel] = _to(task["neighbour_init"], self.device, torch.float32).reshape(-1, MAX_NEIGHBOURS, 3)
+            self._neigh_init[sel] = _to(task["neighbour_init"], self.device, torch.float32).reshape(
+                -1, MAX_NEIGHBOURS, 3
+            )
             self._target_init[sel] = _to(task["target_init"], self.device, torch.float32)
             self._success[sel] = _to(task["success"], self.device, torch.bool)
             self._first_success[sel] = _to(task["first_success_step"], self.device, torch.long)
@@ -525,7 +549,11 @@ def _rotate(q: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
 def _register_all():
     for suffix, (kind, n) in TASKS.items():
         register_env(f"DexSinGrasp-{suffix}", max_episode_steps=MAX_EPISODE_STEPS, layout=kind, num_neighbours=n)(
-            type(f"DexSinGrasp{suffix}Env", (DexSinGraspEnv,), {"__doc__": f"DexSinGrasp-{suffix}. " + (DexSinGraspEnv.__doc__ or "")})
+            type(
+                f"DexSinGrasp{suffix}Env",
+                (DexSinGraspEnv,),
+                {"__doc__": f"DexSinGrasp-{suffix}. " + (DexSinGraspEnv.__doc__ or "")},
+            )
         )
 
 

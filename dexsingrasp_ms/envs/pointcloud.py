@@ -34,9 +34,7 @@ def crop_mask(xyz: torch.Tensor, box: CropBox, table_height: float) -> torch.Ten
     """(B, N) points of xyz (B, N, 3) inside the box; z limits are above the table top."""
     x, y, z = xyz.unbind(-1)
     zr = z - table_height
-    return (
-        (x >= box.x[0]) & (x <= box.x[1]) & (y >= box.y[0]) & (y <= box.y[1]) & (zr >= box.z[0]) & (zr <= box.z[1])
-    )
+    return (x >= box.x[0]) & (x <= box.x[1]) & (y >= box.y[0]) & (y <= box.y[1]) & (zr >= box.z[0]) & (zr <= box.z[1])
 
 
 def thin_valid(valid: torch.Tensor, m: int) -> torch.Tensor:

@@ -1,0 +1,143 @@
+"""Steps per second of every DexSinGrasp task on this machine, and our overhead over raw physics.
+
+For each task and observation mode, runs the scripted top-down grasp (real contacts, real
+lifting) for ``--steps`` control steps after a warm-up, and splits ``env.step`` time into
+
+* physics: the ``scene.step()`` calls (2 physics substeps per control step), timed in place;
+* task: our per-step code (``evaluate`` = distances, reward terms, success; and observations);
+* rest: everything else (controllers, ManiSkill's bookkeeping, rendering in point-cloud mode).
+
+``overhead`` = (task + controller time) / physics time: the cost we add on top of PhysX. Prints a
+Markdown table; ``--out`` also writes it as CSV.
+
+    python scripts/benchmark.py                      # all tasks, state and pointcloud
+    python scripts/benchmark.py --ids D8 --modes state --steps 300
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import sys
+import time
+from contextlib import contextmanager
+
+import gymnasium as gym
+import torch
+
+import dexsingrasp_ms
+from dexsingrasp_ms.policies import TopDownGraspPolicy
+
+
+class Timer:
+    def __init__(self):
+        self.total = 0.0
+
+    @contextmanager
+    def __call__(self):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.total += time.perf_counter() - t
+
+
+def wrap(obj, name, timer):
+    fn = getattr(obj, name)
+
+    def timed(*args, **kwargs):
+        with timer():
+            return fn(*args, **kwargs)
+
+    setattr(obj, name, timed)
+
+
+def bench(env_id: str, obs_mode: str, steps: int, warmup: int) -> dict:
+    render = "none" if obs_mode == "state" else "cpu"
+    env = gym.make(env_id, obs_mode=obs_mode, num_envs=1, sim_backend="physx_cpu", render_backend=render)
+    u = env.unwrapped
+    physics, task, control = Timer(), Timer(), Timer()
+    wrap(u.scene, "step", physics)
+    for name in ("evaluate", "_get_obs_agent", "_get_obs_extra"):
+        wrap(u, name, task)
+    wrap(u.agent, "set_action", control)
+    state_env = gym.make(env_id, obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none")
+
+    def run(n):
+        done = 0
+        while done < n:
+            obs, _ = env.reset(seed=done)
+            sobs, _ = state_env.reset(seed=done)
+            policy = TopDownGraspPolicy(1)
+            for _ in range(min(300, n - done)):
+                action = policy(sobs)
+                obs, _, term, trunc, _ = env.step(action)
+                sobs, *_ = state_env.step(action)
+                done += 1
+                if term.any() or trunc.any():
+                    break
+
+    run(warmup)
+    physics.total = task.total = control.total = 0.0
+    # time env.step alone: the state twin that drives the policy is stepped outside the clock
+    step_time = Timer()
+    wrap(env, "step", step_time)
+    run(steps)
+    env.close()
+    state_env.close()
+    total = step_time.total
+    return dict(
+        task=env_id,
+        obs_mode=obs_mode,
+        steps_per_s=steps / total,
+        step_ms=1e3 * total / steps,
+        physics_ms=1e3 * physics.total / steps,
+        task_ms=1e3 * task.total / steps,
+        control_ms=1e3 * control.total / steps,
+        rest_ms=1e3 * (total - physics.total - task.total - control.total) / steps,
+        overhead=(task.total + control.total) / physics.total,
+    )
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--ids", nargs="+", default=[k for k in dexsingrasp_ms.TASKS], help="task suffixes, e.g. SO D8")
+    parser.add_argument("--modes", nargs="+", default=["state", "pointcloud"], choices=["state", "pointcloud"])
+    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--warmup", type=int, default=30)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for 1 env)")
+    parser.add_argument("--out", default=None, help="also write the table as CSV here")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    rows = []
+    for suffix in args.ids:
+        env_id = suffix if suffix.startswith("DexSinGrasp-") else f"DexSinGrasp-{suffix}"
+        for mode in args.modes:
+            row = bench(env_id, mode, args.steps, args.warmup)
+            rows.append(row)
+            print(
+                f"{row['task']:<16} {mode:<10} {row['steps_per_s']:7.1f} steps/s  physics {row['physics_ms']:.2f} ms"
+                f"  task {row['task_ms']:.2f} ms  control {row['control_ms']:.2f} ms  overhead {row['overhead']:.0%}",
+                file=sys.stderr,
+                flush=True,
+            )
+    header = "| task | obs mode | steps/s | step ms | physics ms | task ms | control ms | rest ms | overhead |"
+    print(header)
+    print("|" + "---|" * 9)
+    for r in rows:
+        print(
+            f"| {r['task']} | {r['obs_mode']} | {r['steps_per_s']:.1f} | {r['step_ms']:.2f} | {r['physics_ms']:.2f} | "
+            f"{r['task_ms']:.2f} | {r['control_ms']:.2f} | {r['rest_ms']:.2f} | {r['overhead']:.0%} |"
+        )
+    if args.out:
+        tmp = args.out + ".tmp"
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        os.replace(tmp, args.out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,87 @@
+"""Demo: roll out one DexSinGrasp-D8 episode, write a video and a picture of the point cloud.
+
+    python scripts/demo.py                       # outputs/demo/{video .mp4, trajectory .h5/.json, pointcloud.png}
+    python scripts/demo.py --task SO --seed 3 --out outputs/demo_so
+
+The hand runs the scripted top-down grasp (``dexsingrasp_ms.policies.TopDownGraspPolicy``). On
+SO it lifts the cube to the goal; on D-8 the eight neighbours leave 1 cm gaps, narrower than the
+2 cm fingertips, so the same straight grasp cannot get around the target: the task needs
+singulation first. The video is ManiSkill's RecordEpisode output (CPU renderer works).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+import gymnasium as gym
+import matplotlib
+import numpy as np
+import torch
+from mani_skill.utils.wrappers.record import RecordEpisode
+
+import dexsingrasp_ms
+from dexsingrasp_ms.policies import TopDownGraspPolicy
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def save_pointcloud_png(xyz: np.ndarray, rgb: np.ndarray, path: Path, title: str):
+    fig = plt.figure(figsize=(10, 5))
+    for i, (elev, azim) in enumerate([(35, -60), (89, -90)]):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        ax.scatter(xyz[:, 0], xyz[:, 1], xyz[:, 2], c=rgb / 255.0, s=3)
+        ax.view_init(elev, azim)
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.set_zlabel("z")
+        ax.set_title(f"{title} ({'side' if i == 0 else 'top'} view)")
+    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
+    os.close(fd)
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="D8", choices=list(dexsingrasp_ms.TASKS))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="outputs/demo")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env_id = f"DexSinGrasp-{args.task}"
+
+    env = gym.make(env_id, obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_mode="rgb_array")
+    name = f"{env_id}_seed{args.seed}"
+    env = RecordEpisode(env, str(out), save_trajectory=True, save_video=True, trajectory_name=name, video_fps=30)
+    obs, _ = env.reset(seed=args.seed)
+    policy = TopDownGraspPolicy(1)
+    steps = 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        steps += 1
+        if terminated.any() or truncated.any():
+            break
+    success = bool(info["success"][0])
+    first = int(info["first_success_step"][0])
+    env.close()
+    print(f"{env_id} seed {args.seed}: success={success} first_success_step={first} steps={steps}")
+
+    pc_env = gym.make(env_id, obs_mode="pointcloud", num_envs=1, sim_backend="physx_cpu")
+    pc_obs, _ = pc_env.reset(seed=args.seed)
+    pcd = pc_obs["pointcloud"]
+    xyz = pcd["xyzw"][0, :, :3].numpy()
+    rgb = pcd["rgb"][0].numpy().astype(np.float32)
+    save_pointcloud_png(xyz, rgb, out / "pointcloud.png", f"{env_id}, {len(xyz)} points")
+    pc_env.close()
+    print(f"wrote {sorted(p.name for p in out.iterdir())} to {out}")
+
+
+if __name__ == "__main__":
+    main()
