@@ -176,3 +176,31 @@ def test_168_slices_land_where_the_map_says():
 def test_normalize_joint_pos():
     limits = torch.tensor([[-1.0, 1.0], [0.0, 2.0]])
     assert ob.normalize_joint_pos(torch.tensor([[0.0, 2.0]]), limits).tolist() == [[0.0, 1.0]]
+
+
+def test_singulation_stage_reward_hand_computed():
+    from dexsingrasp_ms.envs.reward import min_neighbour_displacement, singulation_stage_reward
+
+    cfg = RewardConfig(objective="singulation")
+    d_palm = torch.tensor([0.02, 0.02, 0.10, 0.02])
+    d_hand = torch.full((4, 21), 0.042)  # d_joints = 5/21 * 21 * 0.042 = 0.21
+    min_s = torch.tensor([0.0, 0.012, 0.012, 0.004])
+    r, ok = singulation_stage_reward(cfg, d_palm, d_hand, min_s)
+    expected = torch.tensor(
+        [
+            -0.04 - 0.21,
+            -0.04 - 0.21 + 15 * 0.012 + 50 * 0.012,  # pushed >= 1 cm with the palm close: bonus
+            -0.20 - 0.21 + 15 * 0.012,  # palm too far: no bonus
+            -0.04 - 0.21 + 15 * 0.004,
+        ]
+    )
+    assert torch.allclose(r, expected, atol=1e-6)
+    assert ok.tolist() == [False, True, False, False]
+    init = torch.zeros(2, 8, 3)
+    now = init.clone()
+    now[0, :, 0] = torch.linspace(0.01, 0.08, 8)
+    mask = torch.ones(2, 8, dtype=torch.bool)
+    mask[1] = False
+    assert torch.allclose(min_neighbour_displacement(now, init, mask), torch.tensor([0.01, 0.0]))
+    with pytest.raises(ValueError, match="objective"):
+        RewardConfig(objective="other")

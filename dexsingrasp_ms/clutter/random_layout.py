@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .geometry import polygon_distance, polygons_overlap
+from .geometry import polygon_distance, polygon_distance_batch, polygons_overlap
 from .layout import Layout, footprints, rect_corners, to_array
 from .snc import certify_snc, free_slots, perimeter_samples
 from .specs import CUBE, FINGERTIP_WIDTH, MAX_NEIGHBOURS, MAX_OBJECTS, TYPE_1X1, TYPE_HALF_SIZES
@@ -59,9 +59,9 @@ class RandomLayoutParams:
     #: n >= snc_from_n must pass certify_snc (with fingertip_width)
     snc_from_n: int = 8
     fingertip_width: float = FINGERTIP_WIDTH
-    #: pose redraws per (slot, type) before the type is dropped for that slot
-    piece_tries: int = 30
-    max_attempts: int = 2000
+    #: candidate poses per (slot, type) before the type is dropped for that slot
+    piece_tries: int = 64
+    max_attempts: int = 5000
 
     def __post_init__(self):
         if not 0 < self.clearance <= self.gap_min < self.gap_max:
@@ -84,66 +84,66 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _set_gap(target_poly, xy, yaw, half, gap, iters: int = 6):
-    """Translate the piece along its closest-approach direction until its gap to the target is
-    ``gap``; returns the new centre or None."""
+def _set_gap_batch(target_poly, xy, yaw, half, gap, iters: int = 6):
+    """Translate each candidate along its closest-approach direction until its footprint gap to the
+    target is ``gap``; returns the new centres (K, 2) and a validity mask (False where the
+    candidate intersects the target)."""
     xy = np.array(xy, dtype=np.float64)
+    valid = np.ones(len(xy), dtype=bool)
     for _ in range(iters):
-        poly = rect_corners(xy, yaw, half)
-        d, pa, pb = polygon_distance(target_poly, poly, return_points=True)
-        if d <= 0.0 or pa is None:
-            return None
-        if abs(d - gap) < 1e-9:
+        d, pa, pb = polygon_distance_batch(rect_corners(xy, yaw, half), target_poly)
+        valid &= d > 0.0
+        err = np.where(valid, gap - d, 0.0)
+        if np.abs(err).max() < 1e-10:
             break
-        xy = xy + (gap - d) * (pb - pa) / d
-    return xy
+        step = (pb - pa) / np.where(valid, d, 1.0)[:, None]  # unit vector target -> piece
+        xy = xy + np.where(valid[:, None], err[:, None] * step, 0.0)
+    return xy, valid
 
 
-def _side_piece(i, typ, free_adjacent, rng, p):
-    """Rough pose (xy, yaw) and gap of a piece on side i, before the gap correction; None if the
-    type cannot sit on this side (a long piece that fits neither along nor radially)."""
+def _side_candidates(i, typ, free_adjacent, K, rng, p):
+    """K rough poses (xy, yaw) and gaps for a piece of type ``typ`` on side i (before the gap
+    correction); None if the type cannot sit on this side (a long piece that fits neither along
+    the side, for want of a free adjacent corner, nor radially, for want of room in the region)."""
     hx, hy = TYPE_HALF_SIZES[typ, :2]
-    jit = np.deg2rad(p.yaw_jitter_deg) * rng.uniform(-1, 1)
     plus_free, minus_free = free_adjacent
-    can_along = typ != TYPE_1X1 and (plus_free or minus_free)
-    can_radial = typ == TYPE_1X1 or CUBE / 2 + p.gap_min + 2 * hy <= p.region / 2
+    long_ = typ != TYPE_1X1
+    can_along = long_ and (plus_free or minus_free)
+    can_radial = not long_ or CUBE / 2 + p.gap_min + 2 * hy <= p.region / 2
     if not (can_along or can_radial):
         return None
-    along = can_along and (not can_radial or rng.random() < p.p_along)
-    if along:  # long axis along the side tangent (the side's local y), spanning it
-        yaw_l = 0.0
-        excess = hy - CUBE / 2
-        if plus_free and minus_free:
-            s = rng.uniform(-excess - p.side_shift, excess + p.side_shift)
-        else:  # extend towards the free corner only
-            sign = 1.0 if plus_free else -1.0
-            s = sign * excess + rng.uniform(-p.side_shift, p.side_shift)
-        depth = hx
-    else:  # 1x1, or long axis pointing radially outwards
-        yaw_l = 0.0 if typ == TYPE_1X1 else np.pi / 2
-        s = rng.uniform(-p.side_shift, p.side_shift)
-        depth = hy if typ != TYPE_1X1 else hx
-    g = rng.uniform(p.gap_min, p.gap_max)
-    local = np.array([CUBE / 2 + g + depth, s])
+    jit = np.deg2rad(p.yaw_jitter_deg) * rng.uniform(-1, 1, K)
+    u_orient, u_shift, g = rng.random(K), rng.uniform(-1, 1, K), rng.uniform(p.gap_min, p.gap_max, K)
+    along = np.full(K, can_along) & (not can_radial or (u_orient < p.p_along))
+    excess = hy - CUBE / 2
+    if plus_free and minus_free:  # an along piece may extend towards either corner
+        s_along = u_shift * (excess + p.side_shift)
+    else:  # only towards the free one
+        s_along = (1.0 if plus_free else -1.0) * excess + u_shift * p.side_shift
+    s = np.where(along, s_along, u_shift * p.side_shift)
+    depth = np.where(along, hx, hy if long_ else hx)  # half extent along the side's normal
+    yaw_l = np.where(along, 0.0, np.pi / 2 if long_ else 0.0)
+    local = np.stack([CUBE / 2 + g + depth, s], -1)
     a = _SIDE_ANGLES[i]
-    return _rot(a) @ local, _wrap(a + yaw_l + jit), g
+    return local @ _rot(a).T, _wrap(a + yaw_l + jit), g
 
 
-def _corner_piece(c, typ, rng, p):
-    """Rough pose and gap of a piece at corner c (long axis pointing away along x or y)."""
+def _corner_candidates(c, typ, K, rng, p):
+    """K rough poses and gaps for a piece at corner c, long axis pointing away along x or y of the
+    corner's frame; None if the type cannot fit the region there."""
     hx, hy = TYPE_HALF_SIZES[typ, :2]
-    if CUBE / 2 + 2 * hy > p.region / 2:  # a long piece that cannot fit the region here
+    if CUBE / 2 + p.gap_min + 2 * hy > p.region / 2:
         return None
-    jit = np.deg2rad(p.yaw_jitter_deg) * rng.uniform(-1, 1)
-    along_x = typ != TYPE_1X1 and rng.random() < 0.5
-    yaw_l = np.pi / 2 if along_x else 0.0
-    ex, ey = (hy, hx) if along_x else (hx, hy)  # local half extents in the corner frame
-    g = rng.uniform(p.gap_min, p.gap_max)
+    jit = np.deg2rad(p.yaw_jitter_deg) * rng.uniform(-1, 1, K)
+    along_x = (typ != TYPE_1X1) & (rng.random(K) < 0.5)
+    g = rng.uniform(p.gap_min, p.gap_max, K)
     amin = np.deg2rad(p.corner_angle_min_deg)
-    phi = rng.uniform(amin, np.pi / 2 - amin)
-    local = np.array([CUBE / 2 + g * np.cos(phi) + ex, CUBE / 2 + g * np.sin(phi) + ey])
+    phi = rng.uniform(amin, np.pi / 2 - amin, K)
+    ex = np.where(along_x, hy, hx)  # half extents in the corner frame
+    ey = np.where(along_x, hx, hy)
+    local = np.stack([CUBE / 2 + g * np.cos(phi) + ex, CUBE / 2 + g * np.sin(phi) + ey], -1)
     a = c * np.pi / 2
-    return _rot(a) @ local, _wrap(a + yaw_l + jit), g
+    return local @ _rot(a).T, _wrap(a + np.where(along_x, np.pi / 2, 0.0) + jit), g
 
 
 def _corner_sample_mask(pts, c):
@@ -170,11 +170,60 @@ def _draw_type(rng, probs, excluded):
     return int(rng.choice(len(w), p=w / w.sum()))
 
 
-def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams, diag=None):
-    def rej(why):
-        if diag is not None:
-            diag[why] = diag.get(why, 0) + 1
+def _count(diag, why, k=1):
+    if diag is not None and k:
+        diag[why] = diag.get(why, 0) + int(k)
 
+
+def _place_piece(kind, idx, typ, polys, corner_set, rng, p, snc_samples, diag):
+    """Draw ``piece_tries`` candidate poses for one piece at once and return the first valid one
+    (xy, yaw, footprint) or None. Taking the first valid of i.i.d. draws is the same as redrawing
+    one at a time until one is valid."""
+    K = p.piece_tries
+    half = TYPE_HALF_SIZES[typ, :2]
+    if kind == "side":
+        free = ((idx % 4) not in corner_set, ((idx - 1) % 4) not in corner_set)
+        cand = _side_candidates(idx, typ, free, K, rng, p)
+    else:
+        cand = _corner_candidates(idx, typ, K, rng, p)
+    if cand is None:
+        _count(diag, f"{kind}: type {typ} cannot fit")
+        return None
+    xy, yaw, g = cand
+    target_poly = polys[0]
+    xy, ok = _set_gap_batch(target_poly, xy, yaw, half, g)
+    _count(diag, f"{kind}: gap correction", (~ok).sum())
+    cand_polys = rect_corners(xy, yaw, half)
+    inside = np.abs(cand_polys).max((1, 2)) <= p.region / 2
+    _count(diag, f"{kind}: region", (ok & ~inside).sum())
+    ok &= inside
+    gap = polygon_distance_batch(cand_polys, target_poly)[0]
+    in_range = (gap >= p.gap_min - 1e-9) & (gap <= p.gap_max + 1e-9)
+    _count(diag, f"{kind}: gap range", (ok & ~in_range).sum())
+    ok &= in_range
+    for q in polys[1:]:
+        clear = polygon_distance_batch(cand_polys, q)[0] >= p.clearance
+        _count(diag, f"{kind}: overlap", (ok & ~clear).sum())
+        ok &= clear
+    for j in np.flatnonzero(ok):
+        poly = cand_polys[j]
+        if snc_samples is not None:
+            pts, nrm = snc_samples
+            if kind == "side":  # early pruning: the middle of the side must leave no slot already
+                m = _side_middle_mask(pts, idx, p.fingertip_width)
+                obstacles = poly[None]
+            else:  # this corner and its two half edges are final now: no fingertip slot there
+                m = _corner_sample_mask(pts, idx)
+                obstacles = np.stack(polys[1:] + [poly])
+            if free_slots(pts[m], nrm[m], obstacles).max() >= p.fingertip_width:
+                _count(diag, f"{kind}: slot")
+                continue
+        return xy[j], float(yaw[j]), poly
+    return None
+
+
+def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams, diag=None):
+    """One construction attempt; None when it fails (see the module docstring)."""
     target_poly = rect_corners(np.zeros(2), p.target_yaw, TYPE_HALF_SIZES[TYPE_1X1, :2])
     if n <= 4:
         sides = np.sort(rng.choice(4, size=n, replace=False))
@@ -184,71 +233,29 @@ def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams, diag=No
         corners = np.sort(rng.choice(4, size=n - 4, replace=False))
     corner_set = set(corners.tolist())
     want_snc = n >= p.snc_from_n
-    if want_snc:
-        pts, nrm = perimeter_samples(target_poly)
-    half_region = p.region / 2
+    snc_samples = perimeter_samples(target_poly) if want_snc else None
     xy, yaw, types, polys = [np.zeros(2)], [p.target_yaw], [TYPE_1X1], [target_poly]
     slots = [("side", int(i)) for i in sides] + [("corner", int(c)) for c in corners]
     for kind, idx in slots:
+        # the drawn type gets piece_tries pose draws; a type that cannot be placed is dropped for
+        # this slot and the type redrawn from the remaining ones
         excluded = set()
-        placed = False
-        # the drawn type keeps its pose redraws; a type that cannot be placed is dropped and the
-        # type redrawn from the remaining ones (so infeasible types do not sink the attempt)
-        while not placed:
+        while True:
             typ = _draw_type(rng, p.type_probs, excluded)
             if typ is None:
-                rej(f"ATTEMPT FAILED at {kind}")
+                _count(diag, f"attempt failed at a {kind}")
                 return None
-            half = TYPE_HALF_SIZES[typ, :2]
-            for _ in range(p.piece_tries):
-                if kind == "side":
-                    free = ((idx % 4) not in corner_set, ((idx - 1) % 4) not in corner_set)
-                    rough = _side_piece(idx, typ, free, rng, p)
-                else:
-                    rough = _corner_piece(idx, typ, rng, p)
-                if rough is None:
-                    break
-                c_xy, c_yaw, g = rough
-                c_xy = _set_gap(target_poly, c_xy, c_yaw, half, g)
-                if c_xy is None:
-                    rej(f"{kind}: gap correction")
-                    continue
-                poly = rect_corners(c_xy, c_yaw, half)
-                if np.abs(poly).max() > half_region:
-                    rej(f"{kind}: region")
-                    continue
-                gap = polygon_distance(target_poly, poly)
-                if not p.gap_min - 1e-9 <= gap <= p.gap_max + 1e-9:
-                    rej(f"{kind}: gap range")
-                    continue
-                if any(polygons_overlap(poly, q, p.clearance) for q in polys[1:]):
-                    rej(f"{kind}: overlap")
-                    continue
-                if want_snc and kind == "side":
-                    # early pruning: the middle of this side must already leave no fingertip slot
-                    m = _side_middle_mask(pts, idx, p.fingertip_width)
-                    if free_slots(pts[m], nrm[m], poly[None]).max() >= p.fingertip_width:
-                        rej("side: slot")
-                        continue
-                if want_snc and kind == "corner":
-                    # the corner and its two half edges are now final: no fingertip slot there
-                    m = _corner_sample_mask(pts, idx)
-                    obstacles = np.stack(polys[1:] + [poly])
-                    if free_slots(pts[m], nrm[m], obstacles).max() >= p.fingertip_width:
-                        rej("corner: slot")
-                        continue
-                placed = True
+            placed = _place_piece(kind, idx, typ, polys, corner_set, rng, p, snc_samples, diag)
+            if placed is not None:
                 break
-            if not placed:
-                rej(f"{kind}: type {typ} dropped")
-                excluded.add(typ)
-        xy.append(c_xy)
-        yaw.append(c_yaw)
+            excluded.add(typ)
+        xy.append(placed[0])
+        yaw.append(placed[1])
         types.append(typ)
-        polys.append(poly)
+        polys.append(placed[2])
     layout = Layout(xy=np.array(xy), yaw=np.array(yaw), types=np.array(types))
     if want_snc and not certify_snc(layout, fingertip_width=p.fingertip_width).ok:
-        rej("ATTEMPT FAILED final SNC")
+        _count(diag, "attempt failed the final SNC check")
         return None
     return layout
 
@@ -256,13 +263,15 @@ def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams, diag=No
 def random_layout(n: int, rng: np.random.Generator, params: RandomLayoutParams | None = None,
                   stats: dict | None = None) -> Layout:
     """One R-n layout drawn from ``rng``. ``stats`` (optional dict) accumulates ``attempts`` and
-    ``accepted`` counts (the generator's acceptance rate)."""
+    ``accepted`` counts (the generator's acceptance rate is accepted / attempts) and, under
+    ``rejects``, counts of rejected candidate poses and attempts by reason."""
     p = params or RandomLayoutParams()
     n = int(n)
     if not 1 <= n <= MAX_NEIGHBOURS:
         raise ValueError(f"random layouts have 1..{MAX_NEIGHBOURS} neighbours, got n={n}")
+    diag = None if stats is None else stats.setdefault("rejects", {})
     for attempt in range(1, p.max_attempts + 1):
-        layout = _try_layout(n, rng, p)
+        layout = _try_layout(n, rng, p, diag)
         if layout is not None:
             if stats is not None:
                 stats["attempts"] = stats.get("attempts", 0) + attempt

@@ -45,7 +45,14 @@ from dexsingrasp_ms.clutter.dense import DENSE_CELLS, sample_dense_cells
 from dexsingrasp_ms.clutter.specs import MAX_NEIGHBOURS, TYPE_HALF_SIZES
 from dexsingrasp_ms.envs import observation as ob
 from dexsingrasp_ms.envs.pointcloud import CropBox, process_pointcloud
-from dexsingrasp_ms.envs.reward import RewardConfig, hand_target_distances, singulation_term, unified_reward
+from dexsingrasp_ms.envs.reward import (
+    RewardConfig,
+    hand_target_distances,
+    min_neighbour_displacement,
+    singulation_stage_reward,
+    singulation_term,
+    unified_reward,
+)
 from dexsingrasp_ms.geometry import box_surface_points, quat_apply, quat_to_euler_xyz, yaw_to_quat
 from dexsingrasp_ms.pose_reader import PoseReader
 
@@ -374,6 +381,9 @@ class DexSinGraspEnv(BaseEnv):
             self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal[None],
             action_up, r_sing,
         )  # fmt: skip
+        min_s = min_neighbour_displacement(neigh, self._neigh_init, mask)
+        sing_reward, sing_success = singulation_stage_reward(self.reward_cfg, d["palm"], d["hand"], min_s)
+        reward = terms["reward"] if self.reward_cfg.objective == "unified" else sing_reward
         at_goal = terms["d_goal"] <= sc.SUCCESS_RADIUS
         newly = at_goal & ~self._success
         self._first_success = torch.where(newly, self._elapsed_steps.to(torch.long), self._first_success)
@@ -386,8 +396,10 @@ class DexSinGraspEnv(BaseEnv):
             at_goal=at_goal,
             hand_object_dist=d["hand"],
             singulation_dist=sing,
+            singulation_success=sing_success,
+            min_neighbour_displacement=min_s,
             reward_terms={k: v for k, v in terms.items() if k != "reward"},
-            _dense_reward=terms["reward"],
+            _dense_reward=reward,
         )
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):

@@ -58,10 +58,19 @@ class RewardConfig:
     singulation_cap: float = 0.02
     max_reward: float = 4.0
     """Upper bound of the dense reward, used for ``normalized_dense``."""
+    objective: str = "unified"
+    """``"unified"`` (DexSinGrasp) or ``"singulation"`` (the Multi-Stage baseline's singulation stage)."""
+    sing_push_weight: float = 15.0
+    sing_bonus_weight: float = 50.0
+    sing_bonus_min: float = 0.01
+    sing_palm_radius: float = 0.03
+    sing_success_min: float = 0.005
 
     def __post_init__(self):
         if self.singulation_form not in ("displacement", "paper"):
             raise ValueError(f"singulation_form must be 'displacement' or 'paper', got {self.singulation_form!r}")
+        if self.objective not in ("unified", "singulation"):
+            raise ValueError(f"objective must be 'unified' or 'singulation', got {self.objective!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -80,6 +89,31 @@ def hand_target_distances(
     return {"palm": d[:, 0], "tips": d[:, 1:5], "hand": d[:, 5:]}
 
 
+def min_neighbour_displacement(
+    neighbour_pos: torch.Tensor, neighbour_init_pos: torch.Tensor, neighbour_mask: torch.Tensor
+) -> torch.Tensor:
+    """min_s (B,): the smallest horizontal displacement of any active neighbour from its start
+    (0 where a scene has no neighbours)."""
+    value = (neighbour_pos[..., :2] - neighbour_init_pos[..., :2]).norm(dim=-1)
+    value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
+    m = value.min(dim=1).values
+    return torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+
+
+def singulation_stage_reward(
+    cfg: RewardConfig, d_palm_raw: torch.Tensor, d_hand_raw: torch.Tensor, min_s: torch.Tensor
+):
+    """The Multi-Stage baseline's pure-singulation reward and its success flag, batched:
+    ``r = -2 d_palm - d_joints + 15 clamp(min_s, 0, 0.02) + (50 min_s if min_s >= 0.01 and d_palm <= 0.03)``;
+    success when ``min_s >= 0.005`` and ``d_palm <= 0.03``."""
+    d_palm = d_palm_raw.clamp(max=cfg.palm_cap)
+    d_joints = (cfg.joints_scale * d_hand_raw.sum(-1)).clamp(max=cfg.joints_cap)
+    near = d_palm <= cfg.sing_palm_radius
+    bonus = torch.where((min_s >= cfg.sing_bonus_min) & near, cfg.sing_bonus_weight * min_s, torch.zeros_like(min_s))
+    reward = -cfg.palm_weight * d_palm - d_joints + cfg.sing_push_weight * min_s.clamp(0.0, cfg.singulation_cap) + bonus
+    return reward, (min_s >= cfg.sing_success_min) & near
+
+
 def singulation_term(
     cfg: RewardConfig,
     target_pos: torch.Tensor,
@@ -89,14 +123,14 @@ def singulation_term(
 ) -> torch.Tensor:
     """r_sing (B,) over the active neighbours (mask (B, 8)); 0 where a scene has none."""
     if cfg.singulation_form == "displacement":
-        value = (neighbour_pos[..., :2] - neighbour_init_pos[..., :2]).norm(dim=-1)
+        m = min_neighbour_displacement(neighbour_pos, neighbour_init_pos, neighbour_mask).clamp(
+            0.0, cfg.singulation_cap
+        )
     else:
         value = (neighbour_pos - target_pos[:, None]).norm(dim=-1)
-    value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
-    m = value.min(dim=1).values
-    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
-    if cfg.singulation_form == "displacement":
-        m = m.clamp(0.0, cfg.singulation_cap)
+        value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
+        m = value.min(dim=1).values
+        m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
     return cfg.singulation_weight * m
 
 
