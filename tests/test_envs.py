@@ -309,3 +309,20 @@ def test_hand_pressed_down_does_not_tunnel_into_the_clutter():
     assert u.agent.robot.get_qpos()[0, 2].item() > -0.15
     z = torch.cat([u.target.pose.p[:, None], u.neighbour_positions()], dim=1)[0, :, 2]
     assert (z > 0.044).all(), z
+
+
+@pytest.mark.parametrize(
+    "kwargs,dim", [({"robot_uids": "xarm6_leap_hand"}, 22), ({"dexterity": "mid"}, 19), ({"dexterity": "low"}, 12)]
+)
+def test_robot_variants_in_the_task(kwargs, dim):
+    env = get_env("DexSinGrasp-D8", **kwargs)
+    obs, _ = env.reset(seed=1)
+    u = env.unwrapped
+    assert env.action_space.shape == (dim,) and obs.shape == (1, 168)
+    assert torch.allclose(u.agent.palm_link.pose.p[0], torch.tensor([0.0, 0.0, 0.3]), atol=3e-3)
+    p0 = torch.cat([u.target.pose.p[:, None], u.neighbour_positions()], dim=1).clone()
+    for _ in range(60):
+        obs, *_ = env.step(torch.zeros(dim))
+    p1 = torch.cat([u.target.pose.p[:, None], u.neighbour_positions()], dim=1)
+    assert (p1 - p0).norm(dim=-1).max().item() < 2e-3
+    assert (obs[:, OBS_SLICES["prev_action"]][0, dim:] == 0).all()  # zero-padded to 22

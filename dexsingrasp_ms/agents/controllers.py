@@ -156,13 +156,31 @@ class PalmEEController(PDEEPosController):
         self._start_qpos = self.qpos
         prev = self._target_pose
         p = prev.p + action[:, :3] * self._pos_step
+        # clamp to the palm workspace, given in the world frame (the arm base is not rotated)
+        root = self.root_link.pose.p
+        lo = torch.as_tensor(self.config.workspace_lower, device=self.device) - root
+        hi = torch.as_tensor(self.config.workspace_upper, device=self.device) - root
+        p = torch.maximum(torch.minimum(p, hi), lo)
         q = prev.q
         if self._rot_step > 0:
             dq = matrix_to_quaternion(euler_angles_to_matrix(action[:, 3:] * self._rot_step, "XYZ"))
             q = quaternion_multiply(dq, q)
         self._target_pose = Pose.create_from_pq(p, q)
+        self._solve_ik()
+        self.set_drive_targets(self._target_qpos)
+
+    def before_simulation_step(self):
+        self._step += 1
+
+    def _solve_ik(self):
+        """Joint targets towards the palm target, at most ``max_lead`` metres ahead of the palm:
+        one IK step towards a far target can flip the wrist into another branch."""
+        current = self.ee_pose_at_base.p
+        lead = self._target_pose.p - current
+        norm = lead.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+        p = current + lead * (norm.clamp(max=self.config.max_lead) / norm)
         qpos = self.kinematics.compute_ik(
-            pose=self._target_pose,
+            pose=Pose.create_from_pq(p, self._target_pose.q),
             q0=self.articulation.get_qpos(),
             is_delta_pose=False,
             current_pose=self.ee_pose_at_base,
@@ -170,7 +188,6 @@ class PalmEEController(PDEEPosController):
         )
         if qpos is not None:
             self._target_qpos = qpos
-        self.set_drive_targets(self._target_qpos)
 
     def get_state(self) -> dict:
         return {"target_pose": self._target_pose.raw_pose, "target_qpos": self._target_qpos}
@@ -192,6 +209,11 @@ class PalmEEControllerConfig(PDEEPosControllerConfig):
     palm_step_scale: float = 20.0
     enable_rotation: bool = False
     rot_step_scale: float = 3.0
+    max_lead: float = 0.05
+    """Largest distance (m) the palm target may run ahead of the palm (IK stays in one branch)."""
+    workspace_lower: tuple = (-0.25, -0.25, -0.02)
+    workspace_upper: tuple = (0.25, 0.25, 0.55)
+    """World-frame box the palm target is clamped to (the floating hand's dummy-joint range)."""
     use_target: bool = True
     normalize_action: bool = False
     controller_cls = PalmEEController

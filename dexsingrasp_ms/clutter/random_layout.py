@@ -96,7 +96,7 @@ def _set_gap_batch(target_poly, xy, yaw, half, gap, iters: int = 6):
         err = np.where(valid, gap - d, 0.0)
         if np.abs(err).max() < 1e-10:
             break
-        step = (pb - pa) / np.where(valid, d, 1.0)[:, None]  # unit vector target -> piece
+        step = (pa - pb) / np.where(valid, d, 1.0)[:, None]  # unit vector target -> piece
         xy = xy + np.where(valid[:, None], err[:, None] * step, 0.0)
     return xy, valid
 

@@ -143,10 +143,8 @@ class DexSinGraspEnv(BaseEnv):
             from dexsingrasp_ms.clutter.arrangements import load_random_arrangements
 
             self._arrangements_np = load_random_arrangements(num_neighbours, split)
-        num_envs = kwargs.get("num_envs", 1)
         if reconfiguration_freq is None:
             reconfiguration_freq = 0  # layouts change by poses; nothing needs rebuilding
-        del num_envs
         super().__init__(*args, robot_uids=robot_uids, reconfiguration_freq=reconfiguration_freq, **kwargs)
 
     # ------------------------------------------------------------------------------- configuration
