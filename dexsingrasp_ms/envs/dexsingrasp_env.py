@@ -276,13 +276,17 @@ class DexSinGraspEnv(BaseEnv):
             n = len(env_idx)
             h = sc.TABLE_HEIGHT
             xy, yaw, types = self.sample_layout(n)
-            self.target.set_pose(Pose.create_from_pq(torch.tensor([0.0, 0.0, h + CUBE_HALF]).expand(n, 3)))
+            self.target.set_pose(
+                Pose.create_from_pq(torch.tensor([0.0, 0.0, h + CUBE_HALF], device=self.device).expand(n, 3))
+            )
             for s, row in enumerate(self.pieces):
                 for k, (t, actor) in enumerate(zip(self.piece_types, row, strict=False)):
                     active = (types[:, s] == t)[:, None]
                     pos = torch.cat([xy[:, s], torch.full((n, 1), h + float(TYPE_HALF_SIZES[t][2]))], dim=1)
                     p = torch.where(active, pos, self._park[s, k].expand(n, 3))
-                    q = torch.where(active, yaw_to_quat(yaw[:, s]), torch.tensor([1.0, 0, 0, 0]).expand(n, 4))
+                    q = torch.where(
+                        active, yaw_to_quat(yaw[:, s]), torch.tensor([1.0, 0, 0, 0], device=self.device).expand(n, 4)
+                    )
                     actor.set_pose(Pose.create_from_pq(p, q))
                     actor.set_linear_velocity(torch.zeros(n, 3))
                     actor.set_angular_velocity(torch.zeros(n, 3))
@@ -291,19 +295,19 @@ class DexSinGraspEnv(BaseEnv):
                 actor.set_angular_velocity(torch.zeros(n, 3))
             self._slot_type[env_idx] = types
             self._neigh_init[env_idx] = torch.cat([xy, torch.full((n, MAX_NEIGHBOURS, 1), h + CUBE_HALF)], dim=-1)
-            self._target_init[env_idx] = torch.tensor([0.0, 0.0, h + CUBE_HALF])
+            self._target_init[env_idx] = torch.tensor([0.0, 0.0, h + CUBE_HALF], device=self.device)
             self._prev_action[env_idx] = 0.0
             self._success[env_idx] = False
             self._first_success[env_idx] = -1
 
             kf = self.agent.keyframes["rest"]
-            root = torch.tensor(np.asarray(kf.pose.p), dtype=torch.float32) + torch.tensor([0.0, 0.0, h])
+            root = torch.tensor(np.asarray(kf.pose.p) + [0.0, 0.0, h], dtype=torch.float32, device=self.device)
             root = root.expand(n, 3).clone()
-            qpos = torch.as_tensor(kf.qpos, dtype=torch.float32).expand(n, -1).clone()
+            qpos = torch.as_tensor(kf.qpos, dtype=torch.float32, device=self.device).expand(n, -1).clone()
             if self.dr["hand_pos_noise"] > 0 and self.robot_uids.startswith("floating"):
                 qpos[:, :3] += (torch.rand(n, 3) * 2 - 1) * self.dr["hand_pos_noise"]
             self.agent.robot.set_pose(
-                Pose.create_from_pq(root, torch.tensor(kf.pose.q, dtype=torch.float32).expand(n, 4))
+                Pose.create_from_pq(root, torch.tensor(kf.pose.q, dtype=torch.float32, device=self.device).expand(n, 4))
             )
             self.agent.robot.set_qpos(qpos)
             self.agent.robot.set_qvel(torch.zeros_like(qpos))
