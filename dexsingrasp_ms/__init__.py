@@ -2,7 +2,8 @@
 
 ``import dexsingrasp_ms`` registers the LEAP hand agents (``floating_leap_hand``,
 ``xarm6_leap_hand`` and their ``_mid`` / ``_low`` dexterity variants) and the environments
-``DexSinGrasp-SO``, ``-D4``, ``-D6``, ``-D8``, ``-R4``, ``-R6``, ``-R8`` with ManiSkill and gymnasium.
+``DexSinGrasp-SO``, ``-D4``, ``-D6``, ``-D8``, ``-R4``, ``-R6``, ``-R8`` and ``-Irregular`` with ManiSkill
+and gymnasium.
 ``gym.make("dexsingrasp_ms:DexSinGrasp-D8")`` imports the package itself.
 """
 
@@ -16,5 +17,5 @@ from dexsingrasp_ms import (
 )
 from dexsingrasp_ms.envs import OBS_DIM, OBS_GROUPS, OBS_SLICES, TASKS, RewardConfig  # noqa: E402,F401
 
-ENV_IDS = [f"DexSinGrasp-{k}" for k in TASKS]
+ENV_IDS = [f"DexSinGrasp-{k}" for k in TASKS] + ["DexSinGrasp-Irregular"]
 __version__ = "0.1.0"

@@ -15,7 +15,7 @@ from dexsingrasp_ms.envs.observation import OBS_PIECES, OBS_SLICES
 from dexsingrasp_ms.envs.pointcloud import CropBox
 from dexsingrasp_ms.policies import TopDownGraspPolicy
 
-IDS = dexsingrasp_ms.ENV_IDS
+IDS = [f"DexSinGrasp-{k}" for k in dexsingrasp_ms.TASKS]  # the cuboid tasks (Irregular: test_irregular.py)
 _CACHE = {}
 
 
@@ -44,7 +44,8 @@ def random_actions(env, n, seed=0):
 
 def test_all_ids_registered():
     assert IDS == [f"DexSinGrasp-{k}" for k in ("SO", "D4", "D6", "D8", "R4", "R6", "R8")]
-    for env_id in IDS:
+    assert dexsingrasp_ms.ENV_IDS == IDS + ["DexSinGrasp-Irregular"]
+    for env_id in dexsingrasp_ms.ENV_IDS:
         assert gym.spec(env_id).max_episode_steps == 300
 
 

@@ -300,17 +300,21 @@ class DexSinGraspEnv(BaseEnv):
             self._success[env_idx] = False
             self._first_success[env_idx] = -1
 
-            kf = self.agent.keyframes["rest"]
-            root = torch.tensor(np.asarray(kf.pose.p) + [0.0, 0.0, h], dtype=torch.float32, device=self.device)
-            root = root.expand(n, 3).clone()
-            qpos = torch.as_tensor(kf.qpos, dtype=torch.float32, device=self.device).expand(n, -1).clone()
-            if self.dr["hand_pos_noise"] > 0 and self.robot_uids.startswith("floating"):
-                qpos[:, :3] += (torch.rand(n, 3) * 2 - 1) * self.dr["hand_pos_noise"]
-            self.agent.robot.set_pose(
-                Pose.create_from_pq(root, torch.tensor(kf.pose.q, dtype=torch.float32, device=self.device).expand(n, 4))
-            )
-            self.agent.robot.set_qpos(qpos)
-            self.agent.robot.set_qvel(torch.zeros_like(qpos))
+            self._reset_robot(n)
+
+    def _reset_robot(self, n: int):
+        """Put the robot of the n envs being reset at its rest keyframe (optional hand noise)."""
+        h = sc.TABLE_HEIGHT
+        kf = self.agent.keyframes["rest"]
+        root = torch.tensor(np.asarray(kf.pose.p) + [0.0, 0.0, h], dtype=torch.float32, device=self.device)
+        root = root.expand(n, 3).clone()
+        qpos = torch.as_tensor(kf.qpos, dtype=torch.float32, device=self.device).expand(n, -1).clone()
+        if self.dr["hand_pos_noise"] > 0 and self.robot_uids.startswith("floating"):
+            qpos[:, :3] += (torch.rand(n, 3, device=self.device) * 2 - 1) * self.dr["hand_pos_noise"]
+        quat = torch.tensor(kf.pose.q, dtype=torch.float32, device=self.device).expand(n, 4)
+        self.agent.robot.set_pose(Pose.create_from_pq(root, quat))
+        self.agent.robot.set_qpos(qpos)
+        self.agent.robot.set_qvel(torch.zeros_like(qpos))
 
     # ----------------------------------------------------------------------------------- stepping
     def _step_action(self, action):
@@ -556,8 +560,10 @@ def _to(x, device, dtype):
 
 
 def _rotate(q: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Rotate model points (P, 3) by per-env quaternions (B, 4) -> (B, P, 3)."""
-    return quat_apply(q[:, None], points[None].expand(q.shape[0], -1, -1))
+    """Rotate model points, shared (P, 3) or per env (B, P, 3), by per-env quaternions (B, 4) -> (B, P, 3)."""
+    if points.ndim == 2:
+        points = points[None].expand(q.shape[0], -1, -1)
+    return quat_apply(q[:, None], points)
 
 
 def _register_all():
