@@ -235,7 +235,7 @@ class DexSinGraspEnv(BaseEnv):
             [[park_position(s, t) for t in self.piece_types] for s in range(len(self.pieces))], device=self.device
         ).reshape(len(self.pieces), len(self.piece_types), 3) + torch.tensor([0, 0, h], device=self.device)
         if self.layout == "random":
-            self._arrangements = torch.as_tensor(self._arrangements_np, device=self.device)
+            self._arrangements = torch.as_tensor(np.array(self._arrangements_np), device=self.device)
         self._pose_reader = None
         self._exclude_seg_ids = torch.tensor(
             [int(self.table.per_scene_id[0]), int(self.park_shelf.per_scene_id[0])], device=self.device

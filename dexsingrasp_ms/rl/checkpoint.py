@@ -1,0 +1,95 @@
+"""Checkpoints: atomic writes, RNG state capture, and loading with clear errors.
+
+A checkpoint is a plain dict (loadable with ``torch.load(..., weights_only=True)``)::
+
+    format, iteration, global_step, lr, config (PPOConfig as a dict), obs_dim, act_dim,
+    model (ActorCritic state_dict, observation normaliser included), optimizer, rng, best, eval
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+FORMAT = "dexsingrasp_ms.rl.ppo/1"
+REQUIRED_KEYS = ("format", "model", "config", "obs_dim", "act_dim", "iteration")
+
+
+def atomic_save(obj, path: str | os.PathLike) -> Path:
+    """``torch.save`` to a temporary file in the same folder, fsync, then ``os.replace`` onto ``path``:
+    a reader (or a kill) never sees a half-written checkpoint."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy ``src`` onto ``dst`` through a temporary file and ``os.replace``."""
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return dst
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
+    """Read a checkpoint. Missing file: FileNotFoundError naming it; unreadable, truncated or not a
+    PPO checkpoint: ValueError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint file not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # torch raises several types for truncated / garbage files
+        raise ValueError(f"corrupted or unreadable checkpoint file {path}: {type(e).__name__}: {e}") from e
+    if not isinstance(ckpt, dict) or any(k not in ckpt for k in REQUIRED_KEYS):
+        raise ValueError(f"{path} is not a dexsingrasp_ms PPO checkpoint (missing {list(REQUIRED_KEYS)})")
+    if ckpt["format"] != FORMAT:
+        raise ValueError(f"checkpoint file {path} has format {ckpt['format']!r}, expected {FORMAT!r}")
+    return ckpt
+
+
+def rng_state() -> dict:
+    """The Python, NumPy and torch (CPU and CUDA) RNG states, in weights_only-loadable types."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    state = dict(
+        python=random.getstate(),
+        numpy=(kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)),
+        torch=torch.get_rng_state(),
+    )
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict) -> None:
+    random.setstate(_tuplify(state["python"]))
+    kind, keys, pos, has_gauss, cached = state["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
+    torch.set_rng_state(state["torch"].cpu())
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
+
+
+def _tuplify(x):
+    return tuple(_tuplify(v) for v in x) if isinstance(x, (list, tuple)) else x

@@ -1,0 +1,165 @@
+"""Clutter-arrangement curriculum: train stage after stage, each warm-started from the previous
+stage's best checkpoint, and keep the D-8 and R-8 policies as the teachers.
+
+Orders (``--order``), for the paper's curriculum table:
+
+* ``dense-to-random`` (the paper's): SO -> D-4 -> D-6 -> D-8 -> R-4 -> R-6 -> R-8
+* ``random-to-dense``: SO -> R-4 -> R-6 -> R-8 -> D-4 -> D-6 -> D-8
+* ``scratch``: D-4, D-6, D-8, R-4, R-6, R-8, each trained from scratch
+
+Layout of ``run_dir``::
+
+    curriculum_state.json   progress (written atomically after every stage)
+    00_SO/ 01_D4/ ...       one PPO run per stage (see dexsingrasp_ms.rl.trainer)
+    teacher_D8.pt           copy of the D-8 stage's best.pt
+    teacher_R8.pt           copy of the R-8 stage's best.pt
+
+Running the same command again after an interruption skips the finished stages and resumes the
+interrupted one from its ``checkpoints/latest.pt`` (iteration, optimizer, lr, RNG).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+import dexsingrasp_ms
+from dexsingrasp_ms.rl.checkpoint import atomic_copy
+from dexsingrasp_ms.rl.config import PPOConfig
+
+ORDERS: dict[str, tuple[str, ...]] = {
+    "dense-to-random": ("SO", "D4", "D6", "D8", "R4", "R6", "R8"),
+    "random-to-dense": ("SO", "R4", "R6", "R8", "D4", "D6", "D8"),
+    "scratch": ("D4", "D6", "D8", "R4", "R6", "R8"),
+}
+TEACHERS = {"D8": "teacher_D8.pt", "R8": "teacher_R8.pt"}
+STATE_FILE = "curriculum_state.json"
+RANDOM_DATA = Path(dexsingrasp_ms.__file__).resolve().parent / "clutter" / "data" / "random_arrangements.npz"
+
+
+def random_data_available() -> bool:
+    """Whether the shipped random arrangements (needed by the R-n tasks) exist."""
+    return RANDOM_DATA.is_file()
+
+
+@dataclass
+class CurriculumConfig:
+    """Curriculum of PPO stages (defaults: the paper's dense-to-random order, 10k iterations each)."""
+
+    run_dir: str = "runs/curriculum"
+    """stage runs, the state file and the teachers go here"""
+    order: Literal["dense-to-random", "random-to-dense", "scratch"] = "dense-to-random"
+    """stage order: the paper's dense-to-random, random-to-dense, or each task from scratch"""
+    stages: tuple[str, ...] | None = None
+    """explicit stage list (task suffixes, e.g. SO D4 D6 D8) instead of the order's"""
+    iterations: int = 10_000
+    """PPO iterations per stage"""
+    stage_iterations: dict[str, int] = field(default_factory=dict)
+    """per-stage budgets overriding --iterations, e.g. --stage-iterations D8 20000 R8 15000"""
+    warm_start: bool | None = None
+    """start each stage from the previous stage's best.pt (default: yes, except for --order scratch)"""
+    init_from: str | None = None
+    """checkpoint to start the first stage from (default: scratch)"""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO settings shared by all stages (env_id, run_dir, iterations, init_from, resume are set per stage)"""
+
+    def stage_list(self) -> tuple[str, ...]:
+        stages = tuple(self.stages) if self.stages else ORDERS[self.order]
+        for s in stages:
+            if s not in dexsingrasp_ms.TASKS:
+                raise ValueError(f"unknown stage {s!r}; tasks are {list(dexsingrasp_ms.TASKS)}")
+        unknown = set(self.stage_iterations) - set(stages)
+        if unknown:
+            raise ValueError(f"--stage-iterations names stages not in the curriculum: {sorted(unknown)}")
+        return stages
+
+    def warm(self) -> bool:
+        return self.order != "scratch" if self.warm_start is None else self.warm_start
+
+
+def stage_dir(run_dir: Path, index: int, stage: str) -> Path:
+    return run_dir / f"{index:02d}_{stage}"
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def load_state(path: Path, stages: tuple[str, ...], order: str) -> dict:
+    """The progress file, or a fresh state; a file made for another stage list is an error."""
+    if not path.exists():
+        return dict(order=order, stages=list(stages), completed={}, current=None)
+    try:
+        state = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"curriculum state file {path} is corrupted: {e}") from e
+    if state.get("stages") != list(stages):
+        raise ValueError(
+            f"{path} belongs to a curriculum with stages {state.get('stages')}, not {list(stages)}: "
+            "use another --run-dir or the same stages"
+        )
+    return state
+
+
+def run_curriculum(
+    cfg: CurriculumConfig,
+    train_fn: Callable[[PPOConfig], object] | None = None,
+    require_random_data: bool = True,
+) -> dict:
+    """Run (or resume) the curriculum; returns the final state dict. ``train_fn`` (default: our PPO
+    ``train``) takes a :class:`PPOConfig` and returns an object with ``best`` (path of the stage's
+    best checkpoint), ``iteration`` and ``best_eval``."""
+    if train_fn is None:
+        from dexsingrasp_ms.rl.trainer import train as train_fn
+    stages = cfg.stage_list()
+    if require_random_data and any(s.startswith("R") for s in stages) and not random_data_available():
+        raise FileNotFoundError(
+            f"the R-n stages need the random arrangements {RANDOM_DATA} (scripts/generate_random_arrangements.py); "
+            "or pass --stages SO D4 D6 D8"
+        )
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    state_path = run_dir / STATE_FILE
+    state = load_state(state_path, stages, cfg.order)
+    previous_best = cfg.init_from
+    for index, stage in enumerate(stages):
+        done = state["completed"].get(stage)
+        if done is not None:
+            previous_best = done["best"]
+            continue
+        sdir = stage_dir(run_dir, index, stage)
+        init = previous_best if (cfg.warm() or index == 0) else None
+        stage_cfg = replace(
+            cfg.ppo,
+            env_id=f"DexSinGrasp-{stage}",
+            run_dir=str(sdir),
+            iterations=cfg.stage_iterations.get(stage, cfg.iterations),
+            init_from=init,
+            resume=(sdir / "checkpoints" / "latest.pt").exists(),
+        )
+        state["current"] = stage
+        write_json_atomic(state_path, state)
+        how = "resuming" if stage_cfg.resume else (f"warm start from {init}" if init else "from scratch")
+        print(f"[curriculum] stage {index + 1}/{len(stages)} {stage}: {stage_cfg.iterations} iterations, {how}")
+        result = train_fn(stage_cfg)
+        best = str(result.best)
+        state["completed"][stage] = dict(
+            best=best, run_dir=str(sdir), iteration=int(result.iteration), init_from=init,
+            best_eval=getattr(result, "best_eval", None),
+        )  # fmt: skip
+        if stage in TEACHERS:
+            teacher = atomic_copy(best, run_dir / TEACHERS[stage])
+            state.setdefault("teachers", {})[stage] = str(teacher)
+        state["current"] = None
+        write_json_atomic(state_path, state)
+        previous_best = best
+    return state

@@ -1,0 +1,279 @@
+"""PPO training loop for the DexSinGrasp tasks (the whole loop in :func:`train`; the pieces are in
+``networks``, ``ppo``, ``vec_env``, ``checkpoint``, ``evaluation`` and ``logger``).
+
+One iteration: collect ``horizon`` steps from every env with the stochastic policy; compute GAE
+advantages (time-outs bootstrapped with the critic's value of the final observation); run
+``update_epochs`` epochs over ``num_minibatches`` shuffled minibatches of the clipped PPO loss,
+adapting the learning rate to the KL of each minibatch; update the observation normaliser with the
+iteration's observations; log; evaluate and checkpoint when due.
+
+Run layout (``run_dir``)::
+
+    config.json             the PPOConfig of the (latest) launch
+    tb/                     TensorBoard events
+    checkpoints/latest.pt   the newest checkpoint (``--resume`` reads it)
+    checkpoints/iter_NNNNNN.pt  numbered copies (the last ``keep_checkpoints``)
+    checkpoints/best.pt     the checkpoint with the best evaluation (SR, then AS)
+
+Resume restores the iteration and step counters, network, normaliser, optimizer, learning rate,
+best score and the Python / NumPy / torch RNG states; the simulator state is not saved, so the envs
+start fresh episodes (reset with seed ``seed + iteration``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import defaultdict, deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from dexsingrasp_ms.rl import ppo
+from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_copy, atomic_save, load_checkpoint, rng_state, set_rng_state
+from dexsingrasp_ms.rl.config import PPOConfig
+from dexsingrasp_ms.rl.evaluation import make_eval_env, rollout_metrics
+from dexsingrasp_ms.rl.logger import Logger
+from dexsingrasp_ms.rl.networks import ActorCritic
+from dexsingrasp_ms.rl.policy import PPOPolicy
+from dexsingrasp_ms.rl.vec_env import make_vec_env
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    latest: Path
+    best: Path
+    iteration: int
+    best_eval: dict | None
+
+
+def seed_everything(seed: int) -> None:
+    import random
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def make_adam(params, lr: float) -> torch.optim.Adam:
+    """Adam; the fused implementation where this torch has it (about 2x faster on the CPU)."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return torch.optim.Adam(params, lr=lr)
+
+
+def is_better(metrics: dict, best: dict | None) -> bool:
+    """Higher success rate wins; equal success rates: fewer average steps."""
+    if best is None:
+        return True
+    return (metrics["success_rate"], -metrics["avg_steps"]) > (best["success_rate"], -best["avg_steps"])
+
+
+def train(cfg: PPOConfig) -> TrainResult:
+    cfg.validate()
+    if cfg.torch_threads > 0:
+        torch.set_num_threads(cfg.torch_threads)
+    elif cfg.sim_backend in ("physx_cpu", "cpu"):
+        torch.set_num_threads(1)
+    device = cfg.torch_device()
+    run_dir = Path(cfg.run_dir)
+    ckpt_dir = run_dir / "checkpoints"
+    latest_path, best_path = ckpt_dir / "latest.pt", ckpt_dir / "best.pt"
+    env_kwargs = cfg.env_kwargs_dict()
+
+    resumed = load_checkpoint(latest_path) if cfg.resume else None  # FileNotFoundError if there is none
+    if resumed is None:
+        if latest_path.exists():
+            raise FileExistsError(f"{run_dir} already holds a run ({latest_path}): pass --resume or another --run-dir")
+        for stale in [best_path, *ckpt_dir.glob("iter_*.pt")]:
+            stale.unlink(missing_ok=True)
+    warm = load_checkpoint(cfg.init_from) if (cfg.init_from and resumed is None) else None
+    seed_everything(cfg.seed)
+
+    envs = make_vec_env(cfg.env_id, cfg.num_envs, cfg.sim_backend, env_kwargs, cfg.ignore_terminations, device)
+    model = ActorCritic(
+        envs.obs_dim, envs.act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs,
+        cfg.obs_norm_clip,
+    ).to(device)  # fmt: skip
+    optimizer = make_adam(model.parameters(), cfg.learning_rate)
+    lr, start_iter, global_step, best_eval = cfg.learning_rate, 0, 0, None
+    if resumed is not None:
+        model.load_state_dict(resumed["model"])
+        optimizer.load_state_dict(resumed["optimizer"])
+        lr, start_iter, global_step = resumed["lr"], resumed["iteration"], resumed["global_step"]
+        best_eval = resumed.get("best")
+        set_rng_state(resumed["rng"])
+    elif warm is not None:
+        if (warm["obs_dim"], warm["act_dim"]) != (envs.obs_dim, envs.act_dim):
+            raise ValueError(f"{cfg.init_from}: obs/act dims {warm['obs_dim']}/{warm['act_dim']} do not match the env")
+        try:
+            model.load_state_dict(warm["model"])
+        except RuntimeError as e:
+            raise ValueError(f"--init-from {cfg.init_from}: its network does not match this run's sizes: {e}") from e
+
+    def checkpoint(iteration: int, eval_metrics: dict | None = None) -> dict:
+        return dict(
+            format=FORMAT, iteration=iteration, global_step=global_step, lr=lr, config=cfg.to_dict(),
+            obs_dim=envs.obs_dim, act_dim=envs.act_dim, model=model.state_dict(),
+            optimizer=optimizer.state_dict(), rng=rng_state(), best=best_eval, eval=eval_metrics,
+            init_from=cfg.init_from,
+        )  # fmt: skip
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    logger = Logger(run_dir / "tb", purge_step=start_iter if resumed is not None else None)
+    eval_env = None
+    eval_env_id = cfg.eval_env_id or cfg.env_id
+    eval_n = cfg.eval_num_envs or (1 if cfg.sim_backend in ("physx_cpu", "cpu") else min(cfg.eval_episodes, 256))
+    eval_kwargs = dict(env_kwargs, num_envs=eval_n, sim_backend=cfg.sim_backend)
+
+    batch_size = cfg.horizon * cfg.num_envs
+    minibatch_size = batch_size // cfg.num_minibatches
+    rollout = ppo.Rollout.empty(cfg.horizon, cfg.num_envs, envs.obs_dim, envs.act_dim, device)
+    recent = dict(ret=deque(maxlen=100), success=deque(maxlen=100), steps=deque(maxlen=100))
+    obs = envs.reset(seed=cfg.seed + start_iter)
+
+    bar = tqdm(range(start_iter, cfg.iterations), initial=start_iter, total=cfg.iterations, disable=not cfg.progress)
+    for iteration in bar:
+        t_start = time.perf_counter()
+        term_sums: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
+
+        # ------------------------------------------------------------- collect a rollout
+        for t in range(cfg.horizon):
+            with torch.no_grad():
+                dist = model.distribution(obs)
+                action = dist.sample()
+                value = model.value(obs)
+            step = envs.step(action.clamp(envs.action_low, envs.action_high))
+            reward = step.reward
+            if cfg.bootstrap_timeouts and step.final_obs is not None:
+                timeout = (step.truncated & ~step.terminated).float()
+                with torch.no_grad():
+                    reward = reward + cfg.gamma * model.value(step.final_obs) * timeout
+            rollout.obs[t], rollout.actions[t], rollout.values[t] = obs, action, value
+            rollout.logp[t] = dist.log_prob(action).sum(-1)
+            rollout.mu[t], rollout.std[t] = dist.mean, dist.stddev
+            rollout.rewards[t] = reward
+            rollout.dones[t] = (step.terminated | step.truncated).float()
+            for name, v in step.reward_terms.items():
+                term_sums[name] += v.float().mean()
+            if step.episodes is not None:
+                recent["ret"].extend(step.episodes["return"].tolist())
+                recent["success"].extend(step.episodes["success"].float().tolist())
+                recent["steps"].extend(step.episodes["steps"].tolist())
+            obs = step.obs
+        global_step += batch_size
+        t_collect = time.perf_counter() - t_start
+
+        # ------------------------------------------------------------- advantages
+        with torch.no_grad():
+            next_value = model.value(obs)
+        advantages, returns = ppo.compute_gae(
+            rollout.rewards, rollout.values, rollout.dones, next_value, cfg.gamma, cfg.gae_lambda
+        )
+        b = rollout.flat(advantages, returns)
+
+        # ------------------------------------------------------------- PPO update
+        stats = defaultdict(list)
+        for _epoch in range(cfg.update_epochs):
+            perm = torch.randperm(batch_size, device=device)
+            for start in range(0, minibatch_size * cfg.num_minibatches, minibatch_size):
+                idx = perm[start : start + minibatch_size]
+                dist = model.distribution(b["obs"][idx])
+                new_logp = dist.log_prob(b["actions"][idx]).sum(-1)
+                with torch.no_grad():
+                    kl = ppo.gaussian_kl(b["mu"][idx], b["std"][idx], dist.mean, dist.stddev).mean().item()
+                if cfg.lr_schedule == "adaptive":
+                    lr = ppo.adapt_learning_rate(lr, kl, cfg.target_kl, cfg.lr_factor, cfg.lr_min, cfg.lr_max)
+                    for group in optimizer.param_groups:
+                        group["lr"] = lr
+                adv = b["advantages"][idx]
+                if cfg.normalize_advantages:
+                    adv = ppo.normalize(adv)
+                pg_loss, clip_frac = ppo.clipped_policy_loss(new_logp, b["logp"][idx], adv, cfg.clip_coef)
+                v_loss = ppo.value_loss(
+                    model.value(b["obs"][idx]), b["returns"][idx], b["values"][idx] if cfg.value_clip else None,
+                    cfg.clip_coef if cfg.value_clip else None,
+                )  # fmt: skip
+                entropy = dist.entropy().sum(-1).mean()
+                loss = pg_loss + cfg.value_coef * v_loss - cfg.entropy_coef * entropy
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+                optimizer.step()
+                for k, v in dict(policy=pg_loss, value=v_loss, entropy=entropy, clip_frac=clip_frac).items():
+                    stats[k].append(v.item())
+                stats["kl"].append(kl)
+                stats["grad_norm"].append(float(grad_norm))
+        if cfg.normalize_obs:
+            model.obs_rms.update(b["obs"])
+        t_iter = time.perf_counter() - t_start
+
+        # ------------------------------------------------------------- log
+        it = iteration + 1
+        scalars = {f"losses/{k}": float(np.mean(v)) for k, v in stats.items()}
+        scalars.update({f"reward_terms/{k}": (v / cfg.horizon).item() for k, v in term_sums.items()})
+        scalars.update({
+            "charts/learning_rate": lr,
+            "charts/action_std": model.log_std.exp().mean().item(),
+            "charts/step_reward": rollout.rewards.mean().item(),
+            "charts/fps": batch_size / t_iter,
+            "charts/collect_fps": batch_size / max(t_collect, 1e-9),
+            "charts/iteration_seconds": t_iter,
+            "charts/global_step": global_step,
+        })  # fmt: skip
+        if recent["ret"]:
+            scalars["charts/episode_return"] = float(np.mean(recent["ret"]))
+            scalars["charts/success_rate"] = float(np.mean(recent["success"]))
+            scalars["charts/avg_steps"] = float(np.mean(recent["steps"]))
+        logger.log(scalars, it)
+        bar.set_postfix(
+            ret=f"{scalars.get('charts/episode_return', float('nan')):.1f}",
+            sr=f"{scalars.get('charts/success_rate', float('nan')):.2f}",
+            kl=f"{scalars['losses/kl']:.4f}",
+            fps=f"{scalars['charts/fps']:.0f}",
+        )
+
+        # ------------------------------------------------------------- evaluate, checkpoint
+        last = it == cfg.iterations
+        eval_metrics = None
+        if cfg.eval_episodes > 0 and ((cfg.eval_every > 0 and it % cfg.eval_every == 0) or last):
+            if eval_env is None:
+                eval_env = make_eval_env(eval_env_id, eval_kwargs)
+            eval_metrics = rollout_metrics(
+                eval_env_id,
+                PPOPolicy(model, device),
+                cfg.eval_episodes,
+                cfg.eval_seed,
+                eval_kwargs,
+                env=eval_env,
+                success_key=cfg.eval_success_key,
+            )
+            model.train()
+            logger.log({f"eval/{k}": v for k, v in eval_metrics.items()}, it)
+            if is_better(eval_metrics, best_eval):
+                best_eval = dict(eval_metrics, iteration=it)
+                atomic_save(checkpoint(it, eval_metrics), best_path)
+        if last or (cfg.checkpoint_every > 0 and it % cfg.checkpoint_every == 0):
+            atomic_save(checkpoint(it, eval_metrics), latest_path)
+            if cfg.keep_checkpoints > 0:
+                atomic_copy(latest_path, ckpt_dir / f"iter_{it:06d}.pt")
+                for old in sorted(ckpt_dir.glob("iter_*.pt"))[: -cfg.keep_checkpoints]:
+                    old.unlink()
+    bar.close()
+
+    if not latest_path.exists():  # zero iterations requested: still leave a loadable checkpoint
+        atomic_save(checkpoint(start_iter), latest_path)
+    if not best_path.exists():  # no evaluation ran: the final policy is the best we know
+        atomic_copy(latest_path, best_path)
+    logger.close()
+    envs.close()
+    if eval_env is not None:
+        eval_env.close()
+    return TrainResult(run_dir, latest_path, best_path, max(start_iter, cfg.iterations), best_eval)

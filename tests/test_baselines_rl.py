@@ -1,0 +1,128 @@
+"""The Multi-Stage switch on synthetic states, the SR / AS evaluator, and tiny end-to-end runs of the
+GraspReward-Only and Multi-Stage baselines."""
+
+import json
+from dataclasses import replace
+
+import pytest
+import torch
+
+from dexsingrasp_ms import OBS_SLICES
+from dexsingrasp_ms.rl import MultiStagePolicy, PPOConfig, rollout_metrics
+from dexsingrasp_ms.rl.baselines import (
+    EvalConfig,
+    GraspRewardOnlyConfig,
+    MultiStageConfig,
+    run_grasp_reward_only,
+    run_multi_stage,
+)
+from dexsingrasp_ms.rl.multi_stage import mean_neighbour_distance
+
+SING = OBS_SLICES["singulation_dist"]
+
+
+class Constant:
+    """A policy that always returns ``value``; records its resets."""
+
+    def __init__(self, value: float):
+        self.value, self.resets = value, []
+        self.obs_dim, self.act_dim = 168, 22
+
+    def reset(self, env_idx=None):
+        self.resets.append(env_idx)
+
+    def __call__(self, obs):
+        return torch.full((obs.shape[0], 22), self.value)
+
+
+def states(*rows):
+    obs = torch.zeros(len(rows), 168)
+    for i, d in enumerate(rows):
+        obs[i, SING.start : SING.start + len(d)] = torch.tensor(d)
+    return obs
+
+
+def test_mean_distance_ignores_the_zero_padding():
+    d = mean_neighbour_distance(states([0.2, 0.1], [0.1, 0.1, 0.1414, 0.1414], []))
+    torch.testing.assert_close(d[:2], torch.tensor([0.15, 0.1207]))
+    assert d[2] == float("inf")
+
+
+def test_switch_fires_exactly_when_the_distance_criterion_is_met():
+    sing, grasp = Constant(-1.0), Constant(1.0)
+    policy = MultiStagePolicy(sing, grasp, threshold=0.16)
+    dense8 = [0.1, 0.1, 0.1, 0.1, 0.1414, 0.1414, 0.1414, 0.1414]
+    # env 0: D-8 start (mean 0.12); env 1: mean 0.17; env 2: mean exactly 0.16 (not > 0.16);
+    # env 3: no neighbours; env 4: [0.3, 0.01] mean 0.155 (would be 0.04 if the padding counted)
+    obs = states(dense8, [0.17, 0.17], [0.16, 0.16], [], [0.3, 0.01])
+    a = policy(obs)
+    assert a[:, 0].tolist() == [-1.0, 1.0, -1.0, 1.0, -1.0]
+    assert policy.criterion(obs).tolist() == [False, True, False, True, False]
+    # next step: env 0 pushed apart (0.2 each) switches; env 1 drops back to 0.1 but stays latched;
+    # env 2 just above the threshold switches
+    a = policy(states([0.2] * 8, [0.1, 0.1], [0.1601, 0.16], [], [0.3, 0.01]))
+    assert a[:, 0].tolist() == [1.0, 1.0, 1.0, 1.0, -1.0]
+    assert policy.switched.tolist() == [True, True, True, True, False]
+    # per-env reset: env 1 starts over with the singulation policy
+    policy.reset(env_idx=torch.tensor([1]))
+    assert sing.resets[-1].tolist() == [1] and grasp.resets[-1].tolist() == [1]
+    a = policy(states(dense8, dense8, dense8, [], [0.3, 0.01]))
+    assert a[:, 0].tolist() == [1.0, -1.0, 1.0, 1.0, -1.0]
+    policy.reset()
+    a = policy(states(dense8, dense8))  # a new batch size after a full reset
+    assert a[:, 0].tolist() == [-1.0, -1.0]
+
+
+def test_rollout_metrics_counts_failures_as_the_episode_limit():
+    from dexsingrasp_ms.policies import TopDownGraspPolicy
+
+    m = rollout_metrics("DexSinGrasp-SO", Constant(0.0), episodes=2, seed=0, env_kwargs={"max_episode_steps": 5})
+    assert m == dict(success_rate=0.0, avg_steps=5.0, episodes=2, successes=0)
+    scripted = TopDownGraspPolicy(1)
+    m = rollout_metrics("DexSinGrasp-SO", scripted, episodes=1, seed=0)
+    # the scripted top-down grasp lifts a lone cube (at step 202 with this seed): AS = first success step
+    assert m["successes"] == 1 and 150 < m["avg_steps"] < 300
+
+
+TINY = PPOConfig(iterations=1, horizon=2, num_minibatches=1, update_epochs=1, actor_hidden=(16,), critic_hidden=(16,),
+                 eval_episodes=0, progress=False)  # fmt: skip
+QUICK_EVAL = EvalConfig(tasks=("D4",), episodes=1, max_episode_steps=5)
+
+
+def test_grasp_reward_only_trains_on_so_without_singulation_then_evaluates(tmp_path):
+    cfg = GraspRewardOnlyConfig(run_dir=str(tmp_path), ppo=replace(TINY, env_id="DexSinGrasp-D8"), eval=QUICK_EVAL)
+    out = run_grasp_reward_only(cfg)
+    train_cfg = json.loads((tmp_path / "train" / "config.json").read_text())
+    assert train_cfg["env_id"] == "DexSinGrasp-SO"  # forced
+    assert json.loads(train_cfg["env_kwargs"])["reward_config"] == {"singulation": False}
+    assert out["results"]["D4"] == dict(success_rate=0.0, avg_steps=5.0, episodes=1, successes=0)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["method"] == "GraspReward-Only" and "D4" in saved["results"]
+    assert "SR D4" in (tmp_path / "results.md").read_text()
+
+
+def test_multi_stage_trains_both_policies_then_evaluates(tmp_path):
+    cfg = MultiStageConfig(
+        run_dir=str(tmp_path),
+        sing=replace(TINY, env_id="DexSinGrasp-D4", eval_success_key="singulation_success"),
+        grasp=TINY,
+        eval=QUICK_EVAL,
+    )
+    out = run_multi_stage(cfg)
+    sing_cfg = json.loads((tmp_path / "singulation" / "config.json").read_text())
+    grasp_cfg = json.loads((tmp_path / "grasp" / "config.json").read_text())
+    assert json.loads(sing_cfg["env_kwargs"])["reward_config"] == {"objective": "singulation"}
+    assert grasp_cfg["env_id"] == "DexSinGrasp-SO"
+    assert json.loads(grasp_cfg["env_kwargs"])["reward_config"] == {"singulation": False}
+    assert out["threshold"] == pytest.approx(0.16) and out["results"]["D4"]["episodes"] == 1
+    # reuse both trained policies without training again
+    again = run_multi_stage(
+        replace(
+            cfg,
+            run_dir=str(tmp_path / "reuse"),
+            sing_checkpoint=out["singulation_checkpoint"],
+            grasp_checkpoint=out["grasp_checkpoint"],
+        )  # fmt: skip
+    )
+    assert again["results"] == out["results"]
+    assert not (tmp_path / "reuse" / "singulation").exists()
