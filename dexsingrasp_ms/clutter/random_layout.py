@@ -5,21 +5,30 @@ Construction (per attempt, all randomness from the caller's ``numpy.random.Gener
 * the target is a 1x1 cube at the origin (yaw ``target_yaw`` = 0);
 * neighbours fill *slots* around it: first the 4 sides (for n < 4, n distinct random sides), then
   ``n - 4`` distinct random corners;
-* a side piece has a random type; a 1x2/1x3 lies along the side (spanning it, shifted towards a
-  free adjacent corner) with probability ``p_along`` when an adjacent corner is left free, else it
-  points radially outwards; a 1x1 is shifted tangentially by up to ``side_shift``;
-* a corner piece has a random type, long axis along x or y (pointing away from the target);
+* a piece type is drawn from ``type_probs``; a type that cannot be placed in a slot (after
+  ``piece_tries`` candidate poses) is dropped for that slot and the type redrawn;
+* side pieces: a 1x2/1x3 lies along the side (spanning it, shifted towards a free adjacent corner)
+  with probability ``p_along`` when an adjacent corner is left free, else it points radially
+  outwards (if that fits the region); a 1x1 or radial piece is shifted tangentially by up to
+  ``side_shift``;
+* corner pieces: long axis along x or y of the corner (pointing away from the target), put past
+  the two adjacent side pieces;
 * every piece gets a yaw jitter in ``+-yaw_jitter_deg`` and is then translated along its
   closest-approach direction until its footprint gap to the target equals a gap drawn uniformly in
   ``[gap_min, gap_max]``;
-* a piece is redrawn (up to ``piece_tries`` times) while it comes closer than ``clearance`` to an
-  already placed object or leaves the ``region`` x ``region`` square centred on the target; an
-  attempt that cannot place a piece, or (for n >= ``snc_from_n``) that fails
-  :func:`certify_snc`, is discarded and restarted.
+* a candidate is rejected when it comes closer than ``clearance`` to an already placed object or
+  leaves the ``region`` x ``region`` square centred on the target; for n >= ``snc_from_n`` also
+  when it leaves a fingertip slot (``fingertip_width - snc_margin``) next to the target where it is
+  already final (checked per corner, and early on the middle of each side), and the finished
+  layout must pass :func:`certify_snc` at ``fingertip_width - snc_margin``;
+* an attempt that cannot place a piece is discarded and restarted.
 
 So every kept layout has all target gaps in [gap_min, gap_max] (below the fingertip width),
 pairwise clearance >= ``clearance``, and for n = 8 certified SNC. n = 4, 6 are curriculum stages and
-are not required to be SNC.
+are not required to be SNC. Consequences of the constraints: with all 8 neighbours within
+``gap_max`` of the target and the 0.5 m region, a 1x3 fits neither a corner nor (radially) a side,
+so R-8 holds 1x1 and 1x2 pieces only; and since a tilted face opens a wedge a fingertip fits in,
+the side pieces of R-8 end up only slightly rotated (the SNC rejection, not a separate parameter).
 """
 
 from __future__ import annotations
@@ -28,9 +37,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .geometry import polygon_distance, polygon_distance_batch, polygons_overlap
+from .geometry import point_polygon_distance, polygon_distance, polygon_distance_batch, polygons_overlap
 from .layout import Layout, footprints, rect_corners, to_array
-from .snc import certify_snc, free_slots, perimeter_samples
+from .snc import certify_snc, perimeter_samples
 from .specs import CUBE, FINGERTIP_WIDTH, MAX_NEIGHBOURS, MAX_OBJECTS, TYPE_1X1, TYPE_HALF_SIZES
 
 GENERATOR_VERSION = "dexsingrasp_ms.random_layout/1"
@@ -52,13 +61,16 @@ class RandomLayoutParams:
     p_along: float = 0.5
     #: tangential shift range of 1x1 / radial side pieces and jitter of along pieces (m)
     side_shift: float = 0.015
-    #: corner pieces: the closest-approach direction from the target corner is kept within
-    #: [corner_angle_min, 90 - corner_angle_min] degrees of the local x axis
-    corner_angle_min_deg: float = 15.0
+    #: corner pieces: the direction from the target's corner to the piece is kept within
+    #: [corner_angle_min, 90 - corner_angle_min] degrees of the corner frame's x axis
+    corner_angle_min_deg: float = 10.0
     target_yaw: float = 0.0
     #: n >= snc_from_n must pass certify_snc (with fingertip_width)
     snc_from_n: int = 8
     fingertip_width: float = FINGERTIP_WIDTH
+    #: the generator demands free slots below ``fingertip_width - snc_margin`` on the default
+    #: perimeter sampling, so that the layouts stay SNC under any finer sampling
+    snc_margin: float = 0.001
     #: candidate poses per (slot, type) before the type is dropped for that slot
     piece_tries: int = 64
     max_attempts: int = 5000
@@ -66,6 +78,8 @@ class RandomLayoutParams:
     def __post_init__(self):
         if not 0 < self.clearance <= self.gap_min < self.gap_max:
             raise ValueError("need 0 < clearance <= gap_min < gap_max")
+        if self.gap_max >= self.fingertip_width - self.snc_margin:
+            raise ValueError("gap_max must stay below fingertip_width - snc_margin")
         if len(self.type_probs) != 3 or abs(sum(self.type_probs) - 1.0) > 1e-6:
             raise ValueError("type_probs must be 3 probabilities summing to 1")
 
@@ -101,6 +115,12 @@ def _set_gap_batch(target_poly, xy, yaw, half, gap, iters: int = 6):
     return xy, valid
 
 
+def _extents(hx, hy, theta):
+    """Half extents (along the frame's x, y) of a rectangle rotated by ``theta`` in that frame."""
+    c, s = np.abs(np.cos(theta)), np.abs(np.sin(theta))
+    return hx * c + hy * s, hx * s + hy * c
+
+
 def _side_candidates(i, typ, free_adjacent, K, rng, p):
     """K rough poses (xy, yaw) and gaps for a piece of type ``typ`` on side i (before the gap
     correction); None if the type cannot sit on this side (a long piece that fits neither along
@@ -121,29 +141,45 @@ def _side_candidates(i, typ, free_adjacent, K, rng, p):
     else:  # only towards the free one
         s_along = (1.0 if plus_free else -1.0) * excess + u_shift * p.side_shift
     s = np.where(along, s_along, u_shift * p.side_shift)
-    depth = np.where(along, hx, hy if long_ else hx)  # half extent along the side's normal
-    yaw_l = np.where(along, 0.0, np.pi / 2 if long_ else 0.0)
+    theta = np.where(along | (not long_), 0.0, np.pi / 2) + jit  # yaw in the side's frame
+    depth, _ = _extents(hx, hy, theta)  # half extent along the side's outward normal
     local = np.stack([CUBE / 2 + g + depth, s], -1)
     a = _SIDE_ANGLES[i]
-    return local @ _rot(a).T, _wrap(a + yaw_l + jit), g
+    return local @ _rot(a).T, _wrap(a + theta), g
 
 
-def _corner_candidates(c, typ, K, rng, p):
+def _corner_candidates(c, typ, K, rng, p, polys_xy_side, polys_yx_side):
     """K rough poses and gaps for a piece at corner c, long axis pointing away along x or y of the
-    corner's frame; None if the type cannot fit the region there."""
+    corner's frame (rotated by c * pi/2 so that the corner is the (+x, +y) one); None if the type
+    cannot fit the region there.
+
+    The piece's rotated bounding box is put in the corner's quadrant, past the adjacent side pieces
+    (``polys_xy_side``: the piece on the frame's +x side, ``polys_yx_side``: on its +y side; None if
+    absent) plus the clearance, at a gap drawn in [gap_min, gap_max] from the target's corner."""
     hx, hy = TYPE_HALF_SIZES[typ, :2]
     if CUBE / 2 + p.gap_min + 2 * hy > p.region / 2:
         return None
+    a = c * np.pi / 2
+    R = _rot(a)
+    h = CUBE / 2
+    # how far the side pieces reach past the target's corner, in the corner frame
+    need_y = 0.0 if polys_xy_side is None else (polys_xy_side @ R)[:, 1].max() - h + p.clearance
+    need_x = 0.0 if polys_yx_side is None else (polys_yx_side @ R)[:, 0].max() - h + p.clearance
+    need_x, need_y = max(need_x, 0.0), max(need_y, 0.0)
     jit = np.deg2rad(p.yaw_jitter_deg) * rng.uniform(-1, 1, K)
     along_x = (typ != TYPE_1X1) & (rng.random(K) < 0.5)
-    g = rng.uniform(p.gap_min, p.gap_max, K)
+    u_gap, u_phi = rng.random(K), rng.random(K)
+    g_lo = max(p.gap_min, float(np.hypot(need_x, need_y)))
+    g = g_lo + u_gap * max(p.gap_max - g_lo, 0.0)
     amin = np.deg2rad(p.corner_angle_min_deg)
-    phi = rng.uniform(amin, np.pi / 2 - amin, K)
-    ex = np.where(along_x, hy, hx)  # half extents in the corner frame
-    ey = np.where(along_x, hx, hy)
-    local = np.stack([CUBE / 2 + g * np.cos(phi) + ex, CUBE / 2 + g * np.sin(phi) + ey], -1)
-    a = c * np.pi / 2
-    return local @ _rot(a).T, _wrap(a + np.where(along_x, np.pi / 2, 0.0) + jit), g
+    with np.errstate(invalid="ignore", divide="ignore"):
+        phi_lo = np.maximum(np.arcsin(np.clip(need_y / g, 0, 1)), amin)
+        phi_hi = np.minimum(np.arccos(np.clip(need_x / g, 0, 1)), np.pi / 2 - amin)
+    phi = phi_lo + u_phi * np.maximum(phi_hi - phi_lo, 0.0)
+    theta = np.where(along_x, np.pi / 2, 0.0) + jit
+    ex, ey = _extents(hx, hy, theta)
+    local = np.stack([h + g * np.cos(phi) + ex, h + g * np.sin(phi) + ey], -1)
+    return local @ R.T, _wrap(a + theta), g
 
 
 def _corner_sample_mask(pts, c):
@@ -175,7 +211,7 @@ def _count(diag, why, k=1):
         diag[why] = diag.get(why, 0) + int(k)
 
 
-def _place_piece(kind, idx, typ, polys, corner_set, rng, p, snc_samples, diag):
+def _place_piece(kind, idx, typ, polys, side_polys, corner_set, rng, p, snc_samples, diag):
     """Draw ``piece_tries`` candidate poses for one piece at once and return the first valid one
     (xy, yaw, footprint) or None. Taking the first valid of i.i.d. draws is the same as redrawing
     one at a time until one is valid."""
@@ -185,7 +221,7 @@ def _place_piece(kind, idx, typ, polys, corner_set, rng, p, snc_samples, diag):
         free = ((idx % 4) not in corner_set, ((idx - 1) % 4) not in corner_set)
         cand = _side_candidates(idx, typ, free, K, rng, p)
     else:
-        cand = _corner_candidates(idx, typ, K, rng, p)
+        cand = _corner_candidates(idx, typ, K, rng, p, side_polys.get(idx % 4), side_polys.get((idx + 1) % 4))
     if cand is None:
         _count(diag, f"{kind}: type {typ} cannot fit")
         return None
@@ -205,21 +241,30 @@ def _place_piece(kind, idx, typ, polys, corner_set, rng, p, snc_samples, diag):
         clear = polygon_distance_batch(cand_polys, q)[0] >= p.clearance
         _count(diag, f"{kind}: overlap", (ok & ~clear).sum())
         ok &= clear
-    for j in np.flatnonzero(ok):
-        poly = cand_polys[j]
-        if snc_samples is not None:
-            pts, nrm = snc_samples
-            if kind == "side":  # early pruning: the middle of the side must leave no slot already
-                m = _side_middle_mask(pts, idx, p.fingertip_width)
-                obstacles = poly[None]
-            else:  # this corner and its two half edges are final now: no fingertip slot there
-                m = _corner_sample_mask(pts, idx)
-                obstacles = np.stack(polys[1:] + [poly])
-            if free_slots(pts[m], nrm[m], obstacles).max() >= p.fingertip_width:
-                _count(diag, f"{kind}: slot")
-                continue
-        return xy[j], float(yaw[j]), poly
-    return None
+    idx_ok = np.flatnonzero(ok)
+    if snc_samples is not None and len(idx_ok):
+        # a fingertip disc (diameter w) touching the target at a sample must hit some obstacle:
+        # the disc centre c = p + n w/2 must be closer than w/2 to the nearest obstacle
+        pts, nrm = snc_samples
+        w = p.fingertip_width - p.snc_margin
+        r = w / 2
+        if kind == "side":  # early pruning: the middle of the side must leave no slot already
+            m = _side_middle_mask(pts, idx, w)
+            fixed = []
+        else:  # this corner and its two half edges are final now: no fingertip slot there
+            m = _corner_sample_mask(pts, idx)
+            fixed = polys[1:]
+        centres = pts[m] + r * nrm[m]
+        d = point_polygon_distance(centres, cand_polys[idx_ok])  # (m, K')
+        if fixed:
+            d = np.minimum(d, point_polygon_distance(centres, np.stack(fixed)).min(1, keepdims=True))
+        slot_free = (d >= r).any(0)
+        _count(diag, f"{kind}: slot", slot_free.sum())
+        idx_ok = idx_ok[~slot_free]
+    if len(idx_ok) == 0:
+        return None
+    j = idx_ok[0]
+    return xy[j], float(yaw[j]), cand_polys[j]
 
 
 def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams, diag=None):
@@ -235,6 +280,7 @@ def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams, diag=No
     want_snc = n >= p.snc_from_n
     snc_samples = perimeter_samples(target_poly) if want_snc else None
     xy, yaw, types, polys = [np.zeros(2)], [p.target_yaw], [TYPE_1X1], [target_poly]
+    side_polys = {}
     slots = [("side", int(i)) for i in sides] + [("corner", int(c)) for c in corners]
     for kind, idx in slots:
         # the drawn type gets piece_tries pose draws; a type that cannot be placed is dropped for
@@ -245,16 +291,19 @@ def _try_layout(n: int, rng: np.random.Generator, p: RandomLayoutParams, diag=No
             if typ is None:
                 _count(diag, f"attempt failed at a {kind}")
                 return None
-            placed = _place_piece(kind, idx, typ, polys, corner_set, rng, p, snc_samples, diag)
+            placed = _place_piece(kind, idx, typ, polys, side_polys, corner_set, rng, p, snc_samples,
+                                  diag)
             if placed is not None:
                 break
             excluded.add(typ)
+        if kind == "side":
+            side_polys[idx] = placed[2]
         xy.append(placed[0])
         yaw.append(placed[1])
         types.append(typ)
         polys.append(placed[2])
     layout = Layout(xy=np.array(xy), yaw=np.array(yaw), types=np.array(types))
-    if want_snc and not certify_snc(layout, fingertip_width=p.fingertip_width).ok:
+    if want_snc and not certify_snc(layout, fingertip_width=p.fingertip_width - p.snc_margin).ok:
         _count(diag, "attempt failed the final SNC check")
         return None
     return layout
