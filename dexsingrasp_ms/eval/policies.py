@@ -1,0 +1,120 @@
+"""Policy specs for the evaluator: one string names any checkpoint or baseline.
+
+=================================  =============================================================
+spec                               policy
+=================================  =============================================================
+``scripted``                       :class:`~dexsingrasp_ms.policies.SingulateGraspPolicy` (tip the
+                                   +x / -x neighbours over, then grasp; no training)
+``topdown``                        :class:`~dexsingrasp_ms.policies.TopDownGraspPolicy` (straight
+                                   top-down grasp, no singulation)
+``zero``                           all-zero actions (the hand holds still; never succeeds)
+``ckpt:PATH``                      a PPO checkpoint through ``dexsingrasp_ms.rl.load_policy``
+``multistage:SING.pt,GRASP.pt``    ``dexsingrasp_ms.rl.MultiStagePolicy`` of two checkpoints
+                                   (``multistage:SING.pt,GRASP.pt,0.16`` sets the switch distance)
+=================================  =============================================================
+
+Every policy follows the project's interface: ``reset(env_idx=None)`` and ``__call__(obs (B, 168))
+-> action (B, 22)``, batched torch. The ``rl`` package is imported only for the specs that need it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+import torch
+
+BASELINE_SPECS = ("scripted", "topdown", "zero")
+SPEC_HELP = "scripted | topdown | zero | ckpt:PATH | multistage:SING.pt,GRASP.pt[,THRESHOLD]"
+
+
+class PolicySpecError(ValueError):
+    """A policy spec that names no known policy (the message names the spec)."""
+
+
+class ZeroPolicy:
+    """All-zero actions: the palm target and the fingers stay where they are."""
+
+    def __init__(self, num_envs: int, act_dim: int = 22, device="cpu"):
+        self.num_envs, self.act_dim, self.device = num_envs, act_dim, torch.device(device)
+
+    def reset(self, env_idx=None):
+        pass
+
+    def __call__(self, obs):
+        obs = torch.as_tensor(obs)
+        return torch.zeros(obs.shape[0], self.act_dim, device=obs.device)
+
+
+def _import_rl(spec: str):
+    try:
+        import dexsingrasp_ms.rl as rl
+    except ImportError as e:  # the RL package is written in parallel and may be absent
+        raise PolicySpecError(
+            f"policy spec {spec!r} needs dexsingrasp_ms.rl (load_policy / MultiStagePolicy), which cannot be "
+            f"imported: {e}"
+        ) from e
+    return rl
+
+
+def _checkpoint(spec: str, path: str, device):
+    if not path:
+        raise PolicySpecError(f"policy spec {spec!r}: no checkpoint path after 'ckpt:'")
+    if not os.path.isfile(path):
+        raise PolicySpecError(f"policy spec {spec!r}: checkpoint file {path!r} does not exist")
+    rl = _import_rl(spec)
+    try:
+        return rl.load_policy(path, device=device, deterministic=True)
+    except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
+        raise PolicySpecError(f"policy spec {spec!r}: cannot load checkpoint {path!r}: {e}") from e
+
+
+def policy_label(spec: str) -> str:
+    """A short method name for tables: ``scripted``, ``topdown``, the checkpoint's file stem..."""
+    if spec in BASELINE_SPECS:
+        return {"scripted": "Scripted", "topdown": "TopDown", "zero": "Zero"}[spec]
+    kind, _, rest = spec.partition(":")
+    if kind == "ckpt":
+        p = os.path.normpath(rest)
+        parent = os.path.basename(os.path.dirname(p))
+        stem = os.path.splitext(os.path.basename(p))[0]
+        return f"{parent}/{stem}" if parent else stem
+    if kind == "multistage":
+        return "Multi-Stage"
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
+
+
+def make_policy(spec: str, num_envs: int, device="cpu"):
+    """The policy a spec names, for ``num_envs`` parallel envs. Raises :class:`PolicySpecError`
+    (a ValueError naming the spec) for an unknown spec, a missing file or a broken checkpoint."""
+    if not isinstance(spec, str) or not spec.strip():
+        raise PolicySpecError(f"empty policy spec {spec!r}; expected {SPEC_HELP}")
+    spec = spec.strip()
+    if spec == "scripted":
+        from dexsingrasp_ms.policies import SingulateGraspPolicy
+
+        return SingulateGraspPolicy(num_envs, device=device)
+    if spec == "topdown":
+        from dexsingrasp_ms.policies import TopDownGraspPolicy
+
+        return TopDownGraspPolicy(num_envs, device=device)
+    if spec == "zero":
+        return ZeroPolicy(num_envs, device=device)
+    kind, sep, rest = spec.partition(":")
+    if sep and kind == "ckpt":
+        return _checkpoint(spec, rest, device)
+    if sep and kind == "multistage":
+        parts = [s.strip() for s in rest.split(",")]
+        if len(parts) not in (2, 3) or not all(parts[:2]):
+            raise PolicySpecError(f"policy spec {spec!r}: expected multistage:SING.pt,GRASP.pt[,THRESHOLD]")
+        threshold = 0.16
+        if len(parts) == 3:
+            try:
+                threshold = float(parts[2])
+            except ValueError as e:
+                raise PolicySpecError(f"policy spec {spec!r}: switch threshold {parts[2]!r} is not a number") from e
+        sing = _checkpoint(spec, parts[0], device)
+        grasp = _checkpoint(spec, parts[1], device)
+        rl = _import_rl(spec)
+        return rl.MultiStagePolicy(sing, grasp, threshold=threshold)
+    raise PolicySpecError(f"unknown policy spec {spec!r}; expected {SPEC_HELP}")

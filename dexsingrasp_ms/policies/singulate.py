@@ -1,0 +1,288 @@
+"""Scripted singulate-and-grasp controller for the floating LEAP hand: batched torch over envs,
+driven only by the 168-D state observation (``OBS_SLICES``); no training.
+
+**Why tipping.** No part of the hand fits a 1 cm gap (every link is at least 2 cm thick), and with
+friction 1.0 between hand, blocks and table a block cannot be dragged by pressing on its top: the
+table's friction grows with the press force exactly as fast as the hand's. What works is tipping
+a neighbour over its *outer* bottom edge: press its top near the outer edge and drag outward. The
+drag acts 9 cm above the table, the weight only 4.5 cm from the pivot, so a drag of half the
+block's weight rolls it over long before it would slide, and it falls flat outside the clutter.
+The top-down grasp puts the index and middle fingertips on the target's +x face and the thumb on
+its -x face, so only the +x and -x side neighbours have to go.
+
+**Stages** (a table of phases; each env runs its own step counter, no Python loop over envs):
+
+1. ``xp_*``: index, middle and ring fingers bent at the knuckle (MCP 0.9 rad) press their tips on
+   the +x neighbour's top just inside its outer edge, with ~10 N (palm PD target 8 cm below the
+   contact height); the palm target then jumps to its +x limit (~9 N of drag) and the tips roll
+   the block outward.
+2. ``xm_*``: the thumb, swung under the palm (joint 12 at 2.0 rad, so that the press load holds
+   it against its swing instead of buckling it sideways) and stretched backwards (joints 13-15
+   0.13, -1.2, -0.34), presses the -x neighbour's top near its outer edge; the palm target jumps
+   to its -x limit.
+3. ``grasp_*`` / ``lift``: the top-down close of :class:`~dexsingrasp_ms.policies.TopDownGraspPolicy`
+   with index, middle and thumb (the ring finger stays open: it would land on the +x/-y corner
+   block), aimed at the target where it is then; the lift servoes the palm with ``goal_rel`` so
+   that the held (off-centre) target ends at the goal.
+
+**Events** (read from the observation only): a scene whose ``singulation_dist`` has no neighbour
+centre within ``side_radius`` (0.12 m; D-n side cells are at 0.10, corners at 0.14) skips the
+tipping stages. A press whose tips sink more than ``probe_margin`` below a block's top found an
+empty cell: its drag is skipped. A drag ends once the tips dropped (the block fell) after at least
+``fallen_travel`` of travel, or at once if the target itself moved more than ``target_moved``
+(the hand is dragging the target, e.g. into an empty cell). Approach and press phases end once the
+palm arrived / stopped sinking.
+
+**Control.** The policy tracks the controllers' targets itself (the palm target moves by ``a / 3``
+m a step; finger targets are smoothed with 0.1), so it commands absolute targets: ``MOVE`` phases
+lead the palm PD target ahead of the goal (fast position control), ``PRESS`` phases walk the raw
+PD target, whose offset from the palm sets the force. Palm position comes from the root joints
+(``joint_pos[:3]``, exact under palm tilt), the target from ``object_pos``.
+
+Made for the full floating hand (``floating_leap_hand``, the tasks' default agent); on D-n its
+timing is ~60 steps on SO, ~160-200 on D-4/6, ~205 on D-8. The R-n pieces (1x2 and 1x3 pieces are
+2-3 times heavier, at arbitrary offsets and yaw) mostly defeat its fixed press positions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from dexsingrasp_ms.envs.observation import OBS_SLICES
+from dexsingrasp_ms.policies.scripted import PALM_POINT_OFFSET, finger_action
+from dexsingrasp_ms.robot_description import HAND_JOINT_LIMITS, ROOT_JOINT_NAMES, ROOT_JOINT_TABLE
+
+_FINGER_LIMITS = torch.tensor(HAND_JOINT_LIMITS, dtype=torch.float32)
+_ROOT_LIMITS = torch.tensor([ROOT_JOINT_TABLE[n][2:4] for n in ROOT_JOINT_NAMES[:3]], dtype=torch.float32)
+
+#: palm modes
+MOVE, PRESS = 0, 1
+
+
+def _q(**joints: float) -> list[float]:
+    """16 finger joint goals from keyword motor ids, e.g. ``_q(j1=0.9, j12=1.6)``."""
+    q = [0.0] * 16
+    for k, v in joints.items():
+        q[int(k[1:])] = float(v)
+    return q
+
+
+@dataclass
+class SingulateGraspParams:
+    palm_y: float = 0.015
+    """palm_lower origin minus target centre, y, in every phase (index and middle over the target)."""
+    side_radius: float = 0.12
+    """a neighbour centre closer than this to the target centre is a side neighbour (D-n: 0.10)."""
+    block_top: float = 0.09
+    """height of a neighbour's top."""
+    probe_margin: float = 0.03
+    """a pressing tip that sinks more than this below ``block_top`` found no block: skip the drag."""
+    target_moved: float = 0.01
+    """a drag stops at once when the target itself moved this far (m) since the drag began: the thumb
+    or fingers are dragging the target (e.g. into an empty cell) instead of a neighbour."""
+    fallen_margin: float = 0.035
+    fallen_travel: float = 0.06
+    """a drag is over (its block fell) once the tips are more than ``fallen_margin`` below ``block_top``
+    and the palm has dragged more than ``fallen_travel`` (a block falls after 4.5 cm)."""
+    # -- tip the +x neighbour (fingers)
+    xp_fingers: list = field(default_factory=lambda: _q(j1=0.9, j5=0.9, j9=0.9))
+    xp_tip_below_palm: float = 0.133
+    """lowest point of the bent fingers below the palm_lower origin."""
+    xp_x: float = 0.068
+    """palm x (relative to the target) while pressing: the fingertips' lowest corner ~0.5 cm inside the
+    outer edge of a D-n side block (x 0.145)."""
+    xp_hover_z: float = 0.235
+    xp_press_z: float = 0.14
+    xp_drag_x: float = 0.25
+    # -- tip the -x neighbour (thumb swung under the palm and stretched backwards)
+    xm_fingers: list = field(default_factory=lambda: _q(j12=2.0, j13=0.13, j14=-1.2, j15=-0.34))
+    xm_tip_below_palm: float = 0.083
+    xm_x: float = 0.045
+    """palm x while pressing: the thumb's far end ~0.6 cm inside the -x block's outer edge."""
+    xm_hover_z: float = 0.21
+    xm_press_z: float = 0.12
+    xm_drag_x: float = -0.25
+    # -- grasp (the top-down grasp of TopDownGraspPolicy, index + middle + thumb; ring open)
+    grasp_open: list = field(default_factory=lambda: _q(j12=1.6))
+    grasp_close: list = field(
+        default_factory=lambda: _q(j1=0.7, j2=1.2, j3=1.0, j5=0.7, j6=1.2, j7=1.0, j12=1.6, j14=1.0, j15=1.0)
+    )
+    grasp_x: float = 0.0
+    raise_z: float = 0.26
+    """palm height while the thumb, pointing down, passes over the fallen -x block."""
+    grasp_z: float = 0.135
+    # -- durations (control steps); a drag ends early once its block fell
+    xp_approach: int = 14
+    xp_press: int = 14
+    xp_drag: int = 55
+    xm_raise: int = 8
+    xm_approach: int = 22
+    xm_press: int = 14
+    xm_drag: int = 55
+    grasp_raise: int = 8
+    grasp_approach: int = 24
+    grasp_descend: int = 10
+    grasp_close_steps: int = 12
+    lift_steps: int = 120
+    # -- palm control
+    lead: float = 3.0
+    lead_cap: float = 0.25
+    """MOVE phases: PD target = goal + clamp(lead * (goal - palm), +-lead_cap)."""
+    arrive_tol: float = 0.01
+    arrive_speed: float = 0.1
+    """approach phases end early once the palm is within ``arrive_tol`` m of the goal and slower than
+    ``arrive_speed`` m/s."""
+    press_settle_speed: float = 0.02
+    """a press ends once its PD target is at the goal and the palm sinks slower than this (m/s)."""
+    press_rate: float = 0.03
+    drag_rate: float = 0.1
+    lift_rate: float = 0.03
+    """PRESS phases walk the raw PD target towards the goal by this many metres a step."""
+
+
+class SingulateGraspPolicy:
+    """Tip the +x and -x neighbours over, then grasp top-down and lift; call ``reset`` at episode start.
+
+    ``__call__(obs (B, 168)) -> action (B, 22)``; ``reset(env_idx=None)`` restarts all or some envs.
+    """
+
+    def __init__(self, num_envs: int, params: SingulateGraspParams | None = None, device="cpu"):
+        self.p = p = params or SingulateGraspParams()
+        self.num_envs = num_envs
+        self.device = dev = torch.device(device)
+        nan = float("nan")
+        top = p.block_top
+        rest = _q()
+        # name, duration, palm goal x (None: hold) and z, mode, fingers, rate, exit when palm z below;
+        # MOVE phases listed in ``arrive`` also end once the palm has arrived
+        arrive = ("xp_approach", "xm_raise", "xm_approach", "grasp_raise", "grasp_approach", "xp_press", "xm_press")
+        phases = [
+            ("xp_approach", p.xp_approach, p.xp_x, p.xp_hover_z, MOVE, p.xp_fingers, 0.0, nan),
+            ("xp_press", p.xp_press, p.xp_x, p.xp_press_z, PRESS, p.xp_fingers, p.press_rate, nan),
+            ("xp_drag", p.xp_drag, p.xp_drag_x, p.xp_press_z, PRESS, p.xp_fingers, p.drag_rate,
+             top + p.xp_tip_below_palm - p.fallen_margin),
+            ("xm_raise", p.xm_raise, None, p.xm_hover_z, MOVE, rest, 0.0, nan),
+            ("xm_approach", p.xm_approach, p.xm_x, p.xm_hover_z, MOVE, p.xm_fingers, 0.0, nan),
+            ("xm_press", p.xm_press, p.xm_x, p.xm_press_z, PRESS, p.xm_fingers, p.press_rate, nan),
+            ("xm_drag", p.xm_drag, p.xm_drag_x, p.xm_press_z, PRESS, p.xm_fingers, p.drag_rate,
+             top + p.xm_tip_below_palm - p.fallen_margin),
+            ("grasp_raise", p.grasp_raise, None, p.raise_z, MOVE, p.grasp_open, 0.0, nan),
+            ("grasp_approach", p.grasp_approach, p.grasp_x, p.raise_z, MOVE, p.grasp_open, 0.0, nan),
+            ("grasp_descend", p.grasp_descend, p.grasp_x, p.grasp_z, MOVE, p.grasp_open, 0.0, nan),
+            ("grasp_close", p.grasp_close_steps, p.grasp_x, p.grasp_z, MOVE, p.grasp_close, 0.0, nan),
+            ("lift", p.lift_steps, p.grasp_x, nan, PRESS, p.grasp_close, p.lift_rate, nan),  # servoed
+        ]  # fmt: skip
+        self.phase_names = [ph[0] for ph in phases]
+        self._idx = {name: i for i, name in enumerate(self.phase_names)}
+        dur = torch.tensor([ph[1] for ph in phases], dtype=torch.long, device=dev)
+        self.start = torch.cat([torch.zeros(1, dtype=torch.long, device=dev), dur.cumsum(0)[:-1]])
+        self.end = dur.cumsum(0)
+        self.goal_x = torch.tensor([nan if ph[2] is None else ph[2] for ph in phases], device=dev)
+        self.goal_z = torch.tensor([ph[3] for ph in phases], device=dev)
+        self.mode = torch.tensor([ph[4] for ph in phases], dtype=torch.long, device=dev)
+        self.fingers = torch.tensor([ph[5] for ph in phases], dtype=torch.float32, device=dev)
+        self.rate = torch.tensor([ph[6] for ph in phases], device=dev)
+        self.exit_z = torch.tensor([ph[7] for ph in phases], device=dev)
+        self.arrive = torch.tensor([ph[0] in arrive for ph in phases], device=dev)
+        self.palm_y = p.palm_y
+        self.flim = _FINGER_LIMITS.to(dev)
+        self.rlim = _ROOT_LIMITS.to(dev)
+        b = num_envs
+        self.t = torch.zeros(b, dtype=torch.long, device=dev)
+        self.target_xy = torch.zeros(b, 2, device=dev)
+        self.phase_target = torch.zeros(b, 3, device=dev)  # target position when the phase began
+        self.root = torch.zeros(b, 3, device=dev)
+        self.palm_target = torch.zeros(b, 3, device=dev)  # joint space (root x, y, z)
+        self.finger_target = torch.zeros(b, 16, device=dev)
+        self.hold_x = torch.zeros(b, device=dev)  # palm x when the phase began
+
+    # ------------------------------------------------------------------------------------------
+    def reset(self, env_idx: torch.Tensor | None = None):
+        if env_idx is None:
+            self.t[:] = 0
+        else:
+            self.t[torch.as_tensor(env_idx, device=self.device)] = 0
+
+    def _phase_index(self) -> torch.Tensor:
+        return torch.bucketize(self.t, self.end, right=True).clamp(max=len(self.phase_names) - 1)
+
+    def phase(self) -> list[str]:
+        """Current phase name of every env (for logging)."""
+        return [self.phase_names[k] for k in self._phase_index().tolist()]
+
+    @staticmethod
+    def _denorm(x: torch.Tensor, lim: torch.Tensor) -> torch.Tensor:
+        return lim[:, 0] + (x + 1.0) * 0.5 * (lim[:, 1] - lim[:, 0])
+
+    @torch.no_grad()
+    def __call__(self, obs: torch.Tensor) -> torch.Tensor:
+        obs = torch.as_tensor(obs).to(self.device, torch.float32)
+        p, b = self.p, obs.shape[0]
+        jp = obs[:, OBS_SLICES["joint_pos"]]
+        q_palm = self._denorm(jp[:, :3], self.rlim)
+        first = self.t == 0
+        if bool(first.any()):
+            # the controllers restart their targets at the current joint positions
+            palm_origin = obs[:, OBS_SLICES["palm_pos"]] - PALM_POINT_OFFSET.to(self.device)
+            f = first[:, None]
+            self.root = torch.where(f, palm_origin - q_palm, self.root)
+            self.palm_target = torch.where(f, q_palm, self.palm_target)
+            self.finger_target = torch.where(f, self._denorm(jp[:, 6:], self.flim), self.finger_target)
+            # no side neighbour: nothing to tip, go straight to the grasp
+            d = obs[:, OBS_SLICES["singulation_dist"]]
+            no_side = ~((d > 0) & (d < p.side_radius)).any(-1)
+            self.t = torch.where(first & no_side, self.start[self._idx["grasp_approach"]], self.t)
+        pos = q_palm + self.root  # palm_lower origin, table frame
+        target = obs[:, OBS_SLICES["object_pos"]]
+        k = self._phase_index()
+        entering = self.t == self.start[k]
+        # the grasp aims at the target where it is until the descent (tipping may have nudged it)
+        aim = first | (k == self._idx["grasp_raise"]) | (k == self._idx["grasp_approach"])
+        self.target_xy = torch.where(aim[:, None], target[:, :2], self.target_xy)
+        self.hold_x = torch.where(entering, pos[:, 0], self.hold_x)
+        self.phase_target = torch.where(entering[:, None], target, self.phase_target)
+        gx = self.goal_x[k]
+        gx = torch.where(torch.isnan(gx), self.hold_x, gx + self.target_xy[:, 0])
+        goal = torch.stack([gx, self.target_xy[:, 1] + self.palm_y, self.goal_z[k]], dim=1)
+        # lift: servo the palm so that the held target goes to the goal (the grasp holds it off-centre)
+        lifting = (k == self._idx["lift"])[:, None]
+        goal = torch.where(lifting, pos + obs[:, OBS_SLICES["goal_rel"]], goal)
+        # MOVE: the PD target leads the goal; PRESS: the raw target walks to the goal at a fixed rate
+        move_target = goal + (p.lead * (goal - pos)).clamp(-p.lead_cap, p.lead_cap)
+        cur = self.palm_target + self.root
+        rate = self.rate[k][:, None]
+        press_target = cur + torch.maximum(torch.minimum(goal - cur, rate), -rate)
+        new = torch.where((self.mode[k] == MOVE)[:, None], move_target, press_target) - self.root
+        new = torch.maximum(torch.minimum(new, self.rlim[:, 1]), self.rlim[:, 0])
+        step = 20.0 / 60.0
+        a_palm = ((new - self.palm_target) / step).clamp(-1.0, 1.0)
+        self.palm_target = self.palm_target + a_palm * step
+        # fingers: reach the goal as fast as the 0.1 smoothing allows
+        want = self.fingers[k]
+        mapped = ((want - 0.9 * self.finger_target) / 0.1).clamp(self.flim[:, 0], self.flim[:, 1])
+        self.finger_target = 0.1 * mapped + 0.9 * self.finger_target
+        a_fingers = finger_action(mapped)
+        # events: a press that sinks too deep found an empty cell and skips its drag; a drag ends
+        # once its block fell
+        t_next = self.t + 1
+        for press, tip_below, skip_to in (
+            ("xp_press", p.xp_tip_below_palm, "xm_raise"),
+            ("xm_press", p.xm_tip_below_palm, "grasp_raise"),
+        ):
+            empty = (k == self._idx[press]) & (pos[:, 2] - tip_below < p.block_top - p.probe_margin)
+            t_next = torch.where(empty, self.start[self._idx[skip_to]], t_next)
+        v = obs[:, OBS_SLICES["joint_vel"]][:, :3] / 0.2
+        arrived = ((goal - pos).abs().amax(-1) < p.arrive_tol) & (v.abs().amax(-1) < p.arrive_speed)
+        # a press has arrived once its PD target is at the goal and the palm stopped sinking
+        pressed = ((goal - cur).abs().amax(-1) < 1e-4) & (v[:, 2].abs() < p.press_settle_speed)
+        arrived = torch.where(self.mode[k] == PRESS, pressed, arrived)
+        t_next = torch.where(self.arrive[k] & arrived & ~entering, self.end[k], t_next)
+        exit_z = self.exit_z[k]
+        travelled = (pos[:, 0] - self.hold_x).abs() > p.fallen_travel
+        dragging_target = (target - self.phase_target).norm(dim=-1) > p.target_moved
+        done = ~torch.isnan(exit_z) & (((pos[:, 2] < exit_z) & travelled) | dragging_target)
+        t_next = torch.where(done, self.end[k], t_next)
+        self.t = t_next
+        return torch.cat([a_palm, torch.zeros(b, 3, device=self.device), a_fingers], dim=1)

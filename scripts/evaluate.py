@@ -1,0 +1,129 @@
+"""Evaluate checkpoints and baselines on the DexSinGrasp tasks: SR (%) and AS (average steps to the
+first success, failures counting 300) over seeded episodes, written as the paper's tables.
+
+    python scripts/evaluate.py --policy scripted                       # all tasks, 100 episodes each
+    python scripts/evaluate.py --policy topdown --tasks SO D4 --episodes 20
+    python scripts/evaluate.py --policy ckpt:runs/d8/best.pt --policy scripted --out outputs/eval
+    python scripts/evaluate.py --policy multistage:runs/ms/sing/best.pt,runs/ms/grasp/best.pt
+    python scripts/evaluate.py --compare outputs/eval/scripted/results.json outputs/eval/topdown/results.json
+    python scripts/evaluate.py --policy scripted --tasks D8 --episodes 4096 --num-envs 1024 \\
+        --sim-backend physx_cuda --device cuda                         # on a GPU
+
+Policies (``--policy``, repeatable): ``scripted`` (the singulate-and-grasp controller), ``topdown``
+(straight top-down grasp), ``zero`` (still hand), ``ckpt:PATH`` (a PPO checkpoint),
+``multistage:SING.pt,GRASP.pt[,THRESHOLD]`` (Multi-Stage baseline). Episode ``i`` uses seed
+``--seed-offset + i``; R-n and Irregular use ``--split`` (test) arrangements; R-n is skipped when
+its data file is missing. Irregular runs only when named in ``--tasks``.
+
+Outputs (atomic writes): ``OUT/<method>/<task>.json`` as each task finishes, ``OUT/<method>/results.json``,
+``OUT/<method>/table.{md,csv,png}``, and, for several methods or ``--compare``, the merged
+``OUT/table.{md,csv,png}``; videos (``--video N``: the first N episodes of each task, ManiSkill's
+RecordEpisode) in ``OUT/<method>/videos/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from dexsingrasp_ms.eval import (  # noqa: E402
+    ALL_TASKS,
+    DEFAULT_TASKS,
+    EvalConfig,
+    PolicySpecError,
+    evaluate,
+    load_runs,
+    make_policy,
+    normalize_task,
+    policy_label,
+    write_reports,
+)
+
+
+def _dirname(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", label).strip("_") or "policy"
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", action="append", default=[], help="policy spec (repeatable), see above")
+    p.add_argument("--name", action="append", default=[], help="method name for each --policy (table row)")
+    p.add_argument("--tasks", nargs="+", default=list(DEFAULT_TASKS), help=f"tasks of {', '.join(ALL_TASKS)}")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed-offset", type=int, default=0, help="episode i uses seed OFFSET + i")
+    p.add_argument("--num-envs", type=int, default=1, help="parallel envs (episodes run in rounds)")
+    p.add_argument("--sim-backend", default="physx_cpu", help="physx_cpu (default) or physx_cuda")
+    p.add_argument("--device", default="cpu", help="policy device")
+    p.add_argument("--split", default="test", choices=["train", "test"], help="R-n / Irregular arrangements")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--reconfigure",
+        dest="reconfigure",
+        action="store_true",
+        default=None,
+        help="rebuild the scene every round (default on the CPU simulator)",
+    )
+    g.add_argument("--no-reconfigure", dest="reconfigure", action="store_false")
+    p.add_argument("--video", type=int, default=0, metavar="N", help="record the first N episodes of each task")
+    p.add_argument("--compare", nargs="+", default=[], metavar="RESULTS.json", help="merge earlier results")
+    p.add_argument("--out", default=os.path.join("outputs", "eval"), help="output folder")
+    p.add_argument("--no-progress", action="store_true")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    if not args.policy and not args.compare:
+        print("evaluate.py: nothing to do: give --policy SPEC and/or --compare RESULTS.json", file=sys.stderr)
+        return 2
+    if args.name and len(args.name) != len(args.policy):
+        print(f"evaluate.py: {len(args.name)} --name for {len(args.policy)} --policy", file=sys.stderr)
+        return 2
+    try:
+        tasks = [normalize_task(t) for t in args.tasks]
+        compared = load_runs(args.compare) if args.compare else []
+        for spec in args.policy:  # fail fast on a bad spec, before any simulation
+            make_policy(spec, 1, device=args.device)
+    except (PolicySpecError, ValueError, FileNotFoundError) as e:
+        print(f"evaluate.py: {e}", file=sys.stderr)
+        return 2
+    cfg = EvalConfig(
+        episodes=args.episodes,
+        seed_offset=args.seed_offset,
+        num_envs=args.num_envs,
+        sim_backend=args.sim_backend,
+        device=args.device,
+        split=args.split,
+        reconfigure=args.reconfigure,
+        video_episodes=args.video,
+        progress=not args.no_progress,
+    )
+    runs = []
+    for i, spec in enumerate(args.policy):
+        method = args.name[i] if args.name else policy_label(spec)
+        out = os.path.join(args.out, _dirname(method))
+        run = evaluate(spec, tasks, cfg, method=method, out_dir=out)
+        paths = write_reports([run], out, title=method)
+        print(f"[evaluate] {method}: {out}/results.json, {paths['markdown']}, {paths['csv']}, {paths['plot']}")
+        runs.append(run)
+    merged = compared + runs
+    if len(merged) > 1 or args.compare:
+        paths = write_reports(merged, args.out, title="DexSinGrasp evaluation")
+        print(f"[evaluate] merged table of {len(merged)} methods: {paths['markdown']}, {paths['csv']}, {paths['plot']}")
+        with open(paths["markdown"]) as f:
+            print(f.read())
+    elif runs:
+        with open(os.path.join(args.out, _dirname(runs[0]["method"]), "table.md")) as f:
+            print(f.read())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,90 @@
+"""The scripted singulate-and-grasp controller (``SingulateGraspPolicy``) on the CPU simulator."""
+
+import gymnasium as gym
+import pytest
+import torch
+
+import dexsingrasp_ms  # noqa: F401
+from dexsingrasp_ms.envs.observation import OBS_DIM, OBS_SLICES
+from dexsingrasp_ms.policies import SingulateGraspParams, SingulateGraspPolicy
+
+_ENVS = {}
+
+
+def get_env(task):
+    if task not in _ENVS:
+        _ENVS[task] = gym.make(
+            f"DexSinGrasp-{task}", obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none"
+        )
+    return _ENVS[task]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _close_envs():
+    yield
+    for env in _ENVS.values():
+        env.close()
+    _ENVS.clear()
+
+
+def run_episode(task, seed, max_steps=300):
+    """(first success step or -1, target displacement, policy) of one reconfigured episode."""
+    env = get_env(task)
+    obs, _ = env.reset(seed=seed, options=dict(reconfigure=True))
+    policy = SingulateGraspPolicy(1)
+    for _ in range(max_steps):
+        obs, _, _, _, info = env.step(policy(obs))
+        if bool(info["success"][0]):
+            break
+    return int(info["first_success_step"][0]), policy
+
+
+def test_single_object_success_goes_straight_to_the_grasp():
+    first, policy = run_episode("SO", 0)
+    assert 0 < first <= 120, first  # no neighbour: no tipping stage
+
+
+@pytest.mark.parametrize("task,seed", [("D4", 0), ("D8", 0)])
+def test_dense_clutter_success(task, seed):
+    # D-4 seed 0: -x side neighbour and two corners (the +x probe finds the cell empty, the thumb
+    # tips the -x block); D-8: both side blocks are tipped over, then the grasp
+    first, _ = run_episode(task, seed)
+    assert 0 < first <= 260, (task, seed, first)
+
+
+def test_actions_batched_bounded_and_equal_to_single_env_rollout():
+    env = get_env("D8")
+    obs, _ = env.reset(seed=1, options=dict(reconfigure=True))
+    single, batch = SingulateGraspPolicy(1), SingulateGraspPolicy(3)
+    for _ in range(40):
+        a1 = single(obs)
+        a3 = batch(obs.repeat(3, 1))
+        assert a3.shape == (3, 22) and a1.shape == (1, 22)
+        assert torch.isfinite(a3).all() and a3.abs().max() <= 1.0
+        torch.testing.assert_close(a3, a1.expand(3, -1))
+        obs, *_ = env.step(a1)
+
+
+def test_reset_restarts_only_the_given_envs():
+    policy = SingulateGraspPolicy(2)
+    obs = torch.zeros(2, OBS_DIM)
+    obs[:, OBS_SLICES["palm_pos"]] = torch.tensor([-0.01, -0.05, 0.26])
+    obs[:, OBS_SLICES["singulation_dist"].start] = 0.1  # a side neighbour: start with the tipping stage
+    for _ in range(5):
+        policy(obs)
+    assert policy.t.tolist() == [5, 5]
+    policy.reset(torch.tensor([1]))
+    assert policy.t.tolist() == [5, 0]
+    policy(obs)
+    assert policy.phase() == ["xp_approach", "xp_approach"]
+
+
+def test_no_side_neighbour_skips_tipping_and_params_are_configurable():
+    obs = torch.zeros(2, OBS_DIM)
+    obs[:, OBS_SLICES["palm_pos"]] = torch.tensor([-0.01, -0.05, 0.26])
+    obs[0, OBS_SLICES["singulation_dist"]] = torch.tensor([0.141, 0.141, 0, 0, 0, 0, 0, 0])  # corners only
+    obs[1, OBS_SLICES["singulation_dist"]] = torch.tensor([0.1, 0.141, 0, 0, 0, 0, 0, 0])
+    policy = SingulateGraspPolicy(2, SingulateGraspParams(xp_approach=7))
+    policy(obs)
+    assert policy.phase() == ["grasp_approach", "xp_approach"]
+    assert int(policy.end[0]) == 7
