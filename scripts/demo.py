@@ -43,6 +43,7 @@ def save_pointcloud_png(xyz: np.ndarray, rgb: np.ndarray, path: Path, title: str
     os.close(fd)
     fig.savefig(tmp, dpi=100)
     plt.close(fig)
+    os.chmod(tmp, 0o644)  # mkstemp creates 0600
     os.replace(tmp, path)
 
 
