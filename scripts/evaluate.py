@@ -5,7 +5,7 @@ first success, failures counting 300) over seeded episodes, written as the paper
     python scripts/evaluate.py --policy topdown --tasks SO D4 --episodes 20
     python scripts/evaluate.py --policy ckpt:runs/d8/best.pt --policy scripted --out outputs/eval
     python scripts/evaluate.py --policy multistage:runs/ms/sing/best.pt,runs/ms/grasp/best.pt
-    python scripts/evaluate.py --compare outputs/eval/scripted/results.json outputs/eval/topdown/results.json
+    python scripts/evaluate.py --compare outputs/eval/Scripted/results.json outputs/eval/TopDown/results.json
     python scripts/evaluate.py --policy scripted --tasks D8 --episodes 4096 --num-envs 1024 \\
         --sim-backend physx_cuda --device cuda                         # on a GPU
 

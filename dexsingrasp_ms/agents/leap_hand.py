@@ -37,6 +37,7 @@ from mani_skill.agents.base_agent import BaseAgent, Keyframe
 from mani_skill.agents.controllers.pd_joint_pos import PDJointPosControllerConfig
 from mani_skill.agents.registration import register_agent
 
+from dexsingrasp_ms import robot_description as rd
 from dexsingrasp_ms.agents.controllers import (
     PalmDeltaControllerConfig,
     PalmEEControllerConfig,
@@ -48,26 +49,13 @@ from dexsingrasp_ms.pose_reader import PoseReader
 ASSET_DIR = Path(__file__).resolve().parents[2] / "assets" / "leap_xarm"
 
 #: Hand joints by hardware motor id 0..15 (per finger: MCP abduction, MCP flexion, PIP, DIP).
-HAND_JOINTS = [f"joint_{i}" for i in range(16)]
-ROOT_JOINTS = [
-    "root_x_joint",
-    "root_y_joint",
-    "root_z_joint",
-    "root_roll_joint",
-    "root_pitch_joint",
-    "root_yaw_joint",
-]
-ARM_JOINTS = [f"joint{i}" for i in range(1, 7)]
+HAND_JOINTS = rd.HAND_JOINT_NAMES
+ROOT_JOINTS = rd.ROOT_JOINT_NAMES
+ARM_JOINTS = rd.XARM_JOINT_NAMES
 
 PALM_LINK = "palm_lower"
-FINGERTIP_LINKS = ["fingertip", "fingertip_2", "fingertip_3", "thumb_fingertip"]
-HAND_LINKS = [
-    "palm_lower",
-    "mcp_joint", "pip", "dip", "fingertip",
-    "mcp_joint_2", "pip_2", "dip_2", "fingertip_2",
-    "mcp_joint_3", "pip_3", "dip_3", "fingertip_3",
-    "pip_4", "thumb_pip", "thumb_dip", "thumb_fingertip",
-]  # fmt: skip
+FINGERTIP_LINKS = rd.FINGERTIP_LINKS
+HAND_LINKS = rd.HAND_LINK_NAMES
 
 #: Palm reference point in ``palm_lower`` (the original method's palm point).
 PALM_POINT_OFFSET = (-0.01, -0.05, -0.04)

@@ -199,17 +199,15 @@ class DexSinGraspEnv(BaseEnv):
         builder.initial_pose = pose
         return builder.build_static(name=name) if static else builder.build(name=name)
 
-    def _load_scene(self, options: dict):
+    def _load_table(self):
         h = sc.TABLE_HEIGHT
         tx, ty, tz = sc.TABLE_SIZE
-        self.table = self._box(
-            "table",
-            [tx / 2, ty / 2, tz / 2],
-            1000,
-            [0.75, 0.7, 0.62, 1],
-            sapien.Pose(p=[0, 0, h - tz / 2]),
-            static=True,
-        )
+        table_pose = sapien.Pose(p=[0, 0, h - tz / 2])
+        self.table = self._box("table", [tx / 2, ty / 2, tz / 2], 1000, [0.75, 0.7, 0.62, 1], table_pose, static=True)
+
+    def _load_scene(self, options: dict):
+        h = sc.TABLE_HEIGHT
+        self._load_table()
         shelf_pose = sapien.Pose(p=[0, 0, h + PARK_SHELF_TOP - 0.01])
         self.park_shelf = self._box("park_shelf", [0.48, 0.48, 0.01], 1000, [0.3, 0.3, 0.3, 1], shelf_pose, static=True)
         self.target = self._box(

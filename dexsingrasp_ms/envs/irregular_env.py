@@ -146,15 +146,7 @@ class DexSinGraspIrregularEnv(DexSinGraspEnv):
 
     def _load_scene(self, options: dict):
         h = sc.TABLE_HEIGHT
-        tx, ty, tz = sc.TABLE_SIZE
-        self.table = self._box(
-            "table",
-            [tx / 2, ty / 2, tz / 2],
-            1000,
-            [0.75, 0.7, 0.62, 1],
-            sapien.Pose(p=[0, 0, h - tz / 2]),
-            static=True,
-        )
+        self._load_table()
         b = self.num_envs
         if self.instance is not None:
             self.instance_index = np.full(b, self.instance, dtype=np.int64)
