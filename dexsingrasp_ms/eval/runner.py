@@ -224,7 +224,7 @@ def evaluate_task(task: str, policy, cfg: EvalConfig | None = None, method: str 
         policy=spec,
         episodes=int(first.numel()),
         successes=int(ok.sum()),
-        sr=100.0 * float(ok.float().mean()),
+        sr=100.0 * int(ok.sum()) / int(ok.numel()),
         **{"as": float(steps.double().mean())},
         max_episode_steps=max_steps,
         seeds=[cfg.seed_offset + i for i in range(int(first.numel()))],
