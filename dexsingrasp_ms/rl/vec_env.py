@@ -47,6 +47,17 @@ def episode_steps(success: torch.Tensor, first_success_step: torch.Tensor, max_s
     )
 
 
+def _init_spaces(vec, num_envs: int, device) -> None:
+    """Set the size, device, observation/action dims and action bounds of a vector env wrapper."""
+    vec.num_envs = num_envs
+    vec.device = torch.device(device)
+    vec.obs_dim = int(np.prod(vec.env.single_observation_space.shape))
+    vec.act_dim = int(np.prod(vec.env.single_action_space.shape))
+    space = vec.env.single_action_space
+    vec.action_low = torch.as_tensor(space.low, dtype=torch.float32, device=vec.device)
+    vec.action_high = torch.as_tensor(space.high, dtype=torch.float32, device=vec.device)
+
+
 class ManiSkillBatchEnv:
     """A single ManiSkill env with ``num_envs`` sub-scenes (GPU), or one CPU env."""
 
@@ -62,13 +73,7 @@ class ManiSkillBatchEnv:
         self.env = ManiSkillVectorEnv(
             env, auto_reset=True, ignore_terminations=ignore_terminations, record_metrics=True
         )
-        self.num_envs = num_envs
-        self.device = torch.device(device)
-        self.obs_dim = int(np.prod(self.env.single_observation_space.shape))
-        self.act_dim = int(np.prod(self.env.single_action_space.shape))
-        space = self.env.single_action_space
-        self.action_low = torch.as_tensor(space.low, dtype=torch.float32, device=self.device)
-        self.action_high = torch.as_tensor(space.high, dtype=torch.float32, device=self.device)
+        _init_spaces(self, num_envs, device)
 
     def _t(self, x, dtype=torch.float32) -> torch.Tensor:
         return torch.as_tensor(x).to(device=self.device, dtype=dtype).reshape(self.num_envs, -1).squeeze(-1)
@@ -132,13 +137,7 @@ class AsyncCPUEnvs:
 
         self.max_episode_steps = int(find_max_episode_steps_value(probe.env))
         probe.close()
-        self.num_envs = num_envs
-        self.device = torch.device(device)
-        self.obs_dim = int(np.prod(self.env.single_observation_space.shape))
-        self.act_dim = int(np.prod(self.env.single_action_space.shape))
-        space = self.env.single_action_space
-        self.action_low = torch.as_tensor(space.low, dtype=torch.float32, device=self.device)
-        self.action_high = torch.as_tensor(space.high, dtype=torch.float32, device=self.device)
+        _init_spaces(self, num_envs, device)
 
     def _t(self, x, dtype=torch.float32) -> torch.Tensor:
         return torch.as_tensor(np.asarray(x)).to(device=self.device, dtype=dtype)
