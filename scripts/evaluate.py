@@ -5,12 +5,14 @@ first success, failures counting 300) over seeded episodes, written as the paper
     python scripts/evaluate.py --policy topdown --tasks SO D4 --episodes 20
     python scripts/evaluate.py --policy ckpt:runs/d8/best.pt --policy scripted --out outputs/eval
     python scripts/evaluate.py --policy multistage:runs/ms/sing/best.pt,runs/ms/grasp/best.pt
+    python scripts/evaluate.py --policy student:runs/student/best.pt --policy scripted --tasks D4 --episodes 50
     python scripts/evaluate.py --compare outputs/eval/Scripted/results.json outputs/eval/TopDown/results.json
     python scripts/evaluate.py --policy scripted --tasks D8 --episodes 4096 --num-envs 1024 \\
         --sim-backend physx_cuda --device cuda                         # on a GPU
 
 Policies (``--policy``, repeatable): ``scripted`` (the singulate-and-grasp controller), ``topdown``
-(straight top-down grasp), ``zero`` (still hand), ``ckpt:PATH`` (a PPO checkpoint),
+(straight top-down grasp), ``zero`` (still hand), ``ckpt:PATH`` (a PPO checkpoint), ``student:PATH`` (a distilled
+point-cloud student from scripts/train_student.py; runs the env in point-cloud mode),
 ``multistage:SING.pt,GRASP.pt[,THRESHOLD]`` (Multi-Stage baseline). Episode ``i`` uses seed
 ``--seed-offset + i``; R-n and Irregular use ``--split`` (test) arrangements; R-n is skipped when
 its data file is missing. Irregular runs only when named in ``--tasks``.

@@ -101,6 +101,9 @@ class DexSinGraspEnv(BaseEnv):
         num_points: int = 1024,
         pointcloud_sampler: str = "voxel",
         camera_resolution: tuple[int, int] = (160, 120),
+        student_obs: bool = False,
+        student_encoder: str | None = None,
+        privileged_state: bool = False,
         reconfiguration_freq: int | None = None,
         **kwargs,
     ):
@@ -122,6 +125,21 @@ class DexSinGraspEnv(BaseEnv):
         obs_mode = kwargs.get("obs_mode", "state")
         if obs_mode is not None and obs_mode not in self.SUPPORTED_OBS_MODES:
             raise ValueError(f"unsupported obs_mode {obs_mode!r}; supported: {self.SUPPORTED_OBS_MODES}")
+        if student_encoder is not None:
+            student_obs = True
+        for name, on in (("student_obs", student_obs), ("privileged_state", privileged_state)):
+            if on and obs_mode != "pointcloud":
+                raise ValueError(
+                    f"{name} adds to point-cloud observations; it needs obs_mode='pointcloud', got {obs_mode!r}"
+                )
+        self.student_obs = bool(student_obs)
+        self.privileged_state = bool(privileged_state)
+        self.student_encoder_path = student_encoder
+        self._student_encoder = None
+        if student_encoder is not None:
+            from dexsingrasp_ms.distill.pretrain import load_encoder
+
+            self._student_encoder = load_encoder(student_encoder)  # errors name the file
         self.layout = layout
         self.num_neighbours = num_neighbours
         self.split = split
@@ -445,22 +463,43 @@ class DexSinGraspEnv(BaseEnv):
     def _get_obs_extra(self, info: dict):
         extra = dict(time=ob.time_encoding(self._elapsed_steps))
         if self.obs_mode_struct.use_state:
-            traw = self._target_raw  # read by evaluate() this step
-            pos = traw[:, :3].clone()
-            pos[:, 2] -= sc.TABLE_HEIGHT
-            extra = dict(
-                object_pos=pos,
-                object_quat=traw[:, 3:],
-                object_linvel=self.target.linear_velocity,
-                object_angvel=0.2 * self.target.angular_velocity,
-                goal_rel=self._goal[None] - traw[:, :3],
-                hand_object_dist=info["hand_object_dist"],
-                time=extra["time"],
-                singulation_dist=info["singulation_dist"],
-            )
+            extra = self._privileged_pieces(info, extra["time"])
         return ob.clip_pieces(extra)
 
+    def _privileged_pieces(self, info: dict, time: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The teacher's object, hand-object, time and singulation pieces (simulator state)."""
+        traw = self._target_raw  # read by evaluate() this step
+        pos = traw[:, :3].clone()
+        pos[:, 2] -= sc.TABLE_HEIGHT
+        return dict(
+            object_pos=pos,
+            object_quat=traw[:, 3:],
+            object_linvel=self.target.linear_velocity,
+            object_angvel=0.2 * self.target.angular_velocity,
+            goal_rel=self._goal[None] - traw[:, :3],
+            hand_object_dist=info["hand_object_dist"],
+            time=time,
+            singulation_dist=info["singulation_dist"],
+        )
+
+    def _cloud_exclude_ids(self) -> torch.Tensor:
+        """Segmentation ids dropped from the cloud: table and shelf, and the robot for the student."""
+        if not self.student_obs:
+            return self._exclude_seg_ids
+        robot = torch.cat([link.per_scene_id.reshape(-1) for link in self.agent.robot.links]).to(self.device)
+        return torch.unique(torch.cat([self._exclude_seg_ids, robot.to(self._exclude_seg_ids.dtype)]))
+
     def get_obs(self, info: dict | None = None, unflattened: bool = False):
+        """ManiSkill's observation, with the point cloud processed (crop, table off, ``num_points``).
+
+        With ``student_obs`` the cloud also leaves out the robot and ``obs["student_state"]`` (B, 147)
+        holds the student's non-visual pieces (:data:`~dexsingrasp_ms.envs.observation.STUDENT_STATE_PIECES`);
+        with ``student_encoder`` ``obs["student"]`` (B, 275) appends the frozen encoder's 128-D
+        feature of the cloud. ``privileged_state`` adds the teacher's 168-D vector as ``obs["state"]``
+        (for collecting teacher data).
+        """
+        if info is None:
+            info = self.get_info()
         obs = super().get_obs(info, unflattened=unflattened)
         if self._obs_mode == "pointcloud" and isinstance(obs, dict) and "pointcloud" in obs:
             obs["pointcloud"] = process_pointcloud(
@@ -468,10 +507,34 @@ class DexSinGraspEnv(BaseEnv):
                 self.num_points,
                 CropBox(),
                 sc.TABLE_HEIGHT,
-                self._exclude_seg_ids,
+                self._cloud_exclude_ids(),
                 sampler=self.pointcloud_sampler,
             )
+            if self.student_obs or self.privileged_state:
+                agent = obs["agent"]
+                robot = {name: agent[name] for name, _ in ob.STUDENT_STATE_PIECES[:6]}
+                time = obs["extra"]["time"]
+            if self.privileged_state:
+                teacher = dict(robot)
+                teacher.update(ob.clip_pieces(self._privileged_pieces(info, time)))
+                obs["state"] = ob.flatten_pieces(teacher)
+            if self.student_obs:
+                xyzw = obs["pointcloud"]["xyzw"]
+                xyz, valid = xyzw[..., :3], xyzw[..., 3] > 0.5
+                _, hand_points = self.agent.hand_keypoints()
+                obs["student_state"] = ob.student_state(robot, time, hand_points, xyz, valid, sc.TABLE_HEIGHT)
+                if self._student_encoder is not None:
+                    obs["student"] = torch.cat([obs["student_state"], self.student_feature(xyz)], dim=-1)
         return obs
+
+    def student_feature(self, xyz: torch.Tensor) -> torch.Tensor:
+        """(B, 128) feature of clouds (B, N, 3) from the frozen ``student_encoder``."""
+        enc = self._student_encoder
+        p = next(enc.parameters())
+        if p.device != xyz.device:
+            enc.to(xyz.device)
+        with torch.no_grad():
+            return enc(xyz.to(torch.float32) - xyz.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT]))
 
     # ---------------------------------------------------------------------------------- state
     def get_state_dict(self):

@@ -102,3 +102,64 @@ def clip_pieces(pieces: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 def flatten_pieces(pieces: dict[str, torch.Tensor]) -> torch.Tensor:
     """Concatenate named pieces in the documented order into (B, 168)."""
     return torch.cat([pieces[name] for name, _ in OBS_PIECES], dim=-1)
+
+
+# ------------------------------------------------------------------------------------ student
+#: The student's non-visual pieces (147-D): the teacher's robot and action pieces, the cloud
+#: centroid instead of the 16-D object state, hand-cloud instead of hand-target distances, time.
+#: No singulation distances. The 128-D point-cloud feature follows them in the 275-D vector.
+STUDENT_STATE_PIECES: list[tuple[str, int]] = [
+    ("joint_pos", 22),
+    ("joint_vel", 22),
+    ("joint_force", 22),
+    ("palm_pos", 3),
+    ("palm_euler", 3),
+    ("prev_action", 22),
+    ("cloud_centroid", 3),
+    ("hand_cloud_dist", 21),
+    ("time", 29),
+]
+STUDENT_STATE_SLICES, STUDENT_STATE_DIM = _slices(STUDENT_STATE_PIECES)
+assert STUDENT_STATE_DIM == 147
+STUDENT_FEATURE_DIM = 128
+STUDENT_DIM = STUDENT_STATE_DIM + STUDENT_FEATURE_DIM
+assert STUDENT_DIM == 275
+
+
+def cloud_centroid(xyz: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """(B, 3) mean of the valid points of ``xyz`` (B, N, 3); zero for an env without valid points."""
+    w = valid.to(xyz.dtype)[..., None]
+    return (xyz * w).sum(1) / w.sum(1).clamp(min=1.0)
+
+
+def hand_cloud_distances(hand_points: torch.Tensor, xyz: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """(B, 21) distance of each hand point (B, 21, 3) to its nearest valid cloud point (B, N, 3).
+
+    Invalid points are moved far away; an env without valid points gets the clip value."""
+    from dexsingrasp_ms.geometry import min_distances
+
+    far = torch.where(valid[..., None], xyz, torch.full_like(xyz, 1e3))
+    d = min_distances(hand_points, far)
+    return torch.where(valid.any(1, keepdim=True), d, torch.full_like(d, OBS_CLIP))
+
+
+def student_state(
+    robot_pieces: dict[str, torch.Tensor],
+    time: torch.Tensor,
+    hand_points: torch.Tensor,
+    xyz: torch.Tensor,
+    valid: torch.Tensor,
+    table_height: float = 0.0,
+) -> torch.Tensor:
+    """The student's 147-D non-visual vector (B, 147), each piece clipped to +-5.
+
+    ``robot_pieces``: the teacher's ``joint_pos`` ... ``prev_action`` pieces; ``time`` (B, 29);
+    ``hand_points`` (B, 21, 3) world; ``xyz`` (B, N, 3) world cloud with ``valid`` (B, N).
+    The centroid's z is measured from the table top like the teacher's object position.
+    """
+    c = cloud_centroid(xyz, valid)
+    c = c - c.new_tensor([0.0, 0.0, table_height]) * valid.any(1, keepdim=True).to(c.dtype)
+    pieces = dict(robot_pieces)
+    pieces.update(cloud_centroid=c, hand_cloud_dist=hand_cloud_distances(hand_points, xyz, valid), time=time)
+    pieces = clip_pieces({name: pieces[name] for name, _ in STUDENT_STATE_PIECES})
+    return torch.cat([pieces[name] for name, _ in STUDENT_STATE_PIECES], dim=-1)

@@ -11,10 +11,14 @@ spec                               policy
 ``ckpt:PATH``                      a PPO checkpoint through ``dexsingrasp_ms.rl.load_policy``
 ``multistage:SING.pt,GRASP.pt``    ``dexsingrasp_ms.rl.MultiStagePolicy`` of two checkpoints
                                    (``multistage:SING.pt,GRASP.pt,0.16`` sets the switch distance)
+``student:PATH``                   a distilled point-cloud student
+                                   (:class:`dexsingrasp_ms.distill.policy.StudentPolicy`)
 =================================  =============================================================
 
 Every policy follows the project's interface: ``reset(env_idx=None)`` and ``__call__(obs (B, 168))
 -> action (B, 22)``, batched torch. The ``rl`` package is imported only for the specs that need it.
+A policy that needs other env options than the 168-D state (the student: point clouds and its
+encoder) says so in an ``env_kwargs`` attribute, which the evaluator applies.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import re
 import torch
 
 BASELINE_SPECS = ("scripted", "topdown", "zero")
-SPEC_HELP = "scripted | topdown | zero | ckpt:PATH | multistage:SING.pt,GRASP.pt[,THRESHOLD]"
+SPEC_HELP = "scripted | topdown | zero | ckpt:PATH | multistage:SING.pt,GRASP.pt[,THRESHOLD] | student:PATH"
 
 
 class PolicySpecError(ValueError):
@@ -81,6 +85,10 @@ def policy_label(spec: str) -> str:
         return f"{parent}/{stem}" if parent else stem
     if kind == "multistage":
         return "Multi-Stage"
+    if kind == "student":
+        p = os.path.normpath(rest)
+        parent = os.path.basename(os.path.dirname(p))
+        return f"Student ({parent})" if parent else "Student"
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", spec)
 
 
@@ -103,6 +111,17 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
     kind, sep, rest = spec.partition(":")
     if sep and kind == "ckpt":
         return _checkpoint(spec, rest, device)
+    if sep and kind == "student":
+        if not rest:
+            raise PolicySpecError(f"policy spec {spec!r}: no checkpoint path after 'student:'")
+        if not os.path.isfile(rest):
+            raise PolicySpecError(f"policy spec {spec!r}: student checkpoint {rest!r} does not exist")
+        from dexsingrasp_ms.distill.policy import StudentPolicy
+
+        try:
+            return StudentPolicy(rest, device=device)
+        except (FileNotFoundError, ValueError, KeyError, RuntimeError) as e:
+            raise PolicySpecError(f"policy spec {spec!r}: cannot load student {rest!r}: {e}") from e
     if sep and kind == "multistage":
         parts = [s.strip() for s in rest.split(",")]
         if len(parts) not in (2, 3) or not all(parts[:2]):

@@ -101,15 +101,19 @@ def _uses_split(task: str) -> bool:
     return task.startswith("R") or task == "Irregular"
 
 
-def make_env(task: str, cfg: EvalConfig, render: bool = False):
-    """The raw batched env (no auto-reset, no wrappers but gymnasium's) an evaluation runs on."""
+def make_env(task: str, cfg: EvalConfig, render: bool = False, policy_env_kwargs: dict | None = None):
+    """The raw batched env (no auto-reset, no wrappers but gymnasium's) an evaluation runs on.
+
+    ``policy_env_kwargs``: env options the policy needs (e.g. the student's point clouds)."""
     task = normalize_task(task)
     kwargs = dict(obs_mode="state", num_envs=cfg.num_envs, sim_backend=cfg.sim_backend)
+    kwargs.update(policy_env_kwargs or {})
+    needs_cameras = kwargs["obs_mode"] not in ("state", "state_dict", "none")
     if render:
         kwargs["render_mode"] = "rgb_array"
-        if not torch.cuda.is_available():
-            kwargs["render_backend"] = "cpu"
-    else:
+    if (render or needs_cameras) and not torch.cuda.is_available():
+        kwargs["render_backend"] = "cpu"
+    elif not (render or needs_cameras):
         kwargs["render_backend"] = "none"
     if _uses_split(task):
         kwargs["split"] = cfg.split
@@ -189,7 +193,7 @@ def evaluate_task(task: str, policy, cfg: EvalConfig | None = None, method: str 
             if env is None or (r == video_rounds and video_rounds > 0):
                 if env is not None:
                     env.close()
-                env = make_env(task, cfg, render=recording)
+                env = make_env(task, cfg, render=recording, policy_env_kwargs=getattr(policy, "env_kwargs", None))
                 if recording:
                     from mani_skill.utils.wrappers.record import RecordEpisode
 

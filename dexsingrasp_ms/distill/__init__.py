@@ -1,0 +1,15 @@
+"""Teacher-student distillation: the vision-based student of the paper.
+
+* :mod:`.trajectories`: teacher-data files (ManiSkill's ``.h5`` + ``.json`` trajectory format plus the
+  student's point clouds and pieces), atomic writes, validated reads.
+* :mod:`.collect`: roll teachers out (or the scripted controller) and store chunks, resumable.
+* :mod:`.encoder`: the PointNet encoder (128-D feature), its autoencoder and the Chamfer loss.
+* :mod:`.pretrain`: autoencoder pre-training and :func:`~.pretrain.load_encoder` (frozen).
+* :mod:`.networks`: student networks (MLP; per-group token transformer).
+* :mod:`.dataset`: trajectory batches of 275-D student observations and teacher mean actions.
+* :mod:`.bc`: behaviour cloning (MSE, AdamW), checkpoints, resume.
+* :mod:`.policy`: a trained student as an evaluation policy (``student:PATH``).
+
+Submodules are imported on use (``from dexsingrasp_ms.distill import bc``), so importing the task
+package stays light.
+"""

@@ -1,0 +1,246 @@
+"""Collect teacher data for distillation: roll teachers out in point-cloud mode and store chunks.
+
+Each task's episodes go to ``<out>/<task>/<task>_<first>.h5/.json`` (:mod:`.trajectories`), in chunks
+of ``chunk_size`` attempts. Attempt ``i`` of a task is reset with seed ``seed_offset + i``, so the
+same settings always give the same data. A collection resumes where it stopped: every finished
+chunk records its attempt range, so the next attempt index and the number of kept episodes are
+read back from the chunk files and no episode is duplicated or lost (at most the chunk in
+progress, ``chunk_size`` attempts, is redone). ``<out>/collection.json`` keeps the settings; a
+resume with different data-shaping settings is refused.
+
+The env is the task with ``obs_mode="pointcloud"``, ``student_obs`` (the cloud without the robot and
+the 147-D student pieces) and ``privileged_state`` (the teacher's 168-D vector in ``obs["state"]``),
+rebuilt at every reset (``reconfiguration_freq=1``) so that each episode starts from a fresh PhysX
+scene and replays exactly from its seed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+
+from dexsingrasp_ms.distill import trajectories as tj
+
+#: The paper's mix: D-4 and R-4 10% each, D-6, D-8, R-6, R-8 20% each.
+PAPER_MIX = {"D4": 0.1, "D6": 0.2, "D8": 0.2, "R4": 0.1, "R6": 0.2, "R8": 0.2}
+#: Settings that change the data; a resume must use the same ones.
+DATA_SETTINGS = ("dense_teacher", "random_teacher", "keep_failures", "seed_offset", "num_points", "sampler", "split")
+
+
+@dataclass
+class CollectConfig:
+    out_dir: str = os.path.join("outputs", "teacher_data")
+    episodes: int = 1000
+    """episodes to keep in total (successful ones unless ``keep_failures``), split by ``mix``."""
+    mix: dict = field(default_factory=lambda: dict(PAPER_MIX))
+    dense_teacher: str = "scripted"
+    """policy spec (``scripted``, ``ckpt:teacher_D8.pt``, ...) for the D-n tasks."""
+    random_teacher: str = "scripted"
+    """policy spec for the R-n tasks (the paper: the R-8 teacher)."""
+    keep_failures: bool = False
+    seed_offset: int = 100_000
+    chunk_size: int = 10
+    max_attempts_factor: float = 5.0
+    """give up on a task after ``ceil(factor * target)`` attempts (a weak teacher)."""
+    num_points: int = 1024
+    sampler: str = "voxel"
+    split: str = "train"
+    """arrangement split of the R-n tasks."""
+    progress: bool = True
+
+
+def episode_targets(total: int, mix: dict) -> dict[str, int]:
+    """Episodes per task: ``total`` split by the ``mix`` weights (largest-remainder rounding)."""
+    from dexsingrasp_ms.eval.runner import normalize_task
+
+    if total < 1:
+        raise ValueError(f"episodes must be >= 1, got {total}")
+    if not mix:
+        raise ValueError("the task mix is empty")
+    mix = {normalize_task(k): float(v) for k, v in mix.items()}
+    bad = {k: v for k, v in mix.items() if not v >= 0 or not math.isfinite(v)}
+    if bad or sum(mix.values()) <= 0:
+        raise ValueError(f"task mix weights must be >= 0 with a positive sum, got {mix}")
+    s = sum(mix.values())
+    exact = {k: total * v / s for k, v in mix.items()}
+    out = {k: int(math.floor(x)) for k, x in exact.items()}
+    for k in sorted(exact, key=lambda k: out[k] - exact[k])[: total - sum(out.values())]:
+        out[k] += 1
+    return {k: n for k, n in out.items() if n > 0}
+
+
+def make_collection_env(task: str, cfg: CollectConfig):
+    import gymnasium as gym
+    from mani_skill.utils.gym_utils import find_max_episode_steps_value
+
+    import dexsingrasp_ms  # noqa: F401
+
+    kwargs = dict(
+        obs_mode="pointcloud",
+        student_obs=True,
+        privileged_state=True,
+        num_points=cfg.num_points,
+        pointcloud_sampler=cfg.sampler,
+        reconfiguration_freq=1,
+        sim_backend="physx_cpu",
+        control_mode="dexsingrasp",
+    )
+    if not torch.cuda.is_available():
+        kwargs["render_backend"] = "cpu"
+    if task.startswith("R"):
+        kwargs["split"] = cfg.split
+    env = gym.make(f"DexSinGrasp-{task}", **kwargs)
+    env_info = dict(
+        env_id=f"dexsingrasp_ms:DexSinGrasp-{task}",
+        env_kwargs=kwargs,
+        max_episode_steps=int(find_max_episode_steps_value(env)),
+    )
+    return env, env_info
+
+
+def _np_tree(tree):
+    if isinstance(tree, dict):
+        return {k: _np_tree(v) for k, v in tree.items()}
+    return torch.as_tensor(tree).detach().cpu().numpy()[0]
+
+
+def _stack_trees(trees: list):
+    if isinstance(trees[0], dict):
+        return {k: _stack_trees([t[k] for t in trees]) for k in trees[0]}
+    return np.stack(trees)
+
+
+def run_episode(env, policy, seed: int, episode_id: int, teacher: str) -> tj.Episode:
+    """One teacher episode from ``reset(seed=seed)`` until success or the time limit."""
+    base = env.unwrapped
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    clouds, pieces, states, envs = [], [], [], []
+
+    def record(o):
+        clouds.append(o["pointcloud"]["xyzw"][0, :, :3].cpu().numpy().astype(np.float16))
+        pieces.append(o["student_state"][0].cpu().numpy())
+        states.append(o["state"][0].cpu().numpy())
+        envs.append(_np_tree(base.get_state_dict()))
+
+    record(obs)
+    actions, rewards, term, trunc, succ, fail = [], [], [], [], [], []
+    info = {}
+    while True:
+        with torch.no_grad():
+            a = torch.as_tensor(policy(obs["state"])).reshape(1, -1).float()
+        obs, r, te, tr, info = env.step(a)
+        actions.append(a[0].cpu().numpy())
+        rewards.append(float(torch.as_tensor(r).reshape(-1)[0]))
+        term.append(bool(torch.as_tensor(te).reshape(-1)[0]))
+        trunc.append(bool(torch.as_tensor(tr).reshape(-1)[0]))
+        succ.append(bool(torch.as_tensor(info["success"]).reshape(-1)[0]))
+        fail.append(bool(torch.as_tensor(info["fail"]).reshape(-1)[0]))
+        record(obs)
+        if term[-1] or trunc[-1]:
+            break
+    acts = np.stack(actions).astype(np.float32)
+    first = int(torch.as_tensor(info["first_success_step"]).reshape(-1)[0])
+    return tj.Episode(
+        episode_id=episode_id,
+        seed=seed,
+        actions=acts,
+        teacher_mean_action=acts.copy(),  # teachers act with their mean action
+        rewards=np.asarray(rewards, np.float32),
+        terminated=np.asarray(term),
+        truncated=np.asarray(trunc),
+        success=np.asarray(succ),
+        fail=np.asarray(fail),
+        obs=dict(pointcloud=np.stack(clouds), student_state=np.stack(pieces), state=np.stack(states)),
+        env_states=_stack_trees(envs),
+        info=dict(success=bool(succ[-1]), first_success_step=first, elapsed_steps=len(acts), teacher=teacher),
+    )
+
+
+def task_progress(task_dir: str, task: str) -> tuple[int, int, list[dict]]:
+    """(next attempt index, episodes kept, chunk metas) of the finished chunks of one task."""
+    metas = [tj.read_chunk_meta(p) for p in tj.find_chunks(task_dir)] if os.path.isdir(task_dir) else []
+    metas = [m for m in metas if m["dexsingrasp"].get("task") == task]
+    next_attempt = max([m["dexsingrasp"]["attempts"][1] for m in metas], default=0)
+    kept = sum(len(m["episodes"]) for m in metas)
+    return next_attempt, kept, metas
+
+
+def _check_settings(cfg: CollectConfig) -> None:
+    path = os.path.join(cfg.out_dir, "collection.json")
+    mine = {k: getattr(cfg, k) for k in DATA_SETTINGS}
+    if os.path.isfile(path):
+        old = tj.read_json(path)
+        diff = {k: (old.get("settings", {}).get(k), v) for k, v in mine.items() if old.get("settings", {}).get(k) != v}
+        if diff:
+            raise ValueError(
+                f"{path}: this folder was collected with other settings {diff} (old, new); "
+                "use another --out or the same settings to resume"
+            )
+    tj.write_json_atomic(path, dict(settings=mine, config=asdict(cfg)))
+
+
+def collect(cfg: CollectConfig, log=print) -> dict:
+    """Collect (or resume collecting) teacher data; returns per-task counts and success rates."""
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    targets = episode_targets(cfg.episodes, cfg.mix)
+    if cfg.chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {cfg.chunk_size}")
+    # fail on bad teacher specs before anything is written
+    teachers = {t: make_policy(cfg.dense_teacher if t.startswith("D") else cfg.random_teacher, 1) for t in targets}
+    os.makedirs(cfg.out_dir, exist_ok=True)
+    _check_settings(cfg)
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sum(targets.values()), desc="teacher data", unit="ep", file=sys.stderr, dynamic_ncols=True)
+    summary = {}
+    t0 = time.time()
+    try:
+        for task, target in targets.items():
+            task_dir = os.path.join(cfg.out_dir, task)
+            attempt, kept, _ = task_progress(task_dir, task)
+            if bar is not None:
+                bar.update(min(kept, target))
+            max_attempts = math.ceil(cfg.max_attempts_factor * target)
+            spec = cfg.dense_teacher if task.startswith("D") else cfg.random_teacher
+            env = None
+            successes = attempts_run = 0
+            while kept < target and attempt < max_attempts:
+                if env is None:
+                    env, env_info = make_collection_env(task, cfg)
+                first, episodes = attempt, []
+                while attempt < first + cfg.chunk_size and kept + len(episodes) < target and attempt < max_attempts:
+                    ep = run_episode(env, teachers[task], cfg.seed_offset + attempt, attempt, spec)
+                    attempt += 1
+                    attempts_run += 1
+                    successes += int(ep.info["success"])
+                    if ep.info["success"] or cfg.keep_failures:
+                        episodes.append(ep)
+                        if bar is not None:
+                            bar.update(1)
+                    if bar is not None:
+                        bar.set_postfix(task=task, teacher_sr=f"{100.0 * successes / attempts_run:.0f}%")
+                meta = dict(task=task, teacher=spec, attempts=[first, attempt], seed_offset=cfg.seed_offset)
+                meta.update(keep_failures=cfg.keep_failures, num_points=cfg.num_points, sampler=cfg.sampler)
+                tj.write_chunk(task_dir, tj.chunk_name(task, first), episodes, env_info, meta)
+                kept += len(episodes)
+            if env is not None:
+                env.close()
+            if kept < target:
+                log(f"[collect] {task}: gave up after {attempt} attempts with {kept}/{target} episodes kept")
+            summary[task] = dict(target=target, kept=kept, attempts=attempt, attempts_this_run=attempts_run,
+                                 teacher_success_this_run=successes)  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+    summary["_wall_time_s"] = round(time.time() - t0, 1)
+    return summary

@@ -1,0 +1,218 @@
+"""Pre-training of the point-cloud autoencoder and loading of the frozen encoder.
+
+:func:`pretrain_autoencoder` trains a :class:`PointCloudAutoencoder` on a tensor of clouds with Adam on the Chamfer
+loss, checkpointing atomically and resuming from its own checkpoint. :func:`load_encoder` rebuilds the frozen
+:class:`PointNetEncoder` from such a checkpoint, or from any checkpoint dict with ``"encoder"`` and
+``"encoder_config"`` keys (e.g. a student checkpoint that embeds its encoder).
+
+Checkpoint dict (``torch.save``)::
+
+    kind="pointnet_autoencoder", format_version=1, encoder_config, num_points, encoder, decoder, optimizer,
+    epoch (epochs completed), history ([{epoch, train_chamfer, val_chamfer}]), rng (shuffle generator state), config
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from dexsingrasp_ms.distill.encoder import PointCloudAutoencoder, PointNetEncoder
+
+CHECKPOINT_KIND = "pointnet_autoencoder"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class PretrainConfig:
+    epochs: int = 50
+    """total number of epochs (a resumed run continues up to this count)"""
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    seed: int = 0
+    """seeds the weight init, the train/val split and the per-epoch shuffles"""
+    checkpoint_every: int = 1
+    """write a checkpoint every this many epochs (and always at the end)"""
+    val_fraction: float = 0.1
+    """fraction of the clouds held out for the validation Chamfer (0: no validation set)"""
+
+
+def _atomic_save(obj: dict, path: Path) -> None:
+    """``torch.save`` to a temp file in the same folder, then ``os.replace``: never a half-written checkpoint."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _read_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> dict:
+    """torch.load with clear errors: FileNotFoundError / ValueError naming ``path``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint file not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=device, weights_only=False)
+    except Exception as e:  # torch raises several types for garbage / truncated files
+        raise ValueError(f"corrupted or unreadable checkpoint file {path}: {type(e).__name__}: {e}") from e
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"checkpoint file {path} does not hold a dict (got {type(ckpt).__name__})")
+    return ckpt
+
+
+def _split(m: int, val_fraction: float, seed: int) -> tuple[Tensor, Tensor]:
+    """Deterministic train / val index split of ``m`` clouds (at least one training cloud)."""
+    perm = torch.randperm(m, generator=torch.Generator().manual_seed(seed + 1))
+    n_val = min(int(round(m * val_fraction)), m - 1) if val_fraction > 0 else 0
+    return perm[n_val:], perm[:n_val]
+
+
+@torch.no_grad()
+def _evaluate(model: PointCloudAutoencoder, clouds: Tensor, batch_size: int) -> float:
+    model.eval()
+    total = 0.0
+    for i in range(0, len(clouds), batch_size):
+        batch = clouds[i : i + batch_size]
+        total += float(model.loss(batch)) * len(batch)
+    return total / len(clouds)
+
+
+def pretrain_autoencoder(
+    clouds: Tensor,
+    out_path: str | os.PathLike,
+    cfg: PretrainConfig | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    log: Callable[[str], object] = print,
+) -> dict:
+    """Train ``PointCloudAutoencoder(num_points=N)`` on ``clouds`` (M, N, 3) and checkpoint it to ``out_path``.
+
+    Trains on ``clouds.device``. With ``resume`` and an existing ``out_path`` the run continues from the saved
+    epoch (weights, optimizer and shuffle generator restored: 2 epochs + resume to 4 == 4 straight epochs).
+    Returns ``{"train_chamfer", "val_chamfer", "epochs_run", "epoch", "path"}`` (Chamfer of the last epoch;
+    ``val_chamfer`` is None without a validation set; ``epochs_run`` counts this call's epochs only).
+    """
+    cfg = cfg or PretrainConfig()
+    if clouds.dim() != 3 or clouds.shape[-1] != 3 or len(clouds) < 1:
+        raise ValueError(f"clouds must be a non-empty (M, N, 3) tensor, got {tuple(clouds.shape)}")
+    out_path = Path(out_path)
+    clouds = clouds.float()
+    device = clouds.device
+    num_points = clouds.shape[1]
+
+    with torch.random.fork_rng(devices=[]):  # seeded init without disturbing the caller's global RNG
+        torch.manual_seed(cfg.seed)
+        model = PointCloudAutoencoder(num_points=num_points).to(device)
+    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    train_idx, val_idx = _split(len(clouds), cfg.val_fraction, cfg.seed)
+    train, val = clouds[train_idx.to(device)], clouds[val_idx.to(device)]
+
+    start, history = 0, []
+    if resume and out_path.exists():
+        ckpt = _read_checkpoint(out_path, device)
+        if ckpt.get("kind") != CHECKPOINT_KIND or ckpt.get("num_points") != num_points:
+            raise ValueError(
+                f"cannot resume from {out_path}: kind={ckpt.get('kind')!r}, num_points={ckpt.get('num_points')!r} "
+                f"(expected {CHECKPOINT_KIND!r}, {num_points})"
+            )
+        try:
+            model.encoder.load_state_dict(ckpt["encoder"])
+            model.decoder.load_state_dict(ckpt["decoder"])
+            optim.load_state_dict(ckpt["optimizer"])
+            gen.set_state(ckpt["rng"])
+        except (KeyError, RuntimeError, ValueError, TypeError) as e:
+            raise ValueError(f"cannot resume from {out_path}: {type(e).__name__}: {e}") from e
+        start, history = int(ckpt["epoch"]), list(ckpt.get("history", []))
+        log(f"resuming autoencoder pre-training from {out_path} at epoch {start}/{cfg.epochs}")
+
+    def save(epoch: int) -> None:
+        _atomic_save(
+            {
+                "kind": CHECKPOINT_KIND,
+                "format_version": FORMAT_VERSION,
+                "encoder_config": dict(model.encoder.config),
+                "num_points": num_points,
+                "encoder": model.encoder.state_dict(),
+                "decoder": model.decoder.state_dict(),
+                "optimizer": optim.state_dict(),
+                "epoch": epoch,
+                "history": history,
+                "rng": gen.get_state(),
+                "config": asdict(cfg),
+            },
+            out_path,
+        )
+
+    bar = tqdm(range(start, cfg.epochs), initial=start, total=cfg.epochs, disable=not progress, unit="epoch")
+    bar.set_description("pretrain autoencoder")
+    for epoch in bar:
+        model.train()
+        total = 0.0
+        for idx in torch.randperm(len(train), generator=gen).split(cfg.batch_size):
+            batch = train[idx.to(device)]
+            loss = model.loss(batch)
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            optim.step()
+            total += float(loss.detach()) * len(batch)
+        train_cd = total / len(train)
+        val_cd = _evaluate(model, val, cfg.batch_size) if len(val) else None
+        if not math.isfinite(train_cd):
+            raise FloatingPointError(f"autoencoder pre-training diverged at epoch {epoch + 1} (loss {train_cd})")
+        history.append({"epoch": epoch + 1, "train_chamfer": train_cd, "val_chamfer": val_cd})
+        bar.set_postfix(train=f"{train_cd:.3e}", val="-" if val_cd is None else f"{val_cd:.3e}")
+        if (epoch + 1) % max(cfg.checkpoint_every, 1) == 0 or epoch + 1 == cfg.epochs:
+            save(epoch + 1)
+    bar.close()
+
+    epochs_run = max(cfg.epochs - start, 0)
+    if epochs_run == 0 and not out_path.exists():
+        save(start)
+    last = history[-1] if history else {"train_chamfer": None, "val_chamfer": None}
+    summary = {
+        "train_chamfer": last["train_chamfer"],
+        "val_chamfer": last["val_chamfer"],
+        "epochs_run": epochs_run,
+        "epoch": max(start, cfg.epochs),
+        "path": str(out_path),
+    }
+    log(
+        f"autoencoder pre-training: {epochs_run} epoch(s) run, epoch {summary['epoch']}, "
+        f"train Chamfer {summary['train_chamfer']}, val Chamfer {summary['val_chamfer']} -> {out_path}"
+    )
+    return summary
+
+
+def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") -> PointNetEncoder:
+    """The frozen (eval mode, ``requires_grad_(False)``) encoder stored in ``path``.
+
+    Accepts an autoencoder checkpoint of :func:`pretrain_autoencoder` or any checkpoint dict with ``"encoder"``
+    (state_dict) and ``"encoder_config"`` (PointNetEncoder kwargs). Missing file: FileNotFoundError; unreadable,
+    truncated, not a dict, missing keys or mismatching shapes: ValueError. Both name ``path``.
+    """
+    ckpt = _read_checkpoint(path, device)
+    missing = [k for k in ("encoder", "encoder_config") if k not in ckpt]
+    if missing:
+        raise ValueError(f"checkpoint file {path} has no encoder (missing keys {missing})")
+    try:
+        encoder = PointNetEncoder(**ckpt["encoder_config"])
+        encoder.load_state_dict(ckpt["encoder"])
+    except (TypeError, RuntimeError, ValueError, KeyError, AttributeError) as e:
+        raise ValueError(f"checkpoint file {path} holds an invalid encoder: {type(e).__name__}: {e}") from e
+    return encoder.to(device).eval().requires_grad_(False)

@@ -1,0 +1,73 @@
+"""Collect teacher data for distillation (point clouds, student pieces, teacher mean actions).
+
+    # the paper's set: 1000 successful episodes, D-4/R-4 10% each, D-6/D-8/R-6/R-8 20% each
+    python scripts/collect_teacher_data.py --dense-teacher ckpt:runs/curriculum/teacher_D8.pt \\
+        --random-teacher ckpt:runs/curriculum/teacher_R8.pt --out outputs/teacher_data
+    # the scripted controller as a stand-in teacher, D-4 only (what a CPU laptop can do)
+    python scripts/collect_teacher_data.py --mix D4=1 --episodes 200 --out outputs/teacher_data_d4
+    # interrupted? run the same command again: it resumes without duplicating episodes
+
+Files (ManiSkill's trajectory format, replayable with
+``python -m mani_skill.trajectory.replay_trajectory --traj-path OUT/D4/D4_000000.h5``):
+``OUT/<task>/<task>_<first attempt>.h5/.json`` per chunk of ``--chunk-size`` attempts, and
+``OUT/collection.json`` with the settings. Attempt i of a task uses seed ``--seed-offset + i``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from dexsingrasp_ms.distill.collect import PAPER_MIX, CollectConfig, collect  # noqa: E402
+
+
+def parse_mix(items: list[str]) -> dict[str, float]:
+    mix = {}
+    for item in items:
+        task, sep, weight = item.partition("=")
+        try:
+            mix[task] = float(weight) if sep else 1.0
+        except ValueError:
+            raise SystemExit(f"collect_teacher_data.py: bad --mix entry {item!r} (expected TASK=WEIGHT)") from None
+    return mix
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default=CollectConfig.out_dir)
+    p.add_argument("--episodes", type=int, default=1000, help="episodes to keep in total")
+    p.add_argument("--mix", nargs="+", default=[f"{k}={v}" for k, v in PAPER_MIX.items()], help="TASK=WEIGHT ...")
+    p.add_argument("--dense-teacher", default="scripted", help="policy spec for D-n (the D-8 teacher)")
+    p.add_argument("--random-teacher", default="scripted", help="policy spec for R-n (the R-8 teacher)")
+    p.add_argument("--keep-failures", action="store_true", help="keep unsuccessful episodes too")
+    p.add_argument("--seed-offset", type=int, default=CollectConfig.seed_offset)
+    p.add_argument("--chunk-size", type=int, default=CollectConfig.chunk_size, help="attempts per file")
+    p.add_argument("--max-attempts-factor", type=float, default=CollectConfig.max_attempts_factor)
+    p.add_argument("--num-points", type=int, default=1024)
+    p.add_argument("--sampler", default="voxel", choices=["voxel", "fps"])
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    cfg = CollectConfig(
+        out_dir=a.out, episodes=a.episodes, mix=parse_mix(a.mix), dense_teacher=a.dense_teacher,
+        random_teacher=a.random_teacher, keep_failures=a.keep_failures, seed_offset=a.seed_offset,
+        chunk_size=a.chunk_size, max_attempts_factor=a.max_attempts_factor, num_points=a.num_points,
+        sampler=a.sampler, progress=not a.no_progress,
+    )  # fmt: skip
+    try:
+        summary = collect(cfg)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"collect_teacher_data.py: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
