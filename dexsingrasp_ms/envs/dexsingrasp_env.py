@@ -21,6 +21,15 @@ the rest of the episode. ``info`` has ``success``, ``fail`` (never: episodes end
 ``OBS_SLICES``); ``state_dict``: the same pieces by name; ``pointcloud``: the fused cloud of two
 side cameras, cropped to the clutter, table removed, exactly ``num_points`` (1024) points per env,
 plus the non-privileged pieces.
+
+**Student options** (point-cloud mode only). ``student_obs=True``: the cloud leaves out the robot
+(as a deployment self-filters it) and ``obs["student_state"]`` (B, 147) holds the student's
+non-visual pieces (``STUDENT_STATE_PIECES``: the robot and action pieces, the cloud centroid
+instead of the object state, hand-cloud distances, time; no singulation distances).
+``student_encoder=PATH`` (an encoder or student checkpoint; implies ``student_obs``) adds
+``obs["student"]`` (B, 275) = those pieces + the frozen encoder's 128-D cloud feature: the paper's
+student observation, computed by the same code for data, evaluation and deployment.
+``privileged_state=True`` adds the teacher's 168-D vector as ``obs["state"]`` (data collection).
 """
 
 from __future__ import annotations
