@@ -12,7 +12,7 @@ import torch
 import dexsingrasp_ms  # noqa: F401  (registers the envs)
 from dexsingrasp_ms.envs.dexsingrasp_env import CUBE_HALF
 from dexsingrasp_ms.envs.pointcloud import crop_mask
-from dexsingrasp_ms.geometry import box_surface_points, min_distances
+from dexsingrasp_ms.geometry import box_surface_points, min_distances, quat_apply
 from dexsingrasp_ms.perception import (
     MANISKILL_DEPTH_SCALE,
     CropBox,
@@ -366,3 +366,226 @@ def test_icp_recovers_camera_perturbation(env_frames):
     t, info = icp(source, target, max_correspondence_distance=0.02)
     err = t @ pert
     assert float(err[:3, 3].norm()) < 0.006 and math.degrees(rotation_angle(err)) < 0.5
+
+
+# ------------------------------------------------------------------- robot self-filter boxes
+LOWER_STEPS = 20  # steps of a palm-down action (action[2] = -0.5): the fingers end among the cube tops
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _keep_render_context():
+    """Hold a CPU render system for the module: SAPIEN's render context (and its ~8 s of shader
+    compilation) lives only while some render system does, so without this each fixture that builds
+    camera envs after the previous ones were closed pays it again."""
+    import sapien
+    from mani_skill.envs.utils.system.backend import parse_sim_and_render_backend
+
+    system = sapien.render.RenderSystem(parse_sim_and_render_backend("physx_cpu", "cpu").render_device)
+    yield system
+
+
+def urdf_collision_boxes(path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """link -> (origin xyz, origin rpy, size) of its box collision in a URDF."""
+    import xml.etree.ElementTree as ET
+
+    out = {}
+    for link in ET.parse(path).getroot().iter("link"):
+        for col in link.iter("collision"):
+            box = col.find("geometry/box")
+            if box is None:
+                continue
+            origin = col.find("origin")
+            xyz = np.array([float(v) for v in origin.get("xyz", "0 0 0").split()])
+            rpy = np.array([float(v) for v in origin.get("rpy", "0 0 0").split()])
+            out[link.get("name")] = (xyz, rpy, np.array([float(v) for v in box.get("size").split()]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def student_lockstep():
+    """Snapshots after reset(SEED) and after LOWER_STEPS palm-down steps of an ``rgbd`` env and a
+    ``pointcloud`` env with ``student_obs=True`` (robot left out by segmentation) run in lockstep:
+    dicts with the rgbd frames, the student cloud ``ref`` (1024, 3), the rgbd env's
+    ``collision_boxes()``, the hand link poses (17, 7) and the 21 reward points (21, 3)."""
+    from dexsingrasp_ms.agents.leap_hand import HAND_LINKS
+
+    kw = dict(num_envs=1, sim_backend="physx_cpu", render_backend="cpu")
+    rgbd = gym.make("DexSinGrasp-D4", obs_mode="rgbd", **kw)
+    pcd = gym.make("DexSinGrasp-D4", obs_mode="pointcloud", student_obs=True, **kw)
+    try:
+        out = []
+        o1, _ = rgbd.reset(seed=SEED)
+        o2, _ = pcd.reset(seed=SEED)
+        action = torch.zeros(rgbd.action_space.shape)
+        action[2] = -0.5
+        for step in range(2):
+            if step:
+                for _ in range(LOWER_STEPS):
+                    o1, *_ = rgbd.step(action)
+                    o2, *_ = pcd.step(action)
+            agent = rgbd.unwrapped.agent
+            xyzw = o2["pointcloud"]["xyzw"][0]
+            assert bool((xyzw[:, 3] == 1).all())
+            poses, half = agent.collision_boxes()
+            _, points = agent.hand_keypoints()
+            out.append(
+                dict(
+                    frames=frames_from_maniskill(o1),
+                    ref=xyzw[:, :3].clone(),
+                    boxes=(poses.clone(), half.clone()),
+                    box_links=list(agent.collision_box_links),
+                    link_poses=torch.stack([agent.robot.links_map[n].pose.raw_pose[0] for n in HAND_LINKS]),
+                    reward_points=points[0].clone(),
+                )
+            )
+            # both envs are in the same state
+            torch.testing.assert_close(pcd.unwrapped.agent.collision_boxes()[0], poses)
+        return out
+    finally:
+        rgbd.close()
+        pcd.close()
+
+
+def test_collision_boxes_floating_hand(student_lockstep):
+    """17 boxes, one per hand link, placed by the URDF collision origins; the hand's own points are inside.
+
+    Checked against the URDF text (not the SAPIEN shapes the method reads): each box centre lies at its
+    collision origin in the link frame (so at the origin's distance from the link origin), its half
+    sizes are half the URDF sizes and, the origins having no rotation, it is oriented as its link.
+    At reset and after moving, the 17 link origins and the index / middle / ring fingertip points (20
+    of the 21 reward points) lie inside the boxes (margin 0); the thumb's fingertip point (tip origin
+    + 2 cm along the tip's local z) does not: the thumb tip box extends along -z, and the point needs
+    a margin of 17.8 mm to fall in it, 17.2 mm to fall in the nearest box (thumb_dip's).
+    """
+    from dexsingrasp_ms.agents.leap_hand import ASSET_DIR, HAND_LINKS, REWARD_POINT_NAMES
+
+    urdf = urdf_collision_boxes(ASSET_DIR / "floating_leap_hand_right.urdf")
+    assert sorted(urdf) == sorted(HAND_LINKS)
+    for snap in student_lockstep:
+        poses, half = snap["boxes"]
+        assert poses.shape == (1, 17, 7) and half.shape == (17, 3) and poses.dtype == torch.float32
+        assert sorted(snap["box_links"]) == sorted(HAND_LINKS)
+        for k, name in enumerate(snap["box_links"]):
+            xyz, rpy, size = (torch.as_tensor(v, dtype=torch.float32) for v in urdf[name])
+            assert not rpy.any()
+            link = snap["link_poses"][HAND_LINKS.index(name)]
+            centre, quat = poses[0, k, :3], poses[0, k, 3:]
+            assert abs(float((centre - link[:3]).norm()) - float(xyz.norm())) < 1e-5
+            torch.testing.assert_close(centre, link[:3] + quat_apply(link[3:], xyz), atol=1e-6, rtol=0)
+            torch.testing.assert_close(half[k], size / 2, atol=1e-7, rtol=0)
+            sign = 1.0 if float(quat @ link[3:]) > 0 else -1.0  # q and -q are the same rotation
+            torch.testing.assert_close(sign * quat, link[3:], atol=1e-6, rtol=0)
+        keep = remove_points_in_boxes(snap["reward_points"], poses[0], half, margin=0.0)
+        assert [REWARD_POINT_NAMES[i] for i in torch.nonzero(keep).flatten()] == ["thumb_fingertip_point"]
+        thumb = snap["reward_points"][-1:]
+        assert bool(remove_points_in_boxes(thumb, poses[0], half, margin=0.0170))
+        assert not bool(remove_points_in_boxes(thumb, poses[0], half, margin=0.0175))
+
+
+def test_collision_boxes_xarm_match_sapien_shapes():
+    """xArm6 hand: 25 boxes (8 arm shapes: 2 boxes, 6 cylinders as bounding boxes; 17 hand boxes), each
+    equal to SAPIEN's own link pose * shape local pose; the arm's URDF boxes have their URDF sizes."""
+    import hand_env  # noqa: F401  (registers DexSinGraspTestHandOnly-v0)
+    import sapien
+
+    from dexsingrasp_ms.agents.leap_hand import ASSET_DIR, HAND_LINKS
+
+    env = gym.make(
+        "DexSinGraspTestHandOnly-v0",
+        num_envs=1,
+        sim_backend="physx_cpu",
+        render_backend="none",
+        robot_uids="xarm6_leap_hand",
+    )
+    try:
+        env.reset(seed=SEED)
+        env.step(torch.full(env.action_space.shape, 0.3))  # move every joint off zero
+        agent = env.unwrapped.agent
+        poses, half = agent.collision_boxes()
+        assert poses.shape == (1, 25, 7) and half.shape == (25, 3)
+        arm = [f"link{i}" for i in range(1, 7)]
+        names = agent.collision_box_links
+        assert names[:8] == ["link_base", *arm[:5], "link5", "link6"] and sorted(names[8:]) == sorted(HAND_LINKS)
+        urdf = urdf_collision_boxes(ASSET_DIR / "xarm6_leap_hand_right.urdf")
+        k = 0
+        for link in agent.robot.links:
+            comp = link._objs[0]
+            for shape in comp.collision_shapes:
+                expected = comp.entity_pose * shape.local_pose
+                torch.testing.assert_close(poses[0, k, :3], torch.tensor(expected.p), atol=1e-5, rtol=0)
+                q = torch.tensor(expected.q)
+                sign = 1.0 if float(q @ poses[0, k, 3:]) > 0 else -1.0
+                torch.testing.assert_close(sign * poses[0, k, 3:], q, atol=1e-5, rtol=0)
+                if isinstance(shape, sapien.physx.PhysxCollisionShapeCylinder):
+                    want = [shape.half_length, shape.radius, shape.radius]
+                    torch.testing.assert_close(half[k], torch.tensor(want, dtype=torch.float32))
+                else:
+                    assert isinstance(shape, sapien.physx.PhysxCollisionShapeBox)
+                    size = torch.as_tensor(urdf[link.name][2], dtype=torch.float32)
+                    torch.testing.assert_close(half[k], size / 2)
+                k += 1
+        assert k == 25
+    finally:
+        env.close()
+
+
+def test_remove_points_in_batched_boxes():
+    """(B, K, 7) box poses filter each env's (B, P, 3) points with its own boxes; (K, 7) poses broadcast."""
+    pts = torch.tensor([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]], dtype=torch.float64)
+    poses = torch.tensor(
+        [[[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]], [[0.2, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]]], dtype=torch.float64
+    )  # env 0's box at the first point, env 1's at the second
+    keep = remove_points_in_boxes(torch.stack([pts, pts]), poses, [0.05, 0.05, 0.05])
+    assert keep.tolist() == [[False, True], [True, False]]
+    # (1, K, 7) against (P, 3) points is too many leading dims; against (1, P, 3) it is one env
+    assert remove_points_in_boxes(pts[None], poses[:1], [0.05] * 3).tolist() == [[False, True]]
+    # (B, K, 7) poses and unbatched points: one mask per env
+    assert remove_points_in_boxes(pts[None], poses, [0.05] * 3).tolist() == [[False, True], [True, False]]
+    with pytest.raises(ValueError, match="box_poses"):
+        remove_points_in_boxes(pts, poses, [0.05] * 3)
+    with pytest.raises(ValueError, match="box_poses"):
+        remove_points_in_boxes(torch.stack([pts] * 3), poses, [0.05] * 3)
+
+
+def test_self_filter_reproduces_student_cloud(student_lockstep):
+    """``process_rgbd(frames, robot_boxes=agent.collision_boxes())`` ~ the env's ``student_obs`` cloud.
+
+    The student cloud drops the robot by segmentation; our pipeline drops the points inside the hand's
+    collision boxes grown by 1 cm (``robot_box_margin``, the default; rendered hand points lie within
+    1.1 mm outside the boxes). The hand is really in the unfiltered view: 1,666 / 3,129 fused points
+    (at reset / after the palm went down to 16 cm above the table) within 5 mm of its boxes, 257 / 512
+    of the 1,024 sampled ones. Measured (seed 0, at reset / after LOWER_STEPS):
+
+    * filtered: symmetric Chamfer distance to the student cloud 2.0 / 3.3 mm (bound 5 mm; the voxel
+      sampling floor is ~3 mm, see ``test_process_rgbd_matches_env_pointcloud``); 99th percentile of
+      our points' nearest distance to the student cloud 9.6 / 9.9 mm (bound 15 mm; max 13.5 / 17.5 mm),
+      none beyond 2 cm; every student point is within 0.64 / 0.71 mm on average of our filtered fused
+      points (bound 1 mm; up to 13 mm for cube points within the margin of a finger).
+    * unfiltered: Chamfer 25.8 / 16.6 mm (bound > 12 mm); our points' distance to the student cloud
+      max 224 / 94 mm (bound > 3 cm), 25 / 47 % of them beyond 2 cm (bound > 20 %).
+    """
+    for snap in student_lockstep:
+        frames, ref, (poses, half) = snap["frames"], snap["ref"], snap["boxes"]
+        full = fuse_rgbd(frames, refine_with_icp=False)
+        cut = fuse_rgbd(frames, refine_with_icp=False, robot_boxes=(poses, half))
+        # the hand is in view (so the filter has something to remove), and gone after filtering
+        assert int((~remove_points_in_boxes(full.candidates, poses[0], half, margin=0.005)).sum()) > 1000
+        assert int((~remove_points_in_boxes(full.points, poses[0], half, margin=0.005)).sum()) > 200
+        assert bool(remove_points_in_boxes(cut.points, poses[0], half, margin=0.0099).all())
+        # filtered ~ student cloud
+        assert chamfer(cut.points, ref) < 0.005
+        d = min_distances(cut.points[None], ref[None])[0]
+        assert float(d.quantile(0.99)) < 0.015 and not bool((d > 0.02).any())
+        assert float(min_distances(ref[None], cut.candidates[None]).mean()) < 0.001
+        # unfiltered: the hand points are extra
+        assert chamfer(full.points, ref) > 0.012
+        d = min_distances(full.points[None], ref[None])[0]
+        assert float(d.max()) > 0.03 and float((d > 0.02).double().mean()) > 0.2
+        # the (1, K, 7) poses as returned and their (K, 7) env-0 slice give the same cloud
+        assert torch.equal(process_rgbd(frames, refine_with_icp=False, robot_boxes=(poses[0], half)), cut.points)
+    # after lowering, the fingers reach in among the cubes (9 cm tall): visible hand points down to
+    # 1.7 cm above the table (26 cm at reset)
+    frames, (poses, half) = student_lockstep[1]["frames"], student_lockstep[1]["boxes"]
+    full = fuse_rgbd(frames, refine_with_icp=False)
+    hand = full.candidates[~remove_points_in_boxes(full.candidates, poses[0], half, margin=0.005)]
+    assert float(hand[:, 2].min()) - TABLE_HEIGHT < 0.05

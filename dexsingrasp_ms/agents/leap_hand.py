@@ -36,6 +36,7 @@ import torch
 from mani_skill.agents.base_agent import BaseAgent, Keyframe
 from mani_skill.agents.controllers.pd_joint_pos import PDJointPosControllerConfig
 from mani_skill.agents.registration import register_agent
+from mani_skill.utils.geometry.rotation_conversions import quaternion_multiply
 
 from dexsingrasp_ms import robot_description as rd
 from dexsingrasp_ms.agents.controllers import (
@@ -170,6 +171,7 @@ class _LeapHandBase(BaseAgent):
         self._point_offsets = torch.tensor([off for _, off in REWARD_POINTS], dtype=torch.float32, device=self.device)
         self._palm_offset = torch.tensor(PALM_POINT_OFFSET, dtype=torch.float32, device=self.device)
         self._pose_reader = None  # built lazily: GPU body indices exist only after the sim starts
+        self._box_cache = None  # collision_boxes(): (pose reader, link index, local p, local q, half sizes)
         # Joint order of observations and of the 22-D action: palm joints, then motors 0..15.
         names = [j.name for j in self.robot.active_joints]
         self.obs_joint_indices = torch.tensor(
@@ -190,6 +192,70 @@ class _LeapHandBase(BaseAgent):
         points = p[:, idx] + quat_apply(q[:, idx], self._point_offsets.expand(p.shape[0], -1, -1))
         palm = p[:, 0] + quat_apply(q[:, 0], self._palm_offset.expand(p.shape[0], 3))
         return palm, points
+
+    def collision_boxes(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World poses (B, K, 7) ``[x, y, z, qw, qx, qy, qz]`` and half sizes (K, 3) of the robot's collision boxes.
+
+        For robot self-filtering of a point cloud: pass ``(poses[i], half_sizes)`` as ``robot_boxes``
+        to :func:`~dexsingrasp_ms.perception.process_rgbd` (or the (1, K, 7) poses of a one-env
+        scene as they are), which drops the points inside the boxes grown by a margin.
+
+        One box per collision shape of every link of ``self.robot.links``, in link then shape
+        order (``self.collision_box_links`` names each box's link). The hand links have exactly one
+        box each (the URDFs' box collisions: centre = the collision origin in the link frame, half
+        the URDF size), so the floating hand gives K = 17 and the boxes are the hand's collision
+        geometry exactly. The xArm's links (``xarm6_leap_hand``, K = 25) add two boxes (link2,
+        link3) and six cylinders, which enter as their bounding boxes (half sizes (half length,
+        radius, radius) along SAPIEN's x-aligned cylinder axis; capsules and spheres likewise).
+        Links without collision shapes (the floating hand's root and dummy links) give none.
+
+        The local shapes are read once from the built SAPIEN links (the first sub-scene's; every
+        sub-scene builds the same robot) and cached; each call composes them with the batched link
+        poses, so it costs one pose read plus a few batched tensor ops.
+        """
+        if self._box_cache is None:
+            self._box_cache = self._build_box_cache()
+        reader, link_idx, local_p, local_q, half = self._box_cache
+        raw = reader()[:, link_idx]  # (B, K, 7) pose of each box's link
+        lp, lq = raw[..., :3], raw[..., 3:]
+        b = raw.shape[0]
+        centres = lp + quat_apply(lq, local_p.expand(b, -1, -1))
+        quats = quaternion_multiply(lq, local_q.expand(b, -1, -1))
+        return torch.cat([centres, quats], dim=-1), half
+
+    def _build_box_cache(self):
+        links, link_idx, local_p, local_q, half, names = [], [], [], [], [], []
+        for link in self.robot.links:
+            shapes = link._objs[0].collision_shapes  # a PhysxArticulationLinkComponent (a PhysxRigidBody)
+            boxes = []
+            for shape in shapes:
+                if isinstance(shape, sapien.physx.PhysxCollisionShapeBox):
+                    h = [float(v) for v in shape.half_size]
+                elif isinstance(shape, sapien.physx.PhysxCollisionShapeCylinder):
+                    h = [shape.half_length, shape.radius, shape.radius]
+                elif isinstance(shape, sapien.physx.PhysxCollisionShapeCapsule):
+                    h = [shape.half_length + shape.radius, shape.radius, shape.radius]
+                elif isinstance(shape, sapien.physx.PhysxCollisionShapeSphere):
+                    h = [shape.radius] * 3
+                else:  # meshes, planes: none in our URDFs
+                    continue
+                boxes.append((shape.local_pose, h))
+            if not boxes:
+                continue
+            links.append(link)
+            for pose, h in boxes:
+                link_idx.append(len(links) - 1)
+                local_p.append([float(v) for v in pose.p])
+                local_q.append([float(v) for v in pose.q])
+                half.append(h)
+                names.append(link.name)
+        self.collision_box_links = names
+
+        def tensor(rows, width):
+            return torch.tensor(rows, dtype=torch.float32, device=self.device).reshape(-1, width)
+
+        index = torch.tensor(link_idx, dtype=torch.long, device=self.device)
+        return PoseReader(self.scene, links), index, tensor(local_p, 3), tensor(local_q, 4), tensor(half, 3)
 
     def palm_point(self) -> torch.Tensor:
         """(B, 3) world position of the palm reference point."""

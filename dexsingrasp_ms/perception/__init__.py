@@ -13,7 +13,8 @@ Pipeline (:func:`process_rgbd`, or :func:`fuse_rgbd` for the intermediate result
 3. **Fuse** the frames (concatenated, camera order then row-major pixel order).
 4. **Crop** to a box around the clutter centre (:class:`CropBox`, the same one the simulated envs
    use), **drop the table** (points less than ``table_margin`` above it) and, optionally, the
-   **robot** (:func:`remove_points_in_boxes` with one box per link).
+   **robot** (:func:`remove_points_in_boxes` with one box per link: in simulation
+   ``env.unwrapped.agent.collision_boxes()``, on a robot the same boxes at its measured joints).
 5. **Downsample** to exactly ``num_points`` (1,024) points with the envs' samplers: ``"voxel"``
    (one point per occupied 1 cm voxel, then evenly spaced) or ``"fps"``.
 
@@ -25,7 +26,8 @@ int16 millimetre images need 0.001); SAPIEN intrinsics put pixel centres at half
 images need ``pixel_offset=0.5`` (OpenCV / real cameras: 0.0). Quaternions are wxyz. World z is
 up and the table top is at ``table_height``. :func:`frames_from_maniskill` turns an
 ``obs_mode="rgbd"`` observation into frames with all of that set, so that ``process_rgbd`` on
-those frames reproduces the envs' ``obs_mode="pointcloud"`` cloud (hand included).
+those frames reproduces the envs' ``obs_mode="pointcloud"`` cloud (hand included), and with
+``robot_boxes=agent.collision_boxes()`` their ``student_obs=True`` cloud (robot left out).
 """
 
 from __future__ import annotations

@@ -27,28 +27,48 @@ def remove_points_in_boxes(points: Any, box_poses: Any, half_sizes: Any, margin:
     ``[x, y, z, qw, qx, qy, qz]`` (wxyz quaternions, normalised here); ``half_sizes`` (K, 3) or
     (3,) are the boxes' half extents along their own axes, each grown by ``margin`` (metres).
     A point on an inflated box's surface counts as inside. K = 0 keeps everything.
+
+    Batched boxes: ``box_poses`` may also be (..., K, 7) with leading dims that broadcast against
+    the points' leading dims (e.g. (B, K, 7) from the agents' ``collision_boxes()`` for points
+    (B, P, 3): each env's cloud against its own robot); the mask then has the broadcast shape.
     """
     pts = as_float64(points, "points")
     if pts.dim() < 2 or pts.shape[-1] != 3:
         raise ValueError(f"points must have shape (..., P, 3), got {tuple(pts.shape)}")
-    poses = check_shape(as_float64(box_poses, "box_poses", pts.device), "box_poses", (None, 7))
+    poses = as_float64(box_poses, "box_poses", pts.device)
+    if poses.dim() <= 2:
+        check_shape(poses, "box_poses", (None, 7))
+    else:
+        if poses.shape[-1] != 7 or poses.dim() - 2 > pts.dim() - 2:
+            raise ValueError(
+                f"box_poses must have shape (K, 7) or (..., K, 7) with at most the points' {pts.dim() - 2} "
+                f"leading dims, got {tuple(poses.shape)} for points {tuple(pts.shape)}"
+            )
+        check_shape(poses.reshape(-1, 7), "box_poses", (None, 7))  # finite
+    num_boxes = poses.shape[-2]
+    batch = poses.shape[:-2]
+    try:
+        out_shape = torch.broadcast_shapes(pts.shape[:-1], (*batch, 1))
+    except RuntimeError as err:
+        raise ValueError(f"box_poses {tuple(poses.shape)} do not broadcast with points {tuple(pts.shape)}") from err
     half = as_float64(half_sizes, "half_sizes", pts.device)
     if half.shape == (3,):
-        half = half.expand(poses.shape[0], 3)
-    check_shape(half, "half_sizes", (poses.shape[0], 3))
+        half = half.expand(num_boxes, 3)
+    check_shape(half, "half_sizes", (num_boxes, 3))
     if bool((half < 0).any()):
         raise ValueError("half_sizes must be >= 0")
     if not margin >= 0:
         raise ValueError(f"margin must be >= 0, got {margin}")
-    keep = torch.ones(pts.shape[:-1], dtype=torch.bool, device=pts.device)
-    if poses.shape[0] == 0:
+    keep = torch.ones(out_shape, dtype=torch.bool, device=pts.device)
+    if num_boxes == 0:
         return keep
-    norm = poses[:, 3:].norm(dim=-1, keepdim=True)
+    norm = poses[..., 3:].norm(dim=-1, keepdim=True)
     if bool((norm < 1e-8).any()):
         raise ValueError("box_poses quaternions must be non-zero")
-    q_inv = poses[:, 3:] / norm * poses.new_tensor([1.0, -1.0, -1.0, -1.0])
-    for k in range(poses.shape[0]):  # K is a few dozen links at most; this keeps memory at (..., P, 3)
-        local = quat_apply(q_inv[k], pts - poses[k, :3])
+    q_inv = poses[..., 3:] / norm * poses.new_tensor([1.0, -1.0, -1.0, -1.0])
+    for k in range(num_boxes):  # K is a few dozen links at most; this keeps memory at (..., P, 3)
+        # (..., 1, 7) box k of every batch entry against its (..., P, 3) points
+        local = quat_apply(q_inv[..., k, None, :], pts - poses[..., k, None, :3])
         keep &= ~(local.abs() <= half[k] + margin).all(dim=-1)
     return keep
 
@@ -150,10 +170,16 @@ def fuse_rgbd(
     clouds = [c.to(device) for c in clouds]
     cam2world = [as_float64(f["cam2world"], "cam2world", device) for f in frames]
 
+    robot_poses = None
+    if robot_boxes is not None:
+        robot_poses = as_float64(robot_boxes[0], "robot_boxes poses", device)
+        if robot_poses.dim() == 3 and robot_poses.shape[0] == 1:  # (1, K, 7): a one-env collision_boxes()
+            robot_poses = robot_poses[0]
+
     def robot_keep(p: torch.Tensor) -> torch.Tensor:
-        if robot_boxes is None:
+        if robot_poses is None:
             return torch.ones(p.shape[0], dtype=torch.bool, device=p.device)
-        return remove_points_in_boxes(p, robot_boxes[0], robot_boxes[1], margin=robot_box_margin)
+        return remove_points_in_boxes(p, robot_poses, robot_boxes[1], margin=robot_box_margin)
 
     eye = torch.eye(4, dtype=torch.float64, device=device)
     corrections = [eye.clone() for _ in frames]
@@ -241,7 +267,10 @@ def process_rgbd(
         sampler: ``"voxel"`` (one point per 1 cm voxel, then evenly spaced) or ``"fps"``, exactly as
             the envs' ``pointcloud_sampler``.
         robot_boxes: optional ``(box_poses (K, 7), half_sizes (K, 3))`` of robot links to cut out
-            (see :func:`remove_points_in_boxes`); the simulated envs keep the hand in the cloud.
+            (see :func:`remove_points_in_boxes`), grown by ``robot_box_margin`` (default 1 cm);
+            ``box_poses`` may be (1, K, 7), e.g. a one-env ``env.unwrapped.agent.collision_boxes()``
+            as is, which reproduces the ``student_obs=True`` cloud (robot removed); the simulated
+            envs' default cloud keeps the hand.
         kwargs: ICP and filtering options of :func:`fuse_rgbd`.
 
     Deterministic: the same frames give the same cloud. Use :func:`fuse_rgbd` for the refined
