@@ -89,6 +89,17 @@ def test_collected_files_are_maniskill_trajectories(data_dir):
     assert sorted(seen) == [SEED_OFFSET + i for i in range(4)]
 
 
+def test_maniskill_dataset_loader_reads_the_files(data_dir):
+    from mani_skill.trajectory.dataset import ManiSkillTrajectoryDataset
+
+    path = os.path.join(data_dir, "D4", "D4_000000.h5")
+    ds = ManiSkillTrajectoryDataset(path, success_only=False, device="cpu")
+    steps = sum(ep.length for ep in tj.read_chunk(path[:-3] + ".json"))
+    assert len(ds) == steps
+    item = ds[0]
+    assert item["obs"]["pointcloud"].shape == (1024, 3) and item["action"].shape == (22,)
+
+
 def test_replay_with_maniskill_reaches_the_same_final_state(data_dir, tmp_path):
     from mani_skill.trajectory import replay_trajectory as rt
 

@@ -372,18 +372,6 @@ def test_icp_recovers_camera_perturbation(env_frames):
 LOWER_STEPS = 20  # steps of a palm-down action (action[2] = -0.5): the fingers end among the cube tops
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _keep_render_context():
-    """Hold a CPU render system for the module: SAPIEN's render context (and its ~8 s of shader
-    compilation) lives only while some render system does, so without this each fixture that builds
-    camera envs after the previous ones were closed pays it again."""
-    import sapien
-    from mani_skill.envs.utils.system.backend import parse_sim_and_render_backend
-
-    system = sapien.render.RenderSystem(parse_sim_and_render_backend("physx_cpu", "cpu").render_device)
-    yield system
-
-
 def urdf_collision_boxes(path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """link -> (origin xyz, origin rpy, size) of its box collision in a URDF."""
     import xml.etree.ElementTree as ET
