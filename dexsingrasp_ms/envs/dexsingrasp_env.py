@@ -495,8 +495,12 @@ class DexSinGraspEnv(BaseEnv):
         """Segmentation ids dropped from the cloud: table and shelf, and the robot for the student."""
         if not self.student_obs:
             return self._exclude_seg_ids
-        robot = torch.cat([link.per_scene_id.reshape(-1) for link in self.agent.robot.links]).to(self.device)
-        return torch.unique(torch.cat([self._exclude_seg_ids, robot.to(self._exclude_seg_ids.dtype)]))
+        cached = getattr(self, "_student_exclude", None)
+        if cached is None or cached[0] is not self._exclude_seg_ids:  # rebuilt at every reconfiguration
+            robot = torch.cat([link.per_scene_id.reshape(-1) for link in self.agent.robot.links]).to(self.device)
+            ids = torch.unique(torch.cat([self._exclude_seg_ids, robot.to(self._exclude_seg_ids.dtype)]))
+            self._student_exclude = cached = (self._exclude_seg_ids, ids)
+        return cached[1]
 
     def get_obs(self, info: dict | None = None, unflattened: bool = False):
         """ManiSkill's observation, with the point cloud processed (crop, table off, ``num_points``).
