@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     p.add_argument("--max-attempts-factor", type=float, default=CollectConfig.max_attempts_factor)
     p.add_argument("--num-points", type=int, default=1024)
     p.add_argument("--sampler", default="voxel", choices=["voxel", "fps"])
+    p.add_argument("--action-noise", type=float, default=0.0, help="std of noise on executed actions (DART)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -58,7 +59,7 @@ def main(argv=None) -> int:
         out_dir=a.out, episodes=a.episodes, mix=parse_mix(a.mix), dense_teacher=a.dense_teacher,
         random_teacher=a.random_teacher, keep_failures=a.keep_failures, seed_offset=a.seed_offset,
         chunk_size=a.chunk_size, max_attempts_factor=a.max_attempts_factor, num_points=a.num_points,
-        sampler=a.sampler, progress=not a.no_progress,
+        sampler=a.sampler, action_noise=a.action_noise, progress=not a.no_progress,
     )  # fmt: skip
     try:
         summary = collect(cfg)

@@ -90,8 +90,9 @@ def main(argv=None):
     for n in args.ns:
         for split, stream in STREAMS.items():
             key = f"R{n}_{split}"
-            arrays[key], infos[key] = build_set(n, counts[split], [args.seed, n, stream], params, args.steps,
-                                                args.max_drift, args.chunk, key)
+            arrays[key], infos[key] = build_set(
+                n, counts[split], [args.seed, n, stream], params, args.steps, args.max_drift, args.chunk, key
+            )
         train = {a.tobytes() for a in arrays[f"R{n}_train"]}
         shared = sum(a.tobytes() in train for a in arrays[f"R{n}_test"])
         assert shared == 0, f"R{n}: {shared} arrangements appear in both train and test"
@@ -104,9 +105,15 @@ def main(argv=None):
         "seed": args.seed,
         "seed_streams": {split: f"[seed, n, {s}]" for split, s in STREAMS.items()},
         "counts": counts,
-        "settle": {"steps": args.steps, "timestep": 1.0 / scene_config.SIM_FREQ, "max_drift": args.max_drift,
-                   "friction": scene_config.FRICTION, "target_density": scene_config.TARGET_DENSITY,
-                   "obstacle_density": scene_config.OBSTACLE_DENSITY, "sapien": sapien.__version__},
+        "settle": {
+            "steps": args.steps,
+            "timestep": 1.0 / scene_config.SIM_FREQ,
+            "max_drift": args.max_drift,
+            "friction": scene_config.FRICTION,
+            "target_density": scene_config.TARGET_DENSITY,
+            "obstacle_density": scene_config.OBSTACLE_DENSITY,
+            "sapien": sapien.__version__,
+        },
         "layout_format": "rows [x, y, yaw, type], type -1 = padding; row 0 = target; types 0=1x1 1=1x2 2=1x3",
         "sets": infos,
         "wall_time_s": time.time() - t_start,
@@ -119,9 +126,11 @@ def main(argv=None):
     os.replace(tmp, out)
     print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB)")
     for key, info in infos.items():
-        print(f"  {key}: {arrays[key].shape}, generator acceptance {info['generator_acceptance']:.3f}, "
-              f"settle pass {info['settle_pass_rate']:.3f}, {info['generator_s_per_layout'] * 1e3:.1f} ms gen + "
-              f"{info['settle_s_per_layout'] * 1e3:.2f} ms settle per layout")
+        print(
+            f"  {key}: {arrays[key].shape}, generator acceptance {info['generator_acceptance']:.3f}, "
+            f"settle pass {info['settle_pass_rate']:.3f}, {info['generator_s_per_layout'] * 1e3:.1f} ms gen + "
+            f"{info['settle_s_per_layout'] * 1e3:.2f} ms settle per layout"
+        )
 
 
 if __name__ == "__main__":

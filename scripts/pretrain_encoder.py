@@ -27,7 +27,7 @@ from dexsingrasp_ms.distill.trajectories import DatasetError  # noqa: E402
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, help="teacher-data folder")
+    p.add_argument("--data", required=True, nargs="+", help="teacher-data folder(s)")
     p.add_argument("--out", default=os.path.join("runs", "encoder", "encoder.pt"))
     p.add_argument("--epochs", type=int, default=PretrainConfig.epochs)
     p.add_argument("--batch-size", type=int, default=PretrainConfig.batch_size)

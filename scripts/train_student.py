@@ -27,7 +27,7 @@ from dexsingrasp_ms.distill.trajectories import DatasetError  # noqa: E402
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, help="teacher-data folder (scripts/collect_teacher_data.py)")
+    p.add_argument("--data", required=True, nargs="+", help="teacher-data folder(s) (scripts/collect_teacher_data.py)")
     p.add_argument("--encoder", required=True, help="encoder checkpoint (scripts/pretrain_encoder.py)")
     p.add_argument("--out", default=os.path.join("runs", "student"))
     p.add_argument("--epochs", type=int, default=BCConfig.epochs)

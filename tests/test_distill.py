@@ -261,3 +261,42 @@ def test_student_checkpoint_errors_name_the_file(tmp_path):
         make_policy(f"student:{tmp_path / 'missing.pt'}", 1)
     with pytest.raises(PolicySpecError, match="broken.pt"):
         make_policy(f"student:{bad}", 1)
+
+
+def test_action_noise_executes_noisy_actions_and_labels_the_mean():
+    from dexsingrasp_ms.distill.collect import make_collection_env, run_episode
+    from dexsingrasp_ms.eval.policies import ZeroPolicy
+
+    env, _ = make_collection_env("D4", CollectConfig())
+    try:
+        eps = [
+            run_episode(env, ZeroPolicy(1), seed=5, episode_id=0, teacher="zero", action_noise=0.1) for _ in range(2)
+        ]
+    finally:
+        env.close()
+    ep = eps[0]
+    assert np.all(ep.teacher_mean_action == 0) and not np.all(ep.actions == 0)
+    assert 0.08 < float(ep.actions[:, :3].std()) < 0.12 and np.abs(ep.actions).max() <= 1.0
+    np.testing.assert_array_equal(ep.actions, eps[1].actions)  # the noise is seeded by the episode seed
+
+
+def test_scripted_teacher_follows_the_executed_actions():
+    """The scripted controller integrates its own commands; told the executed (noisy) action, its
+    palm and finger targets stay equal to the controllers' real targets."""
+    from dexsingrasp_ms.policies import SingulateGraspPolicy
+
+    env = gym.make("DexSinGrasp-D4", obs_mode="state", render_backend="none")
+    try:
+        obs, _ = env.reset(seed=1)
+        pol = SingulateGraspPolicy(1)
+        pol.reset()
+        g = torch.Generator().manual_seed(0)
+        for _ in range(40):
+            a = (pol(obs) + 0.1 * torch.randn(1, 22, generator=g)).clamp(-1, 1)
+            pol.executed(a)
+            obs, *_ = env.step(a)
+        ctrl = env.unwrapped.get_state_dict()["controller"]
+        torch.testing.assert_close(pol.palm_target, ctrl["palm"]["target_qpos"][:, :3], atol=1e-5, rtol=0)
+        torch.testing.assert_close(pol.finger_target, ctrl["fingers"]["target_qpos"], atol=1e-4, rtol=0)
+    finally:
+        env.close()

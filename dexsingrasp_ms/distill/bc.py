@@ -49,6 +49,10 @@ class BCConfig:
     progress: bool = True
 
 
+def _as_list(x) -> list:
+    return [x] if isinstance(x, (str, os.PathLike)) else list(x)
+
+
 def _split(n: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
     g = torch.Generator().manual_seed(seed + 1)
     perm = torch.randperm(n, generator=g).tolist()
@@ -103,9 +107,9 @@ def model_from_checkpoint(ckpt: dict, path: str = "<checkpoint>"):
 
 
 def train_student(
-    data_dir: str, encoder_path: str, out_dir: str, cfg: BCConfig | None = None, resume: bool = True, log=print
+    data_dir, encoder_path: str, out_dir: str, cfg: BCConfig | None = None, resume: bool = True, log=print
 ) -> dict:
-    """Train (or resume training) a student on the teacher data in ``data_dir`` with the frozen
+    """Train (or resume training) a student on the teacher data in ``data_dir`` (a folder or a list) with the frozen
     encoder ``encoder_path``; writes ``out_dir/last.pt`` and ``out_dir/best.pt``; returns a summary."""
     cfg = cfg or BCConfig()
     if cfg.epochs < 0 or cfg.batch_trajectories < 1:
@@ -137,6 +141,8 @@ def train_student(
         epoch, history, best = int(ckpt["epoch"]), list(ckpt["history"]), float(ckpt["best_val"])
         log(f"[bc] resuming {last_path} at epoch {epoch}")
 
+    data_dirs = [str(d) for d in _as_list(data_dir)]
+
     def checkpoint(path: str) -> None:
         atomic_save(
             dict(
@@ -144,7 +150,7 @@ def train_student(
                 network_config=model.config, model=model.state_dict(), optimizer=opt.state_dict(),
                 encoder=encoder.state_dict(), encoder_config=encoder.config, encoder_path=str(encoder_path),
                 epoch=epoch, history=history, best_val=best, rng=gen.get_state(), config=asdict(cfg),
-                student_state_pieces=STUDENT_STATE_PIECES, dataset=dict(ds.summary(), data_dir=str(data_dir)),
+                student_state_pieces=STUDENT_STATE_PIECES, dataset=dict(ds.summary(), data_dirs=data_dirs),
             ),
             path,
         )  # fmt: skip

@@ -30,7 +30,9 @@ from dexsingrasp_ms.distill import trajectories as tj
 #: The paper's mix: D-4 and R-4 10% each, D-6, D-8, R-6, R-8 20% each.
 PAPER_MIX = {"D4": 0.1, "D6": 0.2, "D8": 0.2, "R4": 0.1, "R6": 0.2, "R8": 0.2}
 #: Settings that change the data; a resume must use the same ones.
-DATA_SETTINGS = ("dense_teacher", "random_teacher", "keep_failures", "seed_offset", "num_points", "sampler", "split")
+DATA_SETTINGS = (
+    "dense_teacher", "random_teacher", "keep_failures", "seed_offset", "num_points", "sampler", "split", "action_noise",
+)  # fmt: skip
 
 
 @dataclass
@@ -52,6 +54,10 @@ class CollectConfig:
     sampler: str = "voxel"
     split: str = "train"
     """arrangement split of the R-n tasks."""
+    action_noise: float = 0.0
+    """std of Gaussian noise added to the executed action (clipped to [-1, 1]; seeded by the episode
+    seed); the label stays the teacher's mean action. Noise shows the student the teacher's
+    corrections around its own path (as in DART), which plain BC otherwise never sees."""
     progress: bool = True
 
 
@@ -116,8 +122,9 @@ def _stack_trees(trees: list):
     return np.stack(trees)
 
 
-def run_episode(env, policy, seed: int, episode_id: int, teacher: str) -> tj.Episode:
-    """One teacher episode from ``reset(seed=seed)`` until success or the time limit."""
+def run_episode(env, policy, seed: int, episode_id: int, teacher: str, action_noise: float = 0.0) -> tj.Episode:
+    """One teacher episode from ``reset(seed=seed)`` until success or the time limit; with
+    ``action_noise`` the executed action is the mean plus seeded Gaussian noise."""
     base = env.unwrapped
     obs, _ = env.reset(seed=seed)
     policy.reset()
@@ -130,13 +137,20 @@ def run_episode(env, policy, seed: int, episode_id: int, teacher: str) -> tj.Epi
         envs.append(_np_tree(base.get_state_dict()))
 
     record(obs)
-    actions, rewards, term, trunc, succ, fail = [], [], [], [], [], []
+    actions, means, rewards, term, trunc, succ, fail = [], [], [], [], [], [], []
     info = {}
+    noise_rng = torch.Generator().manual_seed(int(seed))
     while True:
         with torch.no_grad():
-            a = torch.as_tensor(policy(obs["state"])).reshape(1, -1).float()
+            mean = torch.as_tensor(policy(obs["state"])).reshape(1, -1).float().cpu()
+        a = mean
+        if action_noise > 0:
+            a = (mean + action_noise * torch.randn(mean.shape, generator=noise_rng)).clamp(-1.0, 1.0)
+            if hasattr(policy, "executed"):  # a policy that integrates its own commands follows the real ones
+                policy.executed(a)
         obs, r, te, tr, info = env.step(a)
-        actions.append(a[0].cpu().numpy())
+        actions.append(a[0].numpy())
+        means.append(mean[0].numpy())
         rewards.append(float(torch.as_tensor(r).reshape(-1)[0]))
         term.append(bool(torch.as_tensor(te).reshape(-1)[0]))
         trunc.append(bool(torch.as_tensor(tr).reshape(-1)[0]))
@@ -146,12 +160,13 @@ def run_episode(env, policy, seed: int, episode_id: int, teacher: str) -> tj.Epi
         if term[-1] or trunc[-1]:
             break
     acts = np.stack(actions).astype(np.float32)
+    mean_acts = np.stack(means).astype(np.float32)
     first = int(torch.as_tensor(info["first_success_step"]).reshape(-1)[0])
     return tj.Episode(
         episode_id=episode_id,
         seed=seed,
         actions=acts,
-        teacher_mean_action=acts.copy(),  # teachers act with their mean action
+        teacher_mean_action=mean_acts,
         rewards=np.asarray(rewards, np.float32),
         terminated=np.asarray(term),
         truncated=np.asarray(trunc),
@@ -177,7 +192,9 @@ def _check_settings(cfg: CollectConfig) -> None:
     mine = {k: getattr(cfg, k) for k in DATA_SETTINGS}
     if os.path.isfile(path):
         old = tj.read_json(path)
-        diff = {k: (old.get("settings", {}).get(k), v) for k, v in mine.items() if old.get("settings", {}).get(k) != v}
+        defaults = CollectConfig()
+        was = {k: old.get("settings", {}).get(k, getattr(defaults, k)) for k in mine}  # older files lack new keys
+        diff = {k: (was[k], v) for k, v in mine.items() if was[k] != v}
         if diff:
             raise ValueError(
                 f"{path}: this folder was collected with other settings {diff} (old, new); "
@@ -219,7 +236,7 @@ def collect(cfg: CollectConfig, log=print) -> dict:
                     env, env_info = make_collection_env(task, cfg)
                 first, episodes = attempt, []
                 while attempt < first + cfg.chunk_size and kept + len(episodes) < target and attempt < max_attempts:
-                    ep = run_episode(env, teachers[task], cfg.seed_offset + attempt, attempt, spec)
+                    ep = run_episode(env, teachers[task], cfg.seed_offset + attempt, attempt, spec, cfg.action_noise)
                     attempt += 1
                     attempts_run += 1
                     successes += int(ep.info["success"])
@@ -231,6 +248,7 @@ def collect(cfg: CollectConfig, log=print) -> dict:
                         bar.set_postfix(task=task, teacher_sr=f"{100.0 * successes / attempts_run:.0f}%")
                 meta = dict(task=task, teacher=spec, attempts=[first, attempt], seed_offset=cfg.seed_offset)
                 meta.update(keep_failures=cfg.keep_failures, num_points=cfg.num_points, sampler=cfg.sampler)
+                meta.update(action_noise=cfg.action_noise)
                 tj.write_chunk(task_dir, tj.chunk_name(task, first), episodes, env_info, meta)
                 kept += len(episodes)
             if env is not None:

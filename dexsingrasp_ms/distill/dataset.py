@@ -9,6 +9,7 @@ observation is the one after the last action).
 
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import dataclass
 
@@ -20,9 +21,10 @@ from dexsingrasp_ms.distill import trajectories as tj
 from dexsingrasp_ms.envs.observation import STUDENT_DIM, STUDENT_STATE_DIM
 
 
-def _episodes(root: str, obs_keys=tj.OBS_KEYS):
-    """(task, Episode) for every episode of every chunk under ``root``."""
-    chunks = tj.find_chunks(root)
+def _episodes(root, obs_keys=tj.OBS_KEYS):
+    """(task, Episode) for every episode of every chunk under ``root`` (a folder or a list of them)."""
+    roots = [root] if isinstance(root, (str, os.PathLike)) else list(root)
+    chunks = [c for r in roots for c in tj.find_chunks(str(r))]
     if not chunks:
         raise tj.DatasetError(f"{root}: no teacher-data chunks (<task>_<first>.json + .h5) found")
     for path in chunks:
@@ -31,7 +33,7 @@ def _episodes(root: str, obs_keys=tj.OBS_KEYS):
             yield task, ep
 
 
-def load_clouds(root: str, max_clouds: int | None = None, stride: int = 1, seed: int = 0) -> torch.Tensor:
+def load_clouds(root, max_clouds: int | None = None, stride: int = 1, seed: int = 0) -> torch.Tensor:
     """(M, N, 3) float32 clouds of the teacher data under ``root`` (every ``stride``-th step of each
     episode, then at most ``max_clouds`` of them drawn with ``seed``), z measured from the table."""
     clouds = [ep.obs["pointcloud"][::stride] for _, ep in _episodes(root, obs_keys=("pointcloud",))]
@@ -64,10 +66,14 @@ class StudentDataset:
             per_task[t] = per_task.get(t, 0) + 1
         return dict(trajectories=len(self), steps=self.num_steps, per_task=per_task)
 
-    def normalizer(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean and std over all steps (the student's input normaliser)."""
+    def normalizer(self, min_std: float = 0.02) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std over all steps (the student's input normaliser), std at least ``min_std``.
+
+        The floor matters: pieces that barely vary in the teacher data (the ignored palm-rotation
+        actions in ``prev_action``, the palm's Euler angles) would otherwise be scaled by ~1000, and
+        the student's own small deviations there would feed back as huge inputs."""
         x = torch.cat(self.obs)
-        return x.mean(0), x.std(0).clamp(min=1e-3)
+        return x.mean(0), x.std(0).clamp(min=min_std)
 
 
 @torch.no_grad()
@@ -78,8 +84,9 @@ def encode_clouds(encoder, clouds: np.ndarray | torch.Tensor, batch_size: int = 
     return torch.cat([encoder(x[i : i + batch_size]) for i in range(0, len(x), batch_size)])
 
 
-def build_student_dataset(root: str, encoder, max_trajectories: int | None = None, progress: bool = True):
-    """Read the teacher data under ``root`` and encode every step's cloud with the frozen ``encoder``."""
+def build_student_dataset(root, encoder, max_trajectories: int | None = None, progress: bool = True):
+    """Read the teacher data under ``root`` (a folder or a list of folders) and encode every step's
+    cloud with the frozen ``encoder``."""
     bar = None
     if progress:
         from tqdm import tqdm

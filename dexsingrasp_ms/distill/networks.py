@@ -56,8 +56,12 @@ class _Normalized(nn.Module):
         self.obs_mean.copy_(mean)
         self.obs_std.copy_(std.clamp_min(eps))
 
+    #: normalised inputs are clipped to +-NORM_CLIP: a feature that was (nearly) constant in the
+    #: teacher data must not blow up when the student's own states drift off it
+    NORM_CLIP = 5.0
+
     def normalize(self, obs: Tensor) -> Tensor:
-        return (obs - self.obs_mean) / self.obs_std
+        return ((obs - self.obs_mean) / self.obs_std).clamp(-self.NORM_CLIP, self.NORM_CLIP)
 
 
 class StudentMLP(_Normalized):

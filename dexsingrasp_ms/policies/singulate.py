@@ -205,6 +205,19 @@ class SingulateGraspPolicy:
         else:
             self.t[torch.as_tensor(env_idx, device=self.device)] = 0
 
+    @torch.no_grad()
+    def executed(self, action: torch.Tensor) -> None:
+        """Tell the policy the action the env actually executed (e.g. its output plus noise).
+
+        The controller integrates its own commands (palm target += 20 dt a; finger target smoothed
+        0.1 / 0.9), so it re-integrates them from the executed action to keep tracking the
+        controllers' real targets."""
+        palm_before, finger_before = self._targets_before
+        a = torch.as_tensor(action).to(self.device, torch.float32).reshape(palm_before.shape[0], -1)
+        palm = palm_before + a[:, :3].clamp(-1.0, 1.0) * (20.0 / 60.0)
+        self.palm_target = torch.maximum(torch.minimum(palm, self.rlim[:, 1]), self.rlim[:, 0])
+        self.finger_target = 0.1 * self._denorm(a[:, 6:22].clamp(-1.0, 1.0), self.flim) + 0.9 * finger_before
+
     def _phase_index(self) -> torch.Tensor:
         return torch.bucketize(self.t, self.end, right=True).clamp(max=len(self.phase_names) - 1)
 
@@ -258,6 +271,7 @@ class SingulateGraspPolicy:
         new = torch.maximum(torch.minimum(new, self.rlim[:, 1]), self.rlim[:, 0])
         step = 20.0 / 60.0
         a_palm = ((new - self.palm_target) / step).clamp(-1.0, 1.0)
+        self._targets_before = (self.palm_target.clone(), self.finger_target.clone())
         self.palm_target = self.palm_target + a_palm * step
         # fingers: reach the goal as fast as the 0.1 smoothing allows
         want = self.fingers[k]
