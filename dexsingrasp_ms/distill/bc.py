@@ -25,7 +25,7 @@ from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset
 from dexsingrasp_ms.distill.networks import build_student
 from dexsingrasp_ms.distill.pretrain import load_encoder
 from dexsingrasp_ms.envs.observation import STUDENT_DIM, STUDENT_STATE_PIECES
-from dexsingrasp_ms.rl.checkpoint import atomic_save
+from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
 
 CHECKPOINT_KIND = "dexsingrasp_student"
 FORMAT_VERSION = 1
@@ -84,13 +84,8 @@ def evaluate_mse(model, ds: StudentDataset, idx: list[int], batch: int, device) 
 def load_student_checkpoint(path: str, device="cpu") -> dict:
     """A student checkpoint, checked. Missing: FileNotFoundError; unreadable / not a student:
     ValueError (both name the file)."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"student checkpoint not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # truncated / garbage files raise several types
-        raise ValueError(f"corrupted or unreadable student checkpoint {path}: {type(e).__name__}: {e}") from e
-    if not isinstance(ckpt, dict) or ckpt.get("kind") != CHECKPOINT_KIND:
+    ckpt = load_torch_file(path, map_location=device, weights_only=False)
+    if ckpt.get("kind") != CHECKPOINT_KIND:
         raise ValueError(f"{path} is not a dexsingrasp_ms student checkpoint (kind {CHECKPOINT_KIND!r})")
     if ckpt.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: student checkpoint format {ckpt.get('format_version')!r}, expected {FORMAT_VERSION}")
@@ -144,7 +139,7 @@ def train_student(
     data_dirs = [str(d) for d in _as_list(data_dir)]
 
     def checkpoint(path: str) -> None:
-        atomic_save(
+        torch_save_atomic(
             dict(
                 kind=CHECKPOINT_KIND, format_version=FORMAT_VERSION, network=cfg.network,
                 network_config=model.config, model=model.state_dict(), optimizer=opt.state_dict(),
@@ -154,7 +149,6 @@ def train_student(
             ),
             path,
         )  # fmt: skip
-        os.chmod(path, 0o644)
 
     bar = None
     if cfg.progress:

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from dexsingrasp_ms.distill import trajectories as tj
+from dexsingrasp_ms.io_utils import write_json_atomic
 
 #: The paper's mix: D-4 and R-4 10% each, D-6, D-8, R-6, R-8 20% each.
 PAPER_MIX = {"D4": 0.1, "D6": 0.2, "D8": 0.2, "R4": 0.1, "R6": 0.2, "R8": 0.2}
@@ -200,7 +201,7 @@ def _check_settings(cfg: CollectConfig) -> None:
                 f"{path}: this folder was collected with other settings {diff} (old, new); "
                 "use another --out or the same settings to resume"
             )
-    tj.write_json_atomic(path, dict(settings=mine, config=asdict(cfg)))
+    write_json_atomic(path, dict(settings=mine, config=asdict(cfg)))
 
 
 def collect(cfg: CollectConfig, log=print) -> dict:

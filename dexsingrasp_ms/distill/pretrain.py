@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from dexsingrasp_ms.distill.encoder import PointCloudAutoencoder, PointNetEncoder
+from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
 
 CHECKPOINT_KIND = "pointnet_autoencoder"
 FORMAT_VERSION = 1
@@ -43,36 +43,6 @@ class PretrainConfig:
     """write a checkpoint every this many epochs (and always at the end)"""
     val_fraction: float = 0.1
     """fraction of the clouds held out for the validation Chamfer (0: no validation set)"""
-
-
-def _atomic_save(obj: dict, path: Path) -> None:
-    """``torch.save`` to a temp file in the same folder, then ``os.replace``: never a half-written checkpoint."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def _read_checkpoint(path: str | os.PathLike, device: str | torch.device = "cpu") -> dict:
-    """torch.load with clear errors: FileNotFoundError / ValueError naming ``path``."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint file not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # torch raises several types for garbage / truncated files
-        raise ValueError(f"corrupted or unreadable checkpoint file {path}: {type(e).__name__}: {e}") from e
-    if not isinstance(ckpt, dict):
-        raise ValueError(f"checkpoint file {path} does not hold a dict (got {type(ckpt).__name__})")
-    return ckpt
 
 
 def _split(m: int, val_fraction: float, seed: int) -> tuple[Tensor, Tensor]:
@@ -125,7 +95,7 @@ def pretrain_autoencoder(
 
     start, history = 0, []
     if resume and out_path.exists():
-        ckpt = _read_checkpoint(out_path, device)
+        ckpt = load_torch_file(out_path, device, weights_only=False)
         if ckpt.get("kind") != CHECKPOINT_KIND or ckpt.get("num_points") != num_points:
             raise ValueError(
                 f"cannot resume from {out_path}: kind={ckpt.get('kind')!r}, num_points={ckpt.get('num_points')!r} "
@@ -142,7 +112,7 @@ def pretrain_autoencoder(
         log(f"resuming autoencoder pre-training from {out_path} at epoch {start}/{cfg.epochs}")
 
     def save(epoch: int) -> None:
-        _atomic_save(
+        torch_save_atomic(
             {
                 "kind": CHECKPOINT_KIND,
                 "format_version": FORMAT_VERSION,
@@ -206,7 +176,7 @@ def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     (state_dict) and ``"encoder_config"`` (PointNetEncoder kwargs). Missing file: FileNotFoundError; unreadable,
     truncated, not a dict, missing keys or mismatching shapes: ValueError. Both name ``path``.
     """
-    ckpt = _read_checkpoint(path, device)
+    ckpt = load_torch_file(path, device, weights_only=False)
     missing = [k for k in ("encoder", "encoder_config") if k not in ckpt]
     if missing:
         raise ValueError(f"checkpoint file {path} has no encoder (missing keys {missing})")

@@ -28,11 +28,12 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 
 import h5py
 import numpy as np
+
+from dexsingrasp_ms.io_utils import atomic_output, write_json_atomic
 
 FORMAT_VERSION = 1
 CHUNK_RE = re.compile(r"^(?P<task>[A-Za-z0-9]+)_(?P<first>\d{6})\.json$")
@@ -70,31 +71,6 @@ def chunk_name(task: str, first_attempt: int) -> str:
     return f"{task}_{first_attempt:06d}"
 
 
-def _atomic_path(final_path: str) -> str:
-    d = os.path.dirname(os.path.abspath(final_path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(final_path)[1], dir=d)
-    os.close(fd)
-    return tmp
-
-
-def _publish(tmp: str, final_path: str) -> None:
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, final_path)
-
-
-def write_json_atomic(path: str, data: dict) -> None:
-    tmp = _atomic_path(path)
-    try:
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=2)
-        _publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def _write_tree(group: h5py.Group, tree: dict) -> None:
     for k, v in tree.items():
         if isinstance(v, dict):
@@ -109,20 +85,13 @@ def write_chunk(directory: str, name: str, episodes: list[Episode], env_info: di
     """Write episodes as ``directory/name.h5`` + ``.json`` atomically; returns both paths."""
     h5_path = os.path.join(directory, name + ".h5")
     json_path = os.path.join(directory, name + ".json")
-    tmp = _atomic_path(h5_path)
-    try:
-        with h5py.File(tmp, "w") as f:
-            for ep in episodes:
-                g = f.create_group(f"traj_{ep.episode_id}", track_order=True)
-                for k in STEP_KEYS:
-                    g.create_dataset(k, data=getattr(ep, k))
-                _write_tree(g.create_group("obs", track_order=True), ep.obs)
-                _write_tree(g.create_group("env_states", track_order=True), ep.env_states)
-        _publish(tmp, h5_path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_output(h5_path) as tmp, h5py.File(tmp, "w") as f:
+        for ep in episodes:
+            g = f.create_group(f"traj_{ep.episode_id}", track_order=True)
+            for k in STEP_KEYS:
+                g.create_dataset(k, data=getattr(ep, k))
+            _write_tree(g.create_group("obs", track_order=True), ep.obs)
+            _write_tree(g.create_group("env_states", track_order=True), ep.env_states)
     episodes_json = [
         dict(
             episode_id=ep.episode_id,

@@ -14,34 +14,18 @@ import csv
 import io
 import json
 import os
-import tempfile
 
 from dexsingrasp_ms.eval.runner import ALL_TASKS, PRETTY, normalize_task
+from dexsingrasp_ms.io_utils import write_bytes_atomic, write_json_atomic
 
 
 # ------------------------------------------------------------------------------------------- I/O
-def _atomic_write(path: str, data: bytes) -> None:
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; results are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_text(path: str, text: str) -> None:
-    _atomic_write(path, text.encode("utf-8"))
+    write_bytes_atomic(path, text.encode("utf-8"))
 
 
 def write_json(path: str, obj) -> None:
-    write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+    write_json_atomic(path, obj)
 
 
 def load_runs(paths) -> list[dict]:
@@ -176,7 +160,7 @@ def bar_plot(runs: list[dict], path: str, tasks: list[str] | None = None, title:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
-    _atomic_write(path, buf.getvalue())
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def write_reports(runs: list[dict], out_dir: str, stem: str = "table", title: str | None = None) -> dict:

@@ -10,59 +10,35 @@ from __future__ import annotations
 
 import os
 import random
-import shutil
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from dexsingrasp_ms.io_utils import copy_atomic, load_torch_file, torch_save_atomic
 
 FORMAT = "dexsingrasp_ms.rl.ppo/1"
 REQUIRED_KEYS = ("format", "model", "config", "obs_dim", "act_dim", "iteration")
 
 
 def atomic_save(obj, path: str | os.PathLike) -> Path:
-    """``torch.save`` to a temporary file in the same folder, fsync, then ``os.replace`` onto ``path``:
-    a reader (or a kill) never sees a half-written checkpoint."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    """``torch.save`` through a temporary file and ``os.replace``: a reader (or a kill) never sees a
+    half-written checkpoint."""
+    torch_save_atomic(obj, path)
+    return Path(path)
 
 
 def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     """Copy ``src`` onto ``dst`` through a temporary file and ``os.replace``."""
-    dst = Path(dst)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
-    try:
-        shutil.copyfile(src, tmp)
-        os.replace(tmp, dst)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return dst
+    copy_atomic(src, dst)
+    return Path(dst)
 
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     """Read a checkpoint. Missing file: FileNotFoundError naming it; unreadable, truncated or not a
     PPO checkpoint: ValueError naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint file not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # torch raises several types for truncated / garbage files
-        raise ValueError(f"corrupted or unreadable checkpoint file {path}: {type(e).__name__}: {e}") from e
-    if not isinstance(ckpt, dict) or any(k not in ckpt for k in REQUIRED_KEYS):
+    ckpt = load_torch_file(path, map_location=map_location, weights_only=True)
+    if any(k not in ckpt for k in REQUIRED_KEYS):
         raise ValueError(f"{path} is not a dexsingrasp_ms PPO checkpoint (missing {list(REQUIRED_KEYS)})")
     if ckpt["format"] != FORMAT:
         raise ValueError(f"checkpoint file {path} has format {ckpt['format']!r}, expected {FORMAT!r}")

@@ -21,13 +21,13 @@ interrupted one from its ``checkpoints/latest.pt`` (iteration, optimizer, lr, RN
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
 import dexsingrasp_ms
+from dexsingrasp_ms.io_utils import write_json_atomic
 from dexsingrasp_ms.rl.checkpoint import atomic_copy
 from dexsingrasp_ms.rl.config import PPOConfig
 
@@ -83,15 +83,6 @@ class CurriculumConfig:
 
 def stage_dir(run_dir: Path, index: int, stage: str) -> Path:
     return run_dir / f"{index:02d}_{stage}"
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def load_state(path: Path, stages: tuple[str, ...], order: str) -> dict:
