@@ -18,6 +18,7 @@ import torch
 
 from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.distill import trajectories as tj
+from dexsingrasp_ms.distill.pretrain import encode_clouds
 from dexsingrasp_ms.envs.observation import STUDENT_DIM, STUDENT_STATE_DIM
 
 
@@ -74,14 +75,6 @@ class StudentDataset:
         the student's own small deviations there would feed back as huge inputs."""
         x = torch.cat(self.obs)
         return x.mean(0), x.std(0).clamp(min=min_std)
-
-
-@torch.no_grad()
-def encode_clouds(encoder, clouds: np.ndarray | torch.Tensor, batch_size: int = 256) -> torch.Tensor:
-    """(T, 128) features of clouds (T, N, 3) (world frame, any float dtype) by the frozen encoder."""
-    x = torch.as_tensor(clouds).to(torch.float32)
-    x = x - x.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT])
-    return torch.cat([encoder(x[i : i + batch_size]) for i in range(0, len(x), batch_size)])
 
 
 def build_student_dataset(root, encoder, max_trajectories: int | None = None, progress: bool = True):

@@ -19,10 +19,12 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor
 from tqdm import tqdm
 
+from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.distill.encoder import PointCloudAutoencoder, PointNetEncoder
 from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
 
@@ -186,3 +188,13 @@ def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     except (TypeError, RuntimeError, ValueError, KeyError, AttributeError) as e:
         raise ValueError(f"checkpoint file {path} holds an invalid encoder: {type(e).__name__}: {e}") from e
     return encoder.to(device).eval().requires_grad_(False)
+
+
+@torch.no_grad()
+def encode_clouds(encoder, clouds: np.ndarray | torch.Tensor, batch_size: int = 256) -> torch.Tensor:
+    """(T, 128) features of clouds (T, N, 3) (world frame, any float dtype, on the encoder's device)
+    by the frozen encoder, measured from the table top: the one place the student's feature is
+    computed, for training data and for the env's ``student_encoder`` observation alike."""
+    x = torch.as_tensor(clouds).to(torch.float32)
+    x = x - x.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT])
+    return torch.cat([encoder(x[i : i + batch_size]) for i in range(0, len(x), batch_size)])

@@ -400,6 +400,7 @@ class DexSinGraspEnv(BaseEnv):
         tips = hand_points[:, -4:]
         d = hand_target_distances(palm, tips, hand_points, target_points)
         self._palm_point = palm
+        self._hand_points = hand_points
         self._target_raw = traw
         mask = self._neighbour_mask()
         if self.pieces:
@@ -525,7 +526,7 @@ class DexSinGraspEnv(BaseEnv):
             )
             if self.student_obs or self.privileged_state:
                 agent = obs["agent"]
-                robot = {name: agent[name] for name, _ in ob.STUDENT_STATE_PIECES[:6]}
+                robot = {name: agent[name] for name, _ in ob.ROBOT_PIECES}
                 time = obs["extra"]["time"]
             if self.privileged_state:
                 teacher = dict(robot)
@@ -534,20 +535,20 @@ class DexSinGraspEnv(BaseEnv):
             if self.student_obs:
                 xyzw = obs["pointcloud"]["xyzw"]
                 xyz, valid = xyzw[..., :3], xyzw[..., 3] > 0.5
-                _, hand_points = self.agent.hand_keypoints()
-                obs["student_state"] = ob.student_state(robot, time, hand_points, xyz, valid, sc.TABLE_HEIGHT)
+                hand = self._hand_points  # read by evaluate() this step
+                obs["student_state"] = ob.student_state(robot, time, hand, xyz, valid, sc.TABLE_HEIGHT)
                 if self._student_encoder is not None:
                     obs["student"] = torch.cat([obs["student_state"], self.student_feature(xyz)], dim=-1)
         return obs
 
     def student_feature(self, xyz: torch.Tensor) -> torch.Tensor:
         """(B, 128) feature of clouds (B, N, 3) from the frozen ``student_encoder``."""
+        from dexsingrasp_ms.distill.pretrain import encode_clouds
+
         enc = self._student_encoder
-        p = next(enc.parameters())
-        if p.device != xyz.device:
+        if next(enc.parameters()).device != xyz.device:
             enc.to(xyz.device)
-        with torch.no_grad():
-            return enc(xyz.to(torch.float32) - xyz.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT]))
+        return encode_clouds(enc, xyz)
 
     # ---------------------------------------------------------------------------------- state
     def get_state_dict(self):

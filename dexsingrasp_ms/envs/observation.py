@@ -108,13 +108,10 @@ def flatten_pieces(pieces: dict[str, torch.Tensor]) -> torch.Tensor:
 #: The student's non-visual pieces (147-D): the teacher's robot and action pieces, the cloud
 #: centroid instead of the 16-D object state, hand-cloud instead of hand-target distances, time.
 #: No singulation distances. The 128-D point-cloud feature follows them in the 275-D vector.
-STUDENT_STATE_PIECES: list[tuple[str, int]] = [
-    ("joint_pos", 22),
-    ("joint_vel", 22),
-    ("joint_force", 22),
-    ("palm_pos", 3),
-    ("palm_euler", 3),
-    ("prev_action", 22),
+#: The pieces the teacher and student share: robot 72 and previous action 22.
+ROBOT_PIECES: list[tuple[str, int]] = OBS_PIECES[:6]
+assert [n for n, _ in ROBOT_PIECES][-1] == "prev_action"
+STUDENT_STATE_PIECES: list[tuple[str, int]] = ROBOT_PIECES + [
     ("cloud_centroid", 3),
     ("hand_cloud_dist", 21),
     ("time", 29),
