@@ -1,12 +1,15 @@
-"""Demo: roll out one DexSinGrasp-D8 episode, write a video and a picture of the point cloud.
+"""Demo: the shipped D-8 teacher singulates and lifts; a video, its SR line and a point-cloud picture.
 
     python scripts/demo.py                       # outputs/demo/{video .mp4, trajectory .h5/.json, pointcloud.png}
-    python scripts/demo.py --task SO --seed 3 --out outputs/demo_so
+    python scripts/demo.py --task SO --seed 3 --out outputs/demo_so --policy ckpt:checkpoints/teacher_SO.pt
+    python scripts/demo.py --policy topdown      # the straight top-down grasp, which D-8 defeats
 
-The hand runs the scripted top-down grasp (``dexsingrasp_ms.policies.TopDownGraspPolicy``). On
-SO it lifts the cube to the goal; on D-8 the eight neighbours leave 1 cm gaps, narrower than the
-2 cm fingertips, so the same straight grasp cannot get around the target: the task needs
-singulation first. The video is ManiSkill's RecordEpisode output (CPU renderer works).
+The hand runs ``--policy`` (any evaluator spec; default the shipped learned teacher
+``checkpoints/teacher_D8.pt``, a plain network on the 168-D state trained by
+``scripts/train_curriculum.py --algo teacher``): on D-8 it tips the +x and -x neighbours over, then
+grasps the target and lifts it to the goal. Then ``--sr-episodes`` seeded episodes
+(``scripts/evaluate.py``'s evaluator, seeds from 0) give the SR / AS line. The video is ManiSkill's
+RecordEpisode output (the CPU renderer works).
 """
 
 from __future__ import annotations
@@ -23,7 +26,10 @@ import torch
 from mani_skill.utils.wrappers.record import RecordEpisode
 
 import dexsingrasp_ms
-from dexsingrasp_ms.policies import TopDownGraspPolicy
+from dexsingrasp_ms.eval.policies import make_policy
+from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+
+DEFAULT_POLICY = "ckpt:" + str(Path(__file__).resolve().parent.parent / "checkpoints" / "teacher_D8.pt")
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -52,6 +58,8 @@ def main():
     parser.add_argument("--task", default="D8", choices=list(dexsingrasp_ms.TASKS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="outputs/demo")
+    parser.add_argument("--policy", default=DEFAULT_POLICY, help="policy spec (default: the shipped D-8 teacher)")
+    parser.add_argument("--sr-episodes", type=int, default=10, help="seeded episodes of the SR line (0: none)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     out = Path(args.out)
@@ -62,7 +70,8 @@ def main():
     name = f"{env_id}_seed{args.seed}"
     env = RecordEpisode(env, str(out), save_trajectory=True, save_video=True, trajectory_name=name, video_fps=30)
     obs, _ = env.reset(seed=args.seed)
-    policy = TopDownGraspPolicy(1)
+    policy = make_policy(args.policy, 1)
+    policy.reset()
     steps = 0
     while True:
         obs, reward, terminated, truncated, info = env.step(policy(obs))
@@ -72,7 +81,11 @@ def main():
     success = bool(info["success"][0])
     first = int(info["first_success_step"][0])
     env.close()
-    print(f"{env_id} seed {args.seed}: success={success} first_success_step={first} steps={steps}")
+    print(f"{env_id} seed {args.seed} ({args.policy}): success={success} first_success_step={first} steps={steps}")
+    if args.sr_episodes > 0:
+        res = evaluate_task(args.task, policy, EvalConfig(episodes=args.sr_episodes, progress=False))
+        print(f"{env_id} {args.policy}: SR {res['sr']:.0f}% AS {res['as']:.1f} over {res['episodes']} seeded episodes "
+              f"(seeds 0..{res['episodes'] - 1})")
 
     pc_env = gym.make(env_id, obs_mode="pointcloud", num_envs=1, sim_backend="physx_cpu")
     pc_obs, _ = pc_env.reset(seed=args.seed)

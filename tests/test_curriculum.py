@@ -16,6 +16,7 @@ from dexsingrasp_ms.rl import PPOConfig
 from dexsingrasp_ms.rl import curriculum as cur
 from dexsingrasp_ms.rl.checkpoint import load_checkpoint
 from dexsingrasp_ms.rl.curriculum import CurriculumConfig, run_curriculum
+from dexsingrasp_ms.rl.teacher import TeacherConfig
 
 
 class StubTrainer:
@@ -25,7 +26,7 @@ class StubTrainer:
         self.calls: list[PPOConfig] = []
         self.fail_on = fail_on
 
-    def __call__(self, cfg: PPOConfig):
+    def __call__(self, cfg: PPOConfig | TeacherConfig):
         self.calls.append(cfg)
         ckpt = Path(cfg.run_dir) / "checkpoints"
         ckpt.mkdir(parents=True, exist_ok=True)
@@ -34,7 +35,7 @@ class StubTrainer:
             self.fail_on = None
             raise KeyboardInterrupt  # killed mid-stage
         (ckpt / "best.pt").write_text(cfg.env_id)
-        return SimpleNamespace(best=ckpt / "best.pt", iteration=cfg.iterations, best_eval={"success_rate": 0.5})
+        return SimpleNamespace(best=ckpt / "best.pt", iteration=getattr(cfg, "iterations", 0), best_eval={"success_rate": 0.5})
 
 
 def test_walks_all_stages_with_warm_starts_and_writes_teachers(tmp_path):
@@ -119,3 +120,17 @@ def test_real_tiny_curriculum_warm_starts_each_stage(tmp_path):
     for t in ("D8", "R8") if "R8" in stages else ("D8",):
         teacher = load_checkpoint(tmp_path / f"teacher_{t}.pt")
         assert torch.equal(teacher["model"]["actor.0.weight"], best[t]["model"]["actor.0.weight"])
+
+
+def test_teacher_algo_passes_teacher_configs_and_keeps_every_stage(tmp_path):
+    stub = StubTrainer()
+    cfg = CurriculumConfig(run_dir=str(tmp_path), stages=("SO", "D4", "D8"), algo="teacher",
+                           teacher=TeacherConfig(rl_iterations=5, demo_episodes=30), stage_iterations={"D8": 9})  # fmt: skip
+    state = run_curriculum(cfg, train_fn=stub, require_random_data=False)
+    assert all(isinstance(c, TeacherConfig) and c.demo_episodes == 30 for c in stub.calls)
+    assert [c.rl_iterations for c in stub.calls] == [5, 5, 9]
+    assert stub.calls[0].init_from is None
+    assert stub.calls[2].init_from == str(Path(stub.calls[1].run_dir) / "checkpoints" / "best.pt")
+    for s in ("SO", "D4", "D8"):
+        assert (tmp_path / f"teacher_{s}.pt").read_text() == f"DexSinGrasp-{s}"
+        assert state["teachers"][s] == str(tmp_path / f"teacher_{s}.pt")

@@ -1,6 +1,11 @@
 """Clutter-arrangement curriculum: train stage after stage, each warm-started from the previous
 stage's best checkpoint, and keep the D-8 and R-8 policies as the teachers.
 
+Trainers (``--algo``): ``ppo`` (our PPO, :mod:`dexsingrasp_ms.rl.trainer`; the stage budget is
+``--iterations``) or ``teacher`` (the CPU teacher trainer, :mod:`dexsingrasp_ms.rl.teacher`:
+demonstrations, DAgger, DAPG; its settings are ``--teacher.*`` and ``--stage-iterations`` overrides
+a stage's ``rl_iterations``).
+
 Orders (``--order``), for the paper's curriculum table:
 
 * ``dense-to-random`` (the paper's): SO -> D-4 -> D-6 -> D-8 -> R-4 -> R-6 -> R-8
@@ -13,6 +18,7 @@ Layout of ``run_dir``::
     00_SO/ 01_D4/ ...       one PPO run per stage (see dexsingrasp_ms.rl.trainer)
     teacher_D8.pt           copy of the D-8 stage's best.pt
     teacher_R8.pt           copy of the R-8 stage's best.pt
+    teacher_<STAGE>.pt      with ``--algo teacher``: a copy of every stage's best.pt
 
 Running the same command again after an interruption skips the finished stages and resumes the
 interrupted one from its ``checkpoints/latest.pt`` (iteration, optimizer, lr, RNG).
@@ -30,6 +36,7 @@ import dexsingrasp_ms
 from dexsingrasp_ms.io_utils import write_json_atomic
 from dexsingrasp_ms.rl.checkpoint import atomic_copy
 from dexsingrasp_ms.rl.config import PPOConfig
+from dexsingrasp_ms.rl.teacher import TeacherConfig
 
 ORDERS: dict[str, tuple[str, ...]] = {
     "dense-to-random": ("SO", "D4", "D6", "D8", "R4", "R6", "R8"),
@@ -66,6 +73,10 @@ class CurriculumConfig:
     """checkpoint to start the first stage from (default: scratch)"""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO settings shared by all stages (env_id, run_dir, iterations, init_from, resume are set per stage)"""
+    algo: Literal["ppo", "teacher"] = "ppo"
+    """stage trainer: our PPO, or the CPU teacher trainer (demonstrations + DAgger + DAPG)"""
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    """teacher-trainer settings shared by all stages (with --algo teacher)"""
 
     def stage_list(self) -> tuple[str, ...]:
         stages = tuple(self.stages) if self.stages else ORDERS[self.order]
@@ -107,10 +118,15 @@ def run_curriculum(
     require_random_data: bool = True,
 ) -> dict:
     """Run (or resume) the curriculum; returns the final state dict. ``train_fn`` (default: our PPO
-    ``train``) takes a :class:`PPOConfig` and returns an object with ``best`` (path of the stage's
-    best checkpoint), ``iteration`` and ``best_eval``."""
+    ``train``, or ``train_teacher`` with ``algo="teacher"``) takes the stage's :class:`PPOConfig` /
+    :class:`TeacherConfig` and returns an object with ``best`` (path of the stage's best
+    checkpoint), ``iteration`` and ``best_eval``."""
+    teacher = cfg.algo == "teacher"
     if train_fn is None:
-        from dexsingrasp_ms.rl.trainer import train as train_fn
+        if teacher:
+            from dexsingrasp_ms.rl.teacher import train_teacher as train_fn
+        else:
+            from dexsingrasp_ms.rl.trainer import train as train_fn
     stages = cfg.stage_list()
     if require_random_data and any(s.startswith("R") for s in stages) and not random_data_available():
         raise FileNotFoundError(
@@ -129,27 +145,30 @@ def run_curriculum(
             continue
         sdir = stage_dir(run_dir, index, stage)
         init = previous_best if (cfg.warm() or index == 0) else None
-        stage_cfg = replace(
-            cfg.ppo,
-            env_id=f"DexSinGrasp-{stage}",
-            run_dir=str(sdir),
-            iterations=cfg.stage_iterations.get(stage, cfg.iterations),
-            init_from=init,
+        common = dict(
+            env_id=f"DexSinGrasp-{stage}", run_dir=str(sdir), init_from=init,
             resume=(sdir / "checkpoints" / "latest.pt").exists(),
-        )
+        )  # fmt: skip
+        if teacher:
+            budget = cfg.stage_iterations.get(stage, cfg.teacher.rl_iterations)
+            stage_cfg = replace(cfg.teacher, rl_iterations=budget, **common)
+        else:
+            budget = cfg.stage_iterations.get(stage, cfg.iterations)
+            stage_cfg = replace(cfg.ppo, iterations=budget, **common)
         state["current"] = stage
         write_json_atomic(state_path, state)
         how = "resuming" if stage_cfg.resume else (f"warm start from {init}" if init else "from scratch")
-        print(f"[curriculum] stage {index + 1}/{len(stages)} {stage}: {stage_cfg.iterations} iterations, {how}")
+        unit = "RL iterations" if teacher else "iterations"
+        print(f"[curriculum] stage {index + 1}/{len(stages)} {stage} ({cfg.algo}): {budget} {unit}, {how}")
         result = train_fn(stage_cfg)
         best = str(result.best)
         state["completed"][stage] = dict(
             best=best, run_dir=str(sdir), iteration=int(result.iteration), init_from=init,
             best_eval=getattr(result, "best_eval", None),
         )  # fmt: skip
-        if stage in TEACHERS:
-            teacher = atomic_copy(best, run_dir / TEACHERS[stage])
-            state.setdefault("teachers", {})[stage] = str(teacher)
+        name = f"teacher_{stage}.pt" if teacher else TEACHERS.get(stage)
+        if name is not None:
+            state.setdefault("teachers", {})[stage] = str(atomic_copy(best, run_dir / name))
         state["current"] = None
         write_json_atomic(state_path, state)
         previous_best = best

@@ -1,0 +1,56 @@
+"""The pieces of the teacher trainer's objective, as small pure functions.
+
+* :func:`bc_loss`: behaviour cloning of the expert's mean action (MSE of the actor's mean).
+* :func:`dagger_beta`: the DAgger mixing schedule (probability of executing the expert's action).
+* :func:`demo_weight`: the decaying weight of the demonstration loss during policy-gradient
+  fine-tuning (DAPG, Rajeswaran et al., 2018: lambda_0 * lambda_1^k).
+* :func:`sample_demo_batch`: a seeded minibatch of labelled steps, mixed into every RL minibatch.
+* :func:`fit_normalizer`: set the running observation normaliser to a dataset's statistics.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dexsingrasp_ms.rl.networks import RunningMeanStd
+
+
+def bc_loss(pred_mean: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
+    """Mean over samples of the summed squared error of the action dims: mean_i ||mu_i - a*_i||^2."""
+    if pred_mean.shape != label.shape:
+        raise ValueError(f"prediction {tuple(pred_mean.shape)} and label {tuple(label.shape)} differ in shape")
+    return (pred_mean - label).pow(2).sum(-1).mean()
+
+
+def dagger_beta(round_index: int, beta0: float, decay: float) -> float:
+    """Round 0 is the expert's own demonstrations (beta 1); round r >= 1 executes the expert's action
+    with probability ``beta0 * decay^(r-1)``."""
+    if round_index < 0:
+        raise ValueError(f"round_index must be >= 0, got {round_index}")
+    if round_index == 0:
+        return 1.0
+    return float(beta0 * decay ** (round_index - 1))
+
+
+def demo_weight(iteration: int, lambda0: float, lambda1: float) -> float:
+    """DAPG's weight of the demonstration term at RL iteration ``iteration``: lambda0 * lambda1^k."""
+    return float(lambda0 * lambda1 ** max(0, iteration))
+
+
+def sample_demo_batch(
+    obs: torch.Tensor, label: torch.Tensor, batch_size: int, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``batch_size`` labelled steps drawn uniformly with replacement (seeded by ``generator``)."""
+    if obs.shape[0] == 0:
+        raise ValueError("the demonstration buffer is empty")
+    idx = torch.randint(0, obs.shape[0], (batch_size,), generator=generator)
+    return obs[idx], label[idx]
+
+
+@torch.no_grad()
+def fit_normalizer(rms: RunningMeanStd, obs: torch.Tensor) -> None:
+    """Reset ``rms`` to the mean and (population) variance of ``obs`` (N, D)."""
+    x = obs.reshape(-1, rms.mean.shape[0]).to(torch.float64)
+    rms.mean.copy_(x.mean(0))
+    rms.var.copy_(x.var(0, unbiased=False))
+    rms.count.fill_(float(x.shape[0]))

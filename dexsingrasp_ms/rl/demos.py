@@ -1,0 +1,165 @@
+"""Expert-labelled state-mode rollouts for the CPU teacher trainer (demonstrations and DAgger).
+
+One rollout runs the task in state mode with a *learner* (a network policy, or nobody) and an
+*expert* (a policy spec, by default the scripted singulate-and-grasp controller) side by side.
+At every step the expert labels the observation with its mean action; the executed action is the
+expert's with probability ``beta`` (per env and step), else the learner's, plus optional Gaussian
+noise. The expert is told what was executed (``expert.executed(a)``: the scripted controller
+integrates its own commands), so it keeps tracking the controllers' real targets and its labels
+stay the corrections it would make from the visited state:
+
+* ``beta = 1``, noise 0: plain demonstrations; ``beta = 1``, noise > 0: DART-style noisy
+  demonstrations (executed = mean + noise, label = mean);
+* ``beta < 1``: DAgger (Ross et al., 2011): states visited by the learner, labelled by the expert.
+
+An episode stops ``post_success_steps`` after its first success (nothing after the first success
+counts for SR / AS) or at the episode limit. A round's steps are a :class:`LabelledSteps`, stored as
+a ``weights_only``-loadable ``.pt`` file (:func:`save_steps`, :func:`load_steps`).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, fields
+
+import gymnasium as gym
+import torch
+
+import dexsingrasp_ms  # noqa: F401  (registers the tasks)
+from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
+
+STEPS_FORMAT = "dexsingrasp_ms.rl.demos/1"
+
+
+@dataclass
+class LabelledSteps:
+    """Flat labelled steps: ``obs`` (N, 168), expert ``label`` (N, 22), the ``episode`` (N,) each
+    step belongs to (its reset seed), and per episode (E,): ``episode_seed``, ``episode_success``,
+    ``episode_first_success`` (step of the first success, -1 when failed) and ``episode_beta``."""
+
+    obs: torch.Tensor
+    label: torch.Tensor
+    episode: torch.Tensor
+    episode_seed: torch.Tensor
+    episode_success: torch.Tensor
+    episode_first_success: torch.Tensor
+    episode_beta: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+    @property
+    def success_rate(self) -> float:
+        return float(self.episode_success.float().mean()) if self.episode_success.numel() else 0.0
+
+    @staticmethod
+    def cat(parts: list[LabelledSteps]) -> LabelledSteps:
+        if not parts:
+            raise ValueError("no labelled steps to concatenate")
+        return LabelledSteps(**{f.name: torch.cat([getattr(p, f.name) for p in parts]) for f in fields(LabelledSteps)})
+
+
+def save_steps(path: str | os.PathLike, steps: LabelledSteps, meta: dict | None = None) -> None:
+    """Write ``steps`` (and a JSON-able ``meta`` dict) atomically."""
+    torch_save_atomic(dict(format=STEPS_FORMAT, meta=meta or {}, **vars(steps)), path)
+
+
+def load_steps(path: str | os.PathLike) -> tuple[LabelledSteps, dict]:
+    """Read a file written by :func:`save_steps`. Missing: FileNotFoundError naming it; corrupted or
+    not a labelled-steps file: ValueError naming it."""
+    d = load_torch_file(path, weights_only=True)
+    names = [f.name for f in fields(LabelledSteps)]
+    if d.get("format") != STEPS_FORMAT or any(k not in d for k in names):
+        raise ValueError(f"{path} is not a labelled-steps file (format {d.get('format')!r}, expected {STEPS_FORMAT!r})")
+    steps = LabelledSteps(**{k: d[k] for k in names})
+    n = len(steps)
+    if steps.label.shape[0] != n or steps.episode.shape[0] != n:
+        raise ValueError(f"{path}: obs, label and episode have different lengths")
+    return steps, d.get("meta", {})
+
+
+def make_rollout_env(task: str, env_kwargs: dict | None = None):
+    """The raw state-mode CPU env rollouts run on (no rendering, no auto-reset)."""
+    from dexsingrasp_ms.eval.runner import env_id, normalize_task
+
+    task = normalize_task(task)
+    kwargs = dict(obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none")
+    if task.startswith("R") or task == "Irregular":
+        kwargs["split"] = "train"
+    kwargs.update(env_kwargs or {})
+    return gym.make(env_id(task), **kwargs)
+
+
+@torch.no_grad()
+def labelled_rollouts(
+    env,
+    expert,
+    seeds: list[int],
+    learner=None,
+    beta: float = 1.0,
+    action_noise: float = 0.0,
+    post_success_steps: int = 10,
+    generator: torch.Generator | None = None,
+    noisy_every: int = 1,
+    progress=None,
+) -> LabelledSteps:
+    """Run one episode per seed (one env; ``env.reset(seed=s)``) and label every visited state.
+
+    ``beta``: probability that a step executes the expert's action (1 without a learner).
+    ``action_noise``: std of the Gaussian noise added to the executed action (then clipped), on
+    the episodes whose index is a multiple of ``noisy_every`` (``noisy_every=2``: every other
+    episode is clean). ``generator`` drives the beta coin and the noise."""
+    if not 0.0 <= beta <= 1.0:
+        raise ValueError(f"beta must be in [0, 1], got {beta}")
+    if learner is None and beta < 1.0:
+        raise ValueError(f"beta={beta} < 1 needs a learner policy")
+    if beta < 1.0 and not hasattr(expert, "executed"):
+        raise ValueError(f"the expert {type(expert).__name__} cannot follow executed actions (no .executed)")
+    from mani_skill.utils.gym_utils import find_max_episode_steps_value
+
+    gen = generator if generator is not None else torch.Generator().manual_seed(0)
+    max_steps = int(find_max_episode_steps_value(env))
+    obs_all, label_all, ep_all = [], [], []
+    success, first_success = [], []
+    for i, seed in enumerate(seeds):
+        obs, _ = env.reset(seed=int(seed))
+        obs = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
+        expert.reset()
+        if learner is not None:
+            learner.reset()
+        noise = action_noise if (i % max(1, noisy_every) == 0) else 0.0
+        first, stop_at = -1, max_steps
+        for t in range(max_steps):
+            label = torch.as_tensor(expert(obs), dtype=torch.float32).reshape(1, -1)
+            action = label
+            if beta < 1.0:
+                mine = torch.as_tensor(learner(obs), dtype=torch.float32).reshape(1, -1)
+                use_expert = torch.rand(1, 1, generator=gen) < beta
+                action = torch.where(use_expert, label, mine)
+            if noise > 0:
+                action = (action + noise * torch.randn(action.shape, generator=gen)).clamp(-1.0, 1.0)
+            if (noise > 0 or beta < 1.0) and hasattr(expert, "executed"):
+                expert.executed(action)
+            obs_all.append(obs)
+            label_all.append(label)
+            obs, _, _, _, info = env.step(action)
+            obs = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
+            if first < 0 and bool(torch.as_tensor(info["success"]).reshape(-1)[0]):
+                first = t + 1
+                stop_at = min(max_steps, t + 1 + post_success_steps)
+            if t + 1 >= stop_at:
+                break
+        ep_all.append(torch.full((t + 1,), int(seed), dtype=torch.long))
+        success.append(first >= 0)
+        first_success.append(first)
+        if progress is not None:
+            progress(i + 1, len(seeds), sum(success))
+    return LabelledSteps(
+        obs=torch.cat(obs_all),
+        label=torch.cat(label_all),
+        episode=torch.cat(ep_all),
+        episode_seed=torch.as_tensor(list(seeds), dtype=torch.long),
+        episode_success=torch.as_tensor(success, dtype=torch.bool),
+        episode_first_success=torch.as_tensor(first_success, dtype=torch.long),
+        episode_beta=torch.full((len(seeds),), float(beta)),
+    )

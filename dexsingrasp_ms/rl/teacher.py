@@ -1,0 +1,491 @@
+"""The CPU teacher trainer: a network policy on the 168-D state, learned from an expert's
+demonstrations (with DART noise or DAgger) and demo-augmented policy gradient (DAPG), on ``physx_cpu``.
+
+Why this method. A CPU runs one env at a few hundred steps per second, so PPO from scratch (the
+paper's 1000 GPU envs x 10k iterations) is out of reach; the scripted controller, which solves
+D-n, is free supervision. Rajeswaran et al. (2018, DAPG) showed that a behaviour-cloned start plus
+policy gradient with a decaying demonstration term learns dexterous-hand tasks from a few hundred
+demonstrations; Laskey et al. (2017, DART) that executing the expert with noise and labelling
+with its clean action teaches the recoveries plain cloning never sees; Ross et al. (2011,
+DAgger) that labelling the learner's own states removes compounding errors, which needs an
+expert whose label is a function of the state. Ours is not quite: the scripted controller keeps
+phase timers and event latches that the observation does not show, so on states the learner
+reached its labels contradict the demonstrations (measured on D-4: the BC loss rises round
+after round and the selection SR falls from 80% to 35%, docs/teacher_training.md). Hence the
+default rounds are DART rounds (``beta0 = 1``: the expert drives, with noise); ``beta0 < 1``
+gives DAgger for experts that are Markov in the observation.
+
+1. **Round 0, demonstrations**: ``demo_episodes`` expert episodes, every ``demo_noisy_every``-th
+   one executed with Gaussian action noise ``demo_noise`` and labelled with the expert's mean
+   action; behaviour cloning (``bc_steps`` Adam steps, MSE to the mean action).
+2. **Rounds 1..``rounds``**: ``round_episodes`` episodes in which each step executes the expert's
+   action with probability ``beta_r = beta0 * beta_decay^(r-1)`` (1 by default), else the current
+   network's, plus noise ``round_noise``; every visited state is labelled by the expert; the
+   labelled steps of all rounds are aggregated and the network is trained ``bc_round_steps``
+   more steps. (With beta 1 a round just adds noisy demonstrations, and the selection after each
+   round shows SR against data.)
+3. **DAPG fine-tuning** (``rl_iterations``, 0 to skip): PPO on the task's own reward (one CPU env,
+   ``rl_horizon`` steps an iteration, time-outs bootstrapped), the actor's loss plus
+   ``lambda0 * lambda1^k`` times the BC loss on a minibatch of the aggregated labelled steps; the
+   critic is trained alone for the first ``rl_critic_warmup`` iterations; the observation
+   normaliser stays the one fitted to the round-0 demonstrations.
+
+After every round (and every ``eval_every`` RL iterations) the deterministic policy is evaluated
+with :func:`dexsingrasp_ms.eval.runner.evaluate_task` on ``eval_episodes`` seeds from
+``eval_seed`` (train arrangements for R-n), and the best (SR, then AS) is kept as ``best.pt``.
+
+Seeds: round r's episode i resets with ``seed_offset + 10_000 r + i``; RL episodes start from seed
+``seed_offset + 500_000``; selection uses ``eval_seed``.. (900_000..); ``scripts/evaluate.py``'s
+default test seeds 0..99 are never trained on.
+
+Run layout (``run_dir``)::
+
+    config.json                 the TeacherConfig of the (latest) launch
+    data/round_NNN.pt           labelled steps of each round (dexsingrasp_ms.rl.demos)
+    checkpoints/latest.pt       newest checkpoint (``--resume``): after each collection, each BC round
+                                and every ``checkpoint_every`` RL iterations
+    checkpoints/best.pt         the best evaluated policy (loads with ``load_policy`` / ``ckpt:PATH``)
+    history.json                per round / RL evaluation: SR, AS, env steps, wall seconds
+    tb/                         TensorBoard scalars
+
+Resume is exact at round boundaries (each round's rollout and minibatch generators are seeded from
+``seed`` and the round index; the network, optimizers and RNG states are in the checkpoint); in the
+RL phase the simulator state is not saved, so the env starts a fresh episode.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dexsingrasp_ms.io_utils import write_json_atomic
+from dexsingrasp_ms.rl import dapg, ppo
+from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_copy, atomic_save, load_checkpoint, rng_state, set_rng_state
+from dexsingrasp_ms.rl.demos import LabelledSteps, labelled_rollouts, load_steps, make_rollout_env, save_steps
+from dexsingrasp_ms.rl.logger import Logger
+from dexsingrasp_ms.rl.networks import ActorCritic
+from dexsingrasp_ms.rl.policy import PPOPolicy
+from dexsingrasp_ms.rl.trainer import TrainResult, is_better, make_adam, seed_everything
+
+ALGO = "dagger+dapg"
+
+
+@dataclass
+class TeacherConfig:
+    """Demonstrations (DART / DAgger rounds) + DAPG on one task (CPU). Every field is a flag of scripts/train_teacher.py."""
+
+    env_id: str = "DexSinGrasp-SO"
+    """task id (``dexsingrasp_ms:`` prefix optional)"""
+    env_kwargs: str = "{}"
+    """JSON dict of extra ``gym.make`` kwargs for rollouts, RL and evaluation"""
+    run_dir: str = "runs/teacher"
+    resume: bool = False
+    """continue the run in run_dir from checkpoints/latest.pt"""
+    init_from: str | None = None
+    """warm start: network weights from this checkpoint (e.g. the previous curriculum stage's best.pt)"""
+    seed: int = 0
+    expert: str = "scripted"
+    """policy spec of the expert that labels states (must follow executed actions for DAgger)"""
+    seed_offset: int = 1_000_000
+    """round r's episode i resets with seed seed_offset + 10000 r + i; RL from seed_offset + 500000"""
+
+    # ------------------------------------------------------------------ demonstrations, DAgger
+    demo_episodes: int = 200
+    demo_noise: float = 0.1
+    """std of the action noise of the noisy demonstrations (label: the expert's mean action)"""
+    demo_noisy_every: int = 2
+    """every n-th demonstration is noisy (2: half of them)"""
+    rounds: int = 3
+    round_episodes: int = 150
+    beta0: float = 1.0
+    """probability that a step of round 1 executes the expert's action (1: DART rounds; < 1: DAgger)"""
+    beta_decay: float = 0.5
+    """round r >= 1 uses beta0 * beta_decay^(r-1)"""
+    round_noise: float = 0.1
+    """std of the executed-action noise in rounds >= 1"""
+    post_success_steps: int = 10
+    """an episode of labelled data stops this many steps after its first success"""
+
+    # ------------------------------------------------------------------ behaviour cloning
+    bc_steps: int = 8000
+    """Adam steps after the demonstrations (round 0)"""
+    bc_round_steps: int = 5000
+    """Adam steps after each DAgger round, on all labelled steps so far"""
+    bc_batch: int = 512
+    bc_lr: float = 1e-3
+    """per round: cosine decay from bc_lr to bc_lr / 10"""
+
+    # ------------------------------------------------------------------ DAPG fine-tuning
+    rl_iterations: int = 0
+    rl_horizon: int = 300
+    rl_epochs: int = 5
+    rl_minibatches: int = 4
+    rl_actor_lr: float = 3e-5
+    rl_critic_lr: float = 3e-4
+    rl_critic_warmup: int = 5
+    rl_init_std: float = 0.1
+    """action std of the exploration at the start of fine-tuning (the demonstrations' noise level)"""
+    gamma: float = 0.96
+    gae_lambda: float = 0.95
+    clip_coef: float = 0.2
+    max_grad_norm: float = 1.0
+    target_kl: float = 0.02
+    """an epoch loop stops early once a minibatch's KL exceeds 1.5 x this"""
+    demo_lambda0: float = 1.0
+    demo_lambda1: float = 0.99
+    """demonstration-loss weight lambda0 * lambda1^k at RL iteration k (DAPG)"""
+
+    # ------------------------------------------------------------------ evaluation, checkpoints
+    eval_episodes: int = 20
+    eval_seed: int = 900_000
+    eval_every: int = 25
+    """RL iterations between evaluations"""
+    checkpoint_every: int = 5
+    """RL iterations between latest.pt writes"""
+    progress: bool = True
+
+    # ------------------------------------------------------------------ networks
+    actor_hidden: tuple[int, ...] = (512, 512, 256)
+    critic_hidden: tuple[int, ...] = (512, 512, 256)
+    init_std: float = 0.1
+    normalize_obs: bool = True
+    obs_norm_clip: float = 5.0
+
+    def env_kwargs_dict(self) -> dict:
+        try:
+            kwargs = json.loads(self.env_kwargs) if self.env_kwargs else {}
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--env-kwargs must be a JSON object, got {self.env_kwargs!r}: {e}") from e
+        if not isinstance(kwargs, dict):
+            raise ValueError(f"--env-kwargs must be a JSON object, got {self.env_kwargs!r}")
+        return kwargs
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["actor_hidden"] = list(self.actor_hidden)
+        d["critic_hidden"] = list(self.critic_hidden)
+        d["algo"] = ALGO
+        return d
+
+    def validate(self) -> None:
+        for name in ("demo_episodes", "bc_batch", "rl_horizon", "rl_epochs", "rl_minibatches", "eval_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.beta0 <= 1.0:
+            raise ValueError(f"beta0 must be in [0, 1], got {self.beta0}")
+        if self.rl_minibatches > self.rl_horizon:
+            raise ValueError(f"rl_minibatches ({self.rl_minibatches}) > rl_horizon ({self.rl_horizon})")
+        if self.round_episodes >= 10_000 or self.demo_episodes >= 10_000:
+            raise ValueError("at most 9999 episodes a round (round seeds are 10000 apart)")
+        from dexsingrasp_ms.eval.runner import normalize_task
+
+        normalize_task(self.env_id.split(":")[-1])
+        self.env_kwargs_dict()
+
+    @property
+    def task(self) -> str:
+        from dexsingrasp_ms.eval.runner import normalize_task
+
+        return normalize_task(self.env_id.split(":")[-1])
+
+    def round_seeds(self, r: int) -> list[int]:
+        n = self.demo_episodes if r == 0 else self.round_episodes
+        return [self.seed_offset + 10_000 * r + i for i in range(n)]
+
+
+def bc_fit(
+    model: ActorCritic,
+    data: LabelledSteps,
+    steps: int,
+    optimizer: torch.optim.Optimizer,
+    cfg: TeacherConfig,
+    generator: torch.Generator,
+) -> float:
+    """``steps`` Adam steps of :func:`dapg.bc_loss` on uniform minibatches of ``data`` (cosine lr
+    from ``bc_lr`` to ``bc_lr / 10``); returns the mean loss of the last 10% of steps."""
+    model.train()
+    tail: list[float] = []
+    for s in range(steps):
+        lr = cfg.bc_lr * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * s / max(1, steps))))
+        for g in optimizer.param_groups:
+            g["lr"] = lr
+        obs, label = dapg.sample_demo_batch(data.obs, data.label, cfg.bc_batch, generator)
+        loss = dapg.bc_loss(model.mean_action(obs), label)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if s >= int(0.9 * steps):
+            tail.append(loss.item())
+    return float(np.mean(tail)) if tail else float("nan")
+
+
+def evaluate_policy(model: ActorCritic, cfg: TeacherConfig) -> dict:
+    """SR (0..1) / AS of the deterministic policy on the selection seeds (train arrangements)."""
+    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+
+    ecfg = EvalConfig(
+        episodes=cfg.eval_episodes, seed_offset=cfg.eval_seed, split="train", progress=False,
+        env_kwargs=cfg.env_kwargs_dict(),
+    )  # fmt: skip
+    res = evaluate_task(cfg.task, PPOPolicy(model, "cpu"), ecfg)
+    model.train()
+    return dict(success_rate=res["sr"] / 100.0, avg_steps=res["as"], episodes=res["episodes"])
+
+
+def _load_rounds(data_dir: Path, upto: int) -> LabelledSteps:
+    return LabelledSteps.cat([load_steps(data_dir / f"round_{r:03d}.pt")[0] for r in range(upto)])
+
+
+def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
+    cfg.validate()
+    torch.set_num_threads(1)  # physx_cpu shares the cores; more threads only contend
+    run_dir = Path(cfg.run_dir)
+    ckpt_dir, data_dir = run_dir / "checkpoints", run_dir / "data"
+    latest_path, best_path = ckpt_dir / "latest.pt", ckpt_dir / "best.pt"
+    env_kwargs = cfg.env_kwargs_dict()
+
+    resumed = load_checkpoint(latest_path) if cfg.resume else None  # FileNotFoundError if there is none
+    if resumed is None:
+        if latest_path.exists():
+            raise FileExistsError(f"{run_dir} already holds a run ({latest_path}): pass --resume or another --run-dir")
+        for stale in [best_path, *data_dir.glob("round_*.pt")]:
+            stale.unlink(missing_ok=True)
+    seed_everything(cfg.seed)
+
+    probe = make_rollout_env(cfg.task, env_kwargs)
+    obs_dim = int(np.prod(probe.unwrapped.single_observation_space.shape))
+    act_dim = int(np.prod(probe.unwrapped.single_action_space.shape))
+    model = ActorCritic(
+        obs_dim, act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs, cfg.obs_norm_clip
+    )
+    actor_params = [*model.actor.parameters(), model.log_std]
+    bc_opt = make_adam(model.actor.parameters(), cfg.bc_lr)
+    actor_opt = make_adam(actor_params, cfg.rl_actor_lr)
+    critic_opt = make_adam(model.critic.parameters(), cfg.rl_critic_lr)
+    demo_gen = torch.Generator().manual_seed(cfg.seed * 7919 + 17)
+    st = dict(collected=0, trained=0, rl=0, env_steps=0, wall=0.0)
+    best_eval, history = None, []
+    if resumed is not None:
+        model.load_state_dict(resumed["model"])
+        bc_opt.load_state_dict(resumed["bc_optimizer"])
+        actor_opt.load_state_dict(resumed["actor_optimizer"])
+        critic_opt.load_state_dict(resumed["critic_optimizer"])
+        demo_gen.set_state(resumed["demo_generator"])
+        st, best_eval, history = dict(resumed["progress"]), resumed.get("best"), list(resumed.get("history", []))
+        set_rng_state(resumed["rng"])
+        log(f"[teacher] resuming {run_dir}: {st}")
+    elif cfg.init_from:
+        warm = load_checkpoint(cfg.init_from)
+        if (warm["obs_dim"], warm["act_dim"]) != (obs_dim, act_dim):
+            raise ValueError(f"{cfg.init_from}: obs/act dims {warm['obs_dim']}/{warm['act_dim']} do not match the env")
+        try:
+            model.load_state_dict(warm["model"])
+        except RuntimeError as e:
+            raise ValueError(f"--init-from {cfg.init_from}: its network does not match this run's sizes: {e}") from e
+
+    def checkpoint(eval_metrics: dict | None = None) -> dict:
+        return dict(
+            format=FORMAT, algo=ALGO, iteration=st["trained"] + st["rl"], global_step=st["env_steps"], lr=cfg.bc_lr,
+            config=cfg.to_dict(), obs_dim=obs_dim, act_dim=act_dim, model=model.state_dict(),
+            bc_optimizer=bc_opt.state_dict(), actor_optimizer=actor_opt.state_dict(),
+            critic_optimizer=critic_opt.state_dict(), demo_generator=demo_gen.get_state(), rng=rng_state(),
+            progress=dict(st), best=best_eval, eval=eval_metrics, history=history, init_from=cfg.init_from,
+        )  # fmt: skip
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    logger = Logger(run_dir / "tb")
+    t_launch = time.perf_counter() - st["wall"]
+
+    def record(kind: str, index: int, extra: dict) -> None:
+        nonlocal best_eval
+        st["wall"] = time.perf_counter() - t_launch
+        metrics = evaluate_policy(model, cfg) if cfg.eval_episodes > 0 else None
+        entry = dict(kind=kind, index=index, env_steps=st["env_steps"], wall_s=round(st["wall"], 1), **extra)
+        if metrics is not None:
+            entry.update(sr=metrics["success_rate"], avg_steps=metrics["avg_steps"])
+            logger.log({f"eval/{k}": v for k, v in metrics.items()}, len(history))
+            if is_better(metrics, best_eval):
+                best_eval = dict(metrics, kind=kind, index=index)
+                atomic_save(checkpoint(metrics), best_path)
+        history.append(entry)
+        write_json_atomic(run_dir / "history.json", history)
+        log(f"[teacher] {cfg.task} {kind} {index}: " + ", ".join(f"{k}={v}" for k, v in entry.items()))
+
+    # ---------------------------------------------------------------- rounds: demos, DAgger, BC
+    env = None
+    try:
+        for r in range(st["trained"], cfg.rounds + 1):
+            path = data_dir / f"round_{r:03d}.pt"
+            if st["collected"] <= r:
+                env = env or make_rollout_env(cfg.task, env_kwargs)
+                expert = _make_expert(cfg.expert)
+                beta = dapg.dagger_beta(r, cfg.beta0, cfg.beta_decay)
+                learner = PPOPolicy(model, "cpu") if r > 0 else None
+                seeds = cfg.round_seeds(r)
+                t0 = time.perf_counter()
+                steps = labelled_rollouts(
+                    env, expert, seeds, learner=learner, beta=beta,
+                    action_noise=cfg.demo_noise if r == 0 else cfg.round_noise,
+                    post_success_steps=cfg.post_success_steps,
+                    generator=torch.Generator().manual_seed(cfg.seed * 1000 + r),
+                    noisy_every=cfg.demo_noisy_every if r == 0 else 1,
+                    progress=_progress_printer(log, f"{cfg.task} round {r} (beta {beta:.2f})", cfg.progress),
+                )  # fmt: skip
+                model.train()
+                save_steps(path, steps, dict(round=r, beta=beta, seeds=[seeds[0], seeds[-1]], task=cfg.task))
+                st["collected"], st["env_steps"] = r + 1, st["env_steps"] + len(steps)
+                st["wall"] = time.perf_counter() - t_launch
+                atomic_save(checkpoint(), latest_path)
+                log(f"[teacher] {cfg.task} round {r}: {len(steps)} steps, {len(seeds)} episodes, "
+                    f"executed-policy SR {steps.success_rate:.2f}, {time.perf_counter() - t0:.0f} s")  # fmt: skip
+            data = _load_rounds(data_dir, r + 1)
+            if r == 0 and cfg.normalize_obs:
+                dapg.fit_normalizer(model.obs_rms, data.obs)
+            t0 = time.perf_counter()
+            loss = bc_fit(
+                model, data, cfg.bc_steps if r == 0 else cfg.bc_round_steps, bc_opt, cfg,
+                torch.Generator().manual_seed(cfg.seed * 1000 + 500 + r),
+            )  # fmt: skip
+            st["trained"] = r + 1
+            logger.log({"bc/loss": loss, "bc/steps": len(data)}, r)
+            record("round", r, dict(bc_loss=round(loss, 5), labelled_steps=len(data), bc_s=round(time.perf_counter() - t0)))
+            atomic_save(checkpoint(), latest_path)
+    finally:
+        if env is not None:
+            env.close()
+
+    # ---------------------------------------------------------------- DAPG fine-tuning
+    if st["rl"] < cfg.rl_iterations:
+        data = _load_rounds(data_dir, cfg.rounds + 1)
+        _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record, checkpoint, latest_path, log)
+    if not best_path.exists():
+        atomic_copy(latest_path, best_path)
+    logger.close()
+    return TrainResult(run_dir, latest_path, best_path, st["trained"] + st["rl"], best_eval)
+
+
+def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record, checkpoint, latest_path, log):
+    """PPO on the task's reward with the decaying demonstration term (see the module docstring)."""
+    from dexsingrasp_ms.rl.vec_env import make_vec_env
+
+    env_kwargs = cfg.env_kwargs_dict()
+    if cfg.task.startswith("R") or cfg.task == "Irregular":
+        env_kwargs.setdefault("split", "train")
+    envs = make_vec_env(cfg.env_id, 1, "physx_cpu", env_kwargs, True, "cpu")
+    if st["rl"] == 0:
+        with torch.no_grad():
+            model.log_std.fill_(math.log(cfg.rl_init_std))
+    horizon, mb = cfg.rl_horizon, cfg.rl_horizon // cfg.rl_minibatches
+    rollout = ppo.Rollout.empty(horizon, 1, envs.obs_dim, envs.act_dim, "cpu")
+    obs = envs.reset(seed=cfg.seed_offset + 500_000 + st["rl"])
+    returns_seen, succ_seen = [], []
+    try:
+        while st["rl"] < cfg.rl_iterations:
+            k = st["rl"]
+            t0 = time.perf_counter()
+            for t in range(horizon):
+                with torch.no_grad():
+                    dist = model.distribution(obs)
+                    action = dist.sample()
+                    value = model.value(obs)
+                step = envs.step(action.clamp(envs.action_low, envs.action_high))
+                reward = step.reward
+                if step.final_obs is not None:
+                    timeout = (step.truncated & ~step.terminated).float()
+                    with torch.no_grad():
+                        reward = reward + cfg.gamma * model.value(step.final_obs) * timeout
+                rollout.obs[t], rollout.actions[t], rollout.values[t] = obs, action, value
+                rollout.logp[t] = dist.log_prob(action).sum(-1)
+                rollout.mu[t], rollout.std[t] = dist.mean, dist.stddev
+                rollout.rewards[t] = reward
+                rollout.dones[t] = (step.terminated | step.truncated).float()
+                if step.episodes is not None:
+                    returns_seen += step.episodes["return"].tolist()
+                    succ_seen += step.episodes["success"].float().tolist()
+                obs = step.obs
+            st["env_steps"] += horizon
+            with torch.no_grad():
+                next_value = model.value(obs)
+            adv, ret = ppo.compute_gae(rollout.rewards, rollout.values, rollout.dones, next_value, cfg.gamma, cfg.gae_lambda)
+            b = rollout.flat(adv, ret)
+            lam = dapg.demo_weight(k, cfg.demo_lambda0, cfg.demo_lambda1)
+            stats: dict[str, list] = dict(policy=[], value=[], demo=[], kl=[])
+            actor_on = k >= cfg.rl_critic_warmup
+            for _ in range(cfg.rl_epochs):
+                perm = torch.randperm(horizon)
+                stop = False
+                for s in range(0, mb * cfg.rl_minibatches, mb):
+                    idx = perm[s : s + mb]
+                    v_loss = ppo.value_loss(model.value(b["obs"][idx]), b["returns"][idx])
+                    critic_opt.zero_grad(set_to_none=True)
+                    v_loss.backward()
+                    torch.nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
+                    critic_opt.step()
+                    stats["value"].append(v_loss.item())
+                    if not actor_on:
+                        continue
+                    dist = model.distribution(b["obs"][idx])
+                    new_logp = dist.log_prob(b["actions"][idx]).sum(-1)
+                    with torch.no_grad():
+                        kl = ppo.gaussian_kl(b["mu"][idx], b["std"][idx], dist.mean, dist.stddev).mean().item()
+                    if kl > 1.5 * cfg.target_kl:
+                        stop = True
+                        break
+                    pg, _ = ppo.clipped_policy_loss(new_logp, b["logp"][idx], ppo.normalize(b["advantages"][idx]), cfg.clip_coef)
+                    d_obs, d_label = dapg.sample_demo_batch(data.obs, data.label, mb, demo_gen)
+                    demo = dapg.bc_loss(model.mean_action(d_obs), d_label)
+                    actor_opt.zero_grad(set_to_none=True)
+                    (pg + lam * demo).backward()
+                    torch.nn.utils.clip_grad_norm_([*model.actor.parameters(), model.log_std], cfg.max_grad_norm)
+                    actor_opt.step()
+                    stats["policy"].append(pg.item())
+                    stats["demo"].append(demo.item())
+                    stats["kl"].append(kl)
+                if stop:
+                    break
+            st["rl"] = k + 1
+            scalars = {f"rl/{n}": float(np.mean(v)) for n, v in stats.items() if v}
+            scalars.update({"rl/demo_weight": lam, "rl/step_reward": rollout.rewards.mean().item(),
+                            "rl/fps": horizon / (time.perf_counter() - t0),
+                            "rl/action_std": model.log_std.exp().mean().item()})  # fmt: skip
+            if returns_seen:
+                scalars["rl/episode_return"] = float(np.mean(returns_seen[-20:]))
+                scalars["rl/success_rate"] = float(np.mean(succ_seen[-20:]))
+            logger.log(scalars, st["rl"])
+            if cfg.progress and st["rl"] % 5 == 0:
+                log(f"[teacher] {cfg.task} rl {st['rl']}/{cfg.rl_iterations}: "
+                    + ", ".join(f"{n.split('/')[1]}={v:.4g}" for n, v in scalars.items()))  # fmt: skip
+            if st["rl"] % cfg.eval_every == 0 or st["rl"] == cfg.rl_iterations:
+                record("rl", st["rl"], dict(demo_weight=round(lam, 4)))
+            if st["rl"] % cfg.checkpoint_every == 0 or st["rl"] == cfg.rl_iterations:
+                atomic_save(checkpoint(), latest_path)
+    finally:
+        envs.close()
+
+
+def _make_expert(spec: str):
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    return make_policy(spec, 1, device="cpu")
+
+
+def _progress_printer(log, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    t0 = time.perf_counter()
+
+    def show(done: int, total: int, successes: int) -> None:
+        if done % 10 == 0 or done == total:
+            log(f"[teacher] {desc}: {done}/{total} episodes, {successes} successful, {time.perf_counter() - t0:.0f} s")
+
+    return show

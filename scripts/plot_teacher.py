@@ -1,0 +1,72 @@
+"""Plot teacher-training curves from the ``history.json`` of teacher runs: selection SR and AS after
+every DAgger round and DAPG evaluation, against env steps, one line per run.
+
+    python scripts/plot_teacher.py runs/cur_teacher --out docs/teacher_curriculum.png   # every stage of a curriculum
+    python scripts/plot_teacher.py runs/d4_dagger runs/d4_dapg --out docs/teacher_d4_methods.png
+
+A folder holding ``history.json`` is one run; a folder whose sub-folders hold it (a curriculum) gives
+one run per stage. Prints the table of the plotted points as Markdown too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def find_runs(paths: list[str]) -> list[tuple[str, list[dict]]]:
+    runs = []
+    for p in map(Path, paths):
+        hist = [p / "history.json"] if (p / "history.json").is_file() else sorted(p.glob("*/history.json"))
+        if not hist:
+            raise FileNotFoundError(f"no history.json in {p} or its sub-folders")
+        for h in hist:
+            try:
+                runs.append((h.parent.name, json.loads(h.read_text())))
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{h} is not valid JSON: {e}") from e
+    return runs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--out", default="docs/teacher_training.png")
+    args = ap.parse_args()
+    runs = find_runs(args.runs)
+    fig, (ax_sr, ax_as) = plt.subplots(1, 2, figsize=(11, 4))
+    print("| run | point | env steps | wall (s) | SR (selection seeds) | AS |\n|---|---|---|---|---|---|")
+    for name, hist in runs:
+        pts = [h for h in hist if "sr" in h]
+        x = [h["env_steps"] for h in pts]
+        ax_sr.plot(x, [100 * h["sr"] for h in pts], marker="o", label=name)
+        ax_as.plot(x, [h["avg_steps"] for h in pts], marker="o", label=name)
+        for h in pts:
+            print(f"| {name} | {h['kind']} {h['index']} | {h['env_steps']} | {h['wall_s']} | {100 * h['sr']:.0f}% "
+                  f"| {h['avg_steps']:.1f} |")  # fmt: skip
+    ax_sr.set(xlabel="env steps (labelled + RL)", ylabel="SR (%)", title="selection SR after each round / RL eval")
+    ax_as.set(xlabel="env steps (labelled + RL)", ylabel="AS (steps)", title="selection AS")
+    ax_sr.legend(fontsize=8)
+    ax_sr.grid(alpha=0.3)
+    ax_as.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".png", dir=out.parent)
+    os.close(fd)
+    fig.savefig(tmp, dpi=100)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, out)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,25 @@
+"""Train a state-based teacher on the CPU: expert demonstrations, DAgger, then DAPG fine-tuning
+(see dexsingrasp_ms/rl/teacher.py for the method and the run layout).
+
+Examples::
+
+    # SO from scratch, then D-4 warm-started from it
+    python scripts/train_teacher.py --env-id DexSinGrasp-SO --run-dir runs/teacher_so
+    python scripts/train_teacher.py --env-id DexSinGrasp-D4 --run-dir runs/teacher_d4 \\
+        --init-from runs/teacher_so/checkpoints/best.pt
+    # continue a killed run where it stopped
+    python scripts/train_teacher.py --env-id DexSinGrasp-D4 --run-dir runs/teacher_d4 --resume
+    # with 100 iterations of DAPG fine-tuning on the task's reward
+    python scripts/train_teacher.py --env-id DexSinGrasp-D4 --rl-iterations 100 --run-dir runs/teacher_d4_rl
+
+The best checkpoint (RUN_DIR/checkpoints/best.pt) is a plain network on the 168-D state that
+loads with ``dexsingrasp_ms.rl.load_policy`` and ``scripts/evaluate.py --policy ckpt:PATH``.
+"""
+
+import tyro
+
+from dexsingrasp_ms.rl.teacher import TeacherConfig, train_teacher
+
+if __name__ == "__main__":
+    result = train_teacher(tyro.cli(TeacherConfig, description=__doc__))
+    print(f"done: best {result.best} ({result.best_eval}); latest {result.latest}")

@@ -1,0 +1,249 @@
+"""The CPU teacher trainer: its loss pieces against hand-computed values, expert-labelled rollouts,
+a tiny SO run that learns, exact resume at a round boundary, and errors that name bad files."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+import torch
+
+from dexsingrasp_ms.rl import dapg, load_policy
+from dexsingrasp_ms.rl.checkpoint import load_checkpoint
+from dexsingrasp_ms.rl.demos import LabelledSteps, labelled_rollouts, load_steps, make_rollout_env, save_steps
+from dexsingrasp_ms.rl.networks import RunningMeanStd
+from dexsingrasp_ms.rl.teacher import TeacherConfig, train_teacher
+
+# ------------------------------------------------------------------------------------ pure pieces
+
+
+def test_bc_loss_is_summed_squared_error_averaged_over_samples():
+    pred = torch.tensor([[1.0, 0.0], [0.5, -1.0]])
+    label = torch.tensor([[0.0, 0.0], [0.0, 1.0]])
+    # sample 0: 1^2 = 1; sample 1: 0.5^2 + 2^2 = 4.25; mean 2.625
+    assert dapg.bc_loss(pred, label).item() == pytest.approx(2.625)
+    with pytest.raises(ValueError, match="shape"):
+        dapg.bc_loss(pred, label[:, :1])
+
+
+def test_dagger_beta_schedule():
+    assert dapg.dagger_beta(0, 0.5, 0.5) == 1.0  # round 0: the expert's own demonstrations
+    assert [dapg.dagger_beta(r, 0.5, 0.5) for r in (1, 2, 3)] == [0.5, 0.25, 0.125]
+    assert dapg.dagger_beta(4, 0.0, 0.5) == 0.0
+    with pytest.raises(ValueError, match="round_index"):
+        dapg.dagger_beta(-1, 0.5, 0.5)
+
+
+def test_demo_weight_decays_geometrically():
+    assert dapg.demo_weight(0, 2.0, 0.9) == 2.0
+    assert dapg.demo_weight(3, 2.0, 0.9) == pytest.approx(2.0 * 0.729)
+
+
+def test_demo_batch_is_seeded_uniform_and_of_the_online_minibatch_size():
+    obs = torch.arange(10.0)[:, None].repeat(1, 3)
+    label = -obs[:, :2]
+    a = dapg.sample_demo_batch(obs, label, 75, torch.Generator().manual_seed(3))
+    b = dapg.sample_demo_batch(obs, label, 75, torch.Generator().manual_seed(3))
+    assert a[0].shape == (75, 3) and a[1].shape == (75, 2)  # 1:1 with an online minibatch of 75
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], -a[0][:, :2])  # pairs stay aligned
+    many = dapg.sample_demo_batch(obs, label, 20000, torch.Generator().manual_seed(0))[0][:, 0]
+    counts = torch.bincount(many.long(), minlength=10).float() / 20000
+    assert torch.allclose(counts, torch.full((10,), 0.1), atol=0.015)
+    with pytest.raises(ValueError, match="empty"):
+        dapg.sample_demo_batch(obs[:0], label[:0], 4, torch.Generator())
+
+
+def test_fit_normalizer_sets_population_statistics():
+    rms = RunningMeanStd(2)
+    x = torch.tensor([[1.0, 10.0], [3.0, 10.0]])
+    dapg.fit_normalizer(rms, x)
+    assert rms.mean.tolist() == [2.0, 10.0] and rms.var.tolist() == [1.0, 0.0] and rms.count.item() == 2
+    out = rms(torch.tensor([[3.0, 11.0]]))
+    assert out[0, 0].item() == pytest.approx(1.0, abs=1e-6)  # (3 - 2) / 1
+    assert out[0, 1].item() == pytest.approx(1.0)  # a constant feature is only centred
+
+
+# ------------------------------------------------------------------------------------ rollouts
+
+
+class RecordingExpert:
+    """Constant expert that remembers what it was told was executed."""
+
+    def __init__(self, value: float):
+        self.value, self.executed_actions = value, []
+
+    def reset(self, env_idx=None):
+        pass
+
+    def executed(self, a):
+        self.executed_actions.append(a.clone())
+
+    def __call__(self, obs):
+        return torch.full((obs.shape[0], 22), self.value)
+
+
+class ConstLearner(RecordingExpert):
+    pass
+
+
+@pytest.fixture(scope="module")
+def so_env():
+    env = make_rollout_env("SO")
+    yield env
+    env.close()
+
+
+def test_rollouts_label_with_the_expert_and_execute_the_mixture(so_env):
+    env = so_env
+    expert, learner = RecordingExpert(0.0), ConstLearner(0.5)
+    gen = torch.Generator().manual_seed(1)
+    steps = labelled_rollouts(env, expert, [5], learner=learner, beta=0.3, generator=gen)
+    assert len(steps) == 300 and not bool(steps.episode_success[0])  # neither policy lifts anything
+    assert torch.all(steps.label == 0.0)  # every label is the expert's action
+    executed = torch.cat(expert.executed_actions)
+    from_expert = (executed == 0.0).all(-1)
+    assert torch.all(from_expert | (executed == 0.5).all(-1))  # each step one of the two
+    # the coin: a fraction ~beta of the executed steps are the expert's
+    assert abs(from_expert.float().mean().item() - 0.3) < 0.1
+    assert steps.episode.tolist() == [5] * 300 and steps.episode_beta.tolist() == [pytest.approx(0.3)]
+    with pytest.raises(ValueError, match="learner"):
+        labelled_rollouts(env, expert, [5], beta=0.5)
+
+
+def test_noisy_demonstrations_keep_the_mean_label_and_stop_after_success(so_env):
+    from dexsingrasp_ms.policies import SingulateGraspPolicy
+
+    expert = SingulateGraspPolicy(1)
+    steps = labelled_rollouts(so_env, expert, [11, 12], action_noise=0.1, noisy_every=2, post_success_steps=3,
+                              generator=torch.Generator().manual_seed(0))  # fmt: skip
+    assert steps.episode_success.tolist() == [True, True]
+    firsts = steps.episode_first_success.tolist()
+    counts = [int((steps.episode == s).sum()) for s in (11, 12)]
+    assert counts == [f + 3 for f in firsts]  # each episode stops 3 steps after its first success
+    # replaying episode 12 (clean, noisy_every=2) from the labels reproduces the labels: the
+    # labels are the expert's mean actions and the clean episode executed them unchanged
+    expert2 = SingulateGraspPolicy(1)
+    obs, _ = so_env.reset(seed=12)
+    expert2.reset()
+    rows = steps.episode == 12
+    assert torch.allclose(steps.obs[rows][0], torch.as_tensor(obs).reshape(-1))
+    assert torch.allclose(expert2(torch.as_tensor(obs).reshape(1, -1)), steps.label[rows][:1], atol=1e-6)
+
+
+def test_labelled_steps_files_round_trip_and_name_bad_files(tmp_path):
+    s = LabelledSteps(torch.ones(3, 4), torch.zeros(3, 2), torch.tensor([7, 7, 8]), torch.tensor([7, 8]),
+                      torch.tensor([True, False]), torch.tensor([2, -1]), torch.tensor([1.0, 1.0]))  # fmt: skip
+    path = tmp_path / "round_000.pt"
+    save_steps(path, s, dict(round=0))
+    back, meta = load_steps(path)
+    assert meta == dict(round=0) and torch.equal(back.obs, s.obs) and torch.equal(back.episode, s.episode)
+    assert back.success_rate == 0.5 and len(LabelledSteps.cat([s, back])) == 6
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        load_steps(tmp_path / "nope.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="bad.pt"):
+        load_steps(bad)
+    torch.save(dict(format="other"), tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="other.pt"):
+        load_steps(tmp_path / "other.pt")
+
+
+# ------------------------------------------------------------------------------------ trainer
+
+
+def tiny(tmp_path, **kw) -> TeacherConfig:
+    base = dict(
+        env_id="DexSinGrasp-SO", run_dir=str(tmp_path / "run"), demo_episodes=4, rounds=1, round_episodes=2,
+        bc_steps=60, bc_round_steps=20, bc_batch=128, rl_iterations=0, rl_horizon=32, rl_critic_warmup=1,
+        eval_episodes=2, eval_every=1, checkpoint_every=1, progress=False, actor_hidden=(64, 64),
+        critic_hidden=(64, 64),
+    )  # fmt: skip
+    base.update(kw)
+    return TeacherConfig(**base)
+
+
+def test_tiny_so_run_learns_to_lift_and_loads_as_a_policy(tmp_path):
+    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+    from dexsingrasp_ms.rl.networks import ActorCritic
+    from dexsingrasp_ms.rl.policy import PPOPolicy
+
+    cfg = tiny(tmp_path)
+    ecfg = EvalConfig(episodes=2, seed_offset=cfg.eval_seed, split="train", progress=False)
+    untrained = ActorCritic(168, 22, cfg.actor_hidden, cfg.critic_hidden)
+    assert evaluate_task("SO", PPOPolicy(untrained), ecfg)["sr"] == 0.0  # an untrained network lifts nothing
+    result = train_teacher(cfg, log=lambda *_: None)
+    assert result.best_eval["success_rate"] == 1.0
+    policy = load_policy(result.best)  # a plain PPO-format checkpoint: ckpt:PATH works
+    assert evaluate_task("SO", policy, ecfg)["sr"] == 100.0
+    ckpt = load_checkpoint(result.latest)
+    assert ckpt["progress"]["trained"] == 2 and ckpt["progress"]["env_steps"] > 0
+    hist = ckpt["history"]
+    assert [h["kind"] for h in hist] == ["round", "round"] and hist[1]["labelled_steps"] > hist[0]["labelled_steps"]
+    # demonstration seeds never overlap the evaluator's default test seeds (0..99) or selection seeds
+    seeds = cfg.round_seeds(0) + cfg.round_seeds(1)
+    assert min(seeds) >= 100 and len(set(seeds)) == len(seeds)
+    assert not any(cfg.eval_seed <= s < cfg.eval_seed + 10_000 for s in seeds)
+
+
+def test_resume_after_a_kill_continues_exactly(tmp_path, monkeypatch):
+    import dexsingrasp_ms.rl.teacher as teacher_mod
+
+    straight = train_teacher(tiny(tmp_path / "a", eval_episodes=0), log=lambda *_: None)
+    real_fit = teacher_mod.bc_fit
+    calls = []
+
+    def killed_in_round_1(model, data, steps, *args):
+        calls.append(steps)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # killed while training round 1
+        return real_fit(model, data, steps, *args)
+
+    cfg = tiny(tmp_path / "b", eval_episodes=0)
+    monkeypatch.setattr(teacher_mod, "bc_fit", killed_in_round_1)
+    with pytest.raises(KeyboardInterrupt):
+        train_teacher(cfg, log=lambda *_: None)
+    monkeypatch.setattr(teacher_mod, "bc_fit", real_fit)
+    resumed = train_teacher(replace(cfg, resume=True), log=lambda *_: None)
+    a, b = load_checkpoint(straight.latest), load_checkpoint(resumed.latest)
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    for k in ("bc_optimizer",):
+        sa, sb = a[k]["state"], b[k]["state"]
+        assert all(torch.equal(sa[i]["exp_avg"], sb[i]["exp_avg"]) for i in sa)
+    # the labelled data of both rounds is identical (round 1 was collected before the kill, not redone)
+    for r in (0, 1):
+        da = load_steps(tmp_path / "a" / "run" / "data" / f"round_{r:03d}.pt")[0]
+        db = load_steps(tmp_path / "b" / "run" / "data" / f"round_{r:03d}.pt")[0]
+        assert torch.equal(da.obs, db.obs) and torch.equal(da.label, db.label)
+
+
+def test_rl_phase_runs_resumes_and_counts(tmp_path):
+    cfg = tiny(tmp_path, rounds=0, rl_iterations=2, eval_episodes=1, eval_every=2)
+    first = train_teacher(cfg, log=lambda *_: None)
+    ckpt = load_checkpoint(first.latest)
+    assert ckpt["progress"]["rl"] == 2 and ckpt["history"][-1]["kind"] == "rl"
+    assert math.isclose(torch.exp(ckpt["model"]["log_std"]).mean().item(), 0.1, rel_tol=0.5)
+    more = train_teacher(replace(cfg, rl_iterations=3, resume=True), log=lambda *_: None)
+    ckpt2 = load_checkpoint(more.latest)
+    assert ckpt2["progress"]["rl"] == 3 and ckpt2["progress"]["env_steps"] == ckpt["progress"]["env_steps"] + 32
+
+
+def test_bad_inputs_name_the_problem(tmp_path):
+    with pytest.raises(FileNotFoundError, match="latest.pt"):
+        train_teacher(tiny(tmp_path, resume=True), log=lambda *_: None)
+    with pytest.raises(ValueError, match="beta0"):
+        train_teacher(tiny(tmp_path, beta0=1.5), log=lambda *_: None)
+    with pytest.raises(ValueError, match="unknown task"):
+        train_teacher(tiny(tmp_path, env_id="DexSinGrasp-X9"), log=lambda *_: None)
+    bad = tmp_path / "broken.pt"
+    bad.write_bytes(b"\x00not a checkpoint")
+    with pytest.raises(ValueError, match="broken.pt"):
+        train_teacher(tiny(tmp_path, init_from=str(bad)), log=lambda *_: None)
+    # a corrupted round file met on resume is named
+    cfg = tiny(tmp_path / "c", rounds=1, eval_episodes=0)
+    train_teacher(cfg, log=lambda *_: None)
+    (tmp_path / "c" / "run" / "data" / "round_001.pt").write_bytes(b"truncated")
+    with pytest.raises(ValueError, match="round_001.pt"):
+        train_teacher(replace(cfg, resume=True, rounds=2), log=lambda *_: None)
