@@ -48,8 +48,29 @@ def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str) -> to
     return action
 
 
+def set_drive_targets_fast(controller, targets: torch.Tensor) -> None:
+    """``controller.set_drive_targets(targets)``, straight into the SAPIEN joints on the CPU.
+
+    ManiSkill's CPU path goes through its joint wrapper (a tensor conversion, a reshape and a
+    numpy round trip per joint: ~4 us a joint, 22 joints twice a step); this hands each PhysX
+    joint its float32 target as a Python float (exact), the same values in a twentieth of the
+    time. The GPU path is ManiSkill's (one scatter into PhysX's buffer).
+    """
+    if controller.scene.gpu_sim_enabled:
+        controller.articulation.set_joint_drive_targets(targets, controller.joints, controller.active_joint_indices)
+        return
+    px = getattr(controller, "_px_joints", None)
+    if px is None:
+        px = controller._px_joints = [j._objs[0] for j in controller.joints]
+    for joint, value in zip(px, targets[0].tolist(), strict=True):
+        joint.set_drive_target(value)
+
+
 class _TargetJointController(PDJointPosController):
     """A PD joint position controller whose target persists across steps (state = target qpos)."""
+
+    def set_drive_targets(self, targets):
+        set_drive_targets_fast(self, targets)
 
     def _initialize_action_space(self):
         raise NotImplementedError
@@ -146,6 +167,9 @@ class PalmEEController(PDEEPosController):
     @property
     def translation_step(self) -> float:
         return float(self._pos_step)
+
+    def set_drive_targets(self, targets):
+        set_drive_targets_fast(self, targets)
 
     def _preprocess_action(self, action):
         return check_action(action, self.scene.num_envs, 6, type(self).__name__)

@@ -173,20 +173,26 @@ class _LeapHandBase(BaseAgent):
         self._pose_reader = None  # built lazily: GPU body indices exist only after the sim starts
         self._box_cache = None  # collision_boxes(): (pose reader, link index, local p, local q, half sizes)
         # Joint order of observations and of the 22-D action: palm joints, then motors 0..15.
+        assert self.hand_links[0] is self.palm_link  # hand_link_poses()[:, 0] is the palm's pose
         names = [j.name for j in self.robot.active_joints]
         self.obs_joint_indices = torch.tensor(
             [names.index(n) for n in self.palm_joints + HAND_JOINTS], device=self.device
         )
 
     # ------------------------------------------------------------------ batched kinematic queries
-    def hand_keypoints(self) -> tuple[torch.Tensor, torch.Tensor]:
+    def hand_link_poses(self) -> torch.Tensor:
+        """(B, 17, 7) poses of ``hand_links`` (``HAND_LINKS`` order; the palm link first), one read."""
+        if self._pose_reader is None:
+            self._pose_reader = PoseReader(self.scene, self.hand_links)
+        return self._pose_reader()
+
+    def hand_keypoints(self, link_poses: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """World positions of the palm reference point (B, 3) and the 21 reward points (B, 21, 3).
 
         The 21 points are the 17 link origins, then the 4 fingertip points (``REWARD_POINT_NAMES``).
+        ``link_poses``: this step's :meth:`hand_link_poses` if the caller has read them already.
         """
-        if self._pose_reader is None:
-            self._pose_reader = PoseReader(self.scene, self.hand_links)
-        raw = self._pose_reader()
+        raw = self.hand_link_poses() if link_poses is None else link_poses
         p, q = raw[..., :3], raw[..., 3:]
         idx = self._point_link_index
         points = p[:, idx] + quat_apply(q[:, idx], self._point_offsets.expand(p.shape[0], -1, -1))
@@ -261,6 +267,21 @@ class _LeapHandBase(BaseAgent):
         """(B, 3) world position of the palm reference point."""
         pose = self.palm_link.pose
         return pose.p + quat_apply(pose.q, self._palm_offset.expand(pose.p.shape[0], 3))
+
+    def drive_targets(self) -> torch.Tensor:
+        """(B, 22) drive targets in observation order.
+
+        On the CPU read straight from the PhysX joints: ManiSkill's ``get_drive_targets`` wraps
+        every active joint's target in its own tensor first (twice the time, for the same float32s).
+        """
+        robot = self.robot
+        if self.scene.gpu_sim_enabled:
+            return robot.get_drive_targets()[:, self.obs_joint_indices]
+        px = getattr(self, "_px_obs_joints", None)
+        if px is None:
+            px = self._px_obs_joints = [robot.active_joints[i]._objs[0] for i in self.obs_joint_indices.tolist()]
+        targets = np.concatenate([j.get_drive_target() for j in px])
+        return torch.from_numpy(targets)[None].to(self.device)
 
     def joint_state(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """qpos, qvel, qf (B, 22) in observation order, and the (22, 2) limits."""

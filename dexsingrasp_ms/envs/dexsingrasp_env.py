@@ -396,10 +396,13 @@ class DexSinGraspEnv(BaseEnv):
         traw, piece_poses = self._object_poses()
         target_pos, target_q = traw[:, :3], traw[:, 3:]
         target_points = target_pos[:, None] + _rotate(target_q, self._target_surface)
-        palm, hand_points = self.agent.hand_keypoints()
+        links = self.agent.hand_link_poses()
+        palm, hand_points = self.agent.hand_keypoints(links)
         tips = hand_points[:, -4:]
         d = hand_target_distances(palm, tips, hand_points, target_points)
+        # this step's reads, reused by the observation (one pose read per body per step)
         self._palm_point = palm
+        self._palm_quat = links[:, 0, 3:]
         self._hand_points = hand_points
         self._target_raw = traw
         mask = self._neighbour_mask()
@@ -407,13 +410,13 @@ class DexSinGraspEnv(BaseEnv):
             neigh = self.neighbour_positions(piece_poses)
         else:
             neigh = torch.zeros(self.num_envs, MAX_NEIGHBOURS, 3, device=self.device)
-        r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask)
+        min_s = min_neighbour_displacement(neigh, self._neigh_init, mask)
+        r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask, min_s)
         action_up = self._prev_action[:, 2]
         terms = unified_reward(
             self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal[None],
             action_up, r_sing,
         )  # fmt: skip
-        min_s = min_neighbour_displacement(neigh, self._neigh_init, mask)
         sing_reward, sing_success = singulation_stage_reward(self.reward_cfg, d["palm"], d["hand"], min_s)
         reward = terms["reward"] if self.reward_cfg.objective == "unified" else sing_reward
         at_goal = terms["d_goal"] <= sc.SUCCESS_RADIUS
@@ -442,21 +445,26 @@ class DexSinGraspEnv(BaseEnv):
 
     # -------------------------------------------------------------------------------- observations
     def _get_obs_agent(self):
-        qpos, qvel, _, limits = self.agent.joint_state()
+        robot, idx = self.agent.robot, self.agent.obs_joint_indices
+        qpos, qvel = robot.get_qpos()[:, idx], robot.get_qvel()[:, idx]  # read once, shared with the forces
+        limits = robot.get_qlimits()[0, idx]
         ppos = self._palm_point.clone()
         ppos[:, 2] -= sc.TABLE_HEIGHT
         pieces = dict(
             joint_pos=ob.normalize_joint_pos(qpos, limits),
             joint_vel=0.2 * qvel,
-            joint_force=10.0 * self.joint_drive_forces(),
+            joint_force=10.0 * self.joint_drive_forces(qpos, qvel),
             palm_pos=ppos,
-            palm_euler=quat_to_euler_xyz(self.agent.palm_link.pose.q),
+            palm_euler=quat_to_euler_xyz(self._palm_quat),  # evaluate() read the palm link this step
             prev_action=self._prev_action,
         )
         return ob.clip_pieces(pieces)
 
-    def joint_drive_forces(self) -> torch.Tensor:
-        """(B, 22) PD drive force of each joint in observation order, clamped to its force limit."""
+    def joint_drive_forces(self, qpos: torch.Tensor | None = None, qvel: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, 22) PD drive force of each joint in observation order, clamped to its force limit.
+
+        ``qpos``, ``qvel``: the (B, 22) joint state in observation order if already read this step.
+        """
         robot = self.agent.robot
         idx = self.agent.obs_joint_indices
         if not hasattr(self, "_drive_gains"):
@@ -464,11 +472,12 @@ class DexSinGraspEnv(BaseEnv):
             k = torch.tensor([float(j.stiffness[0]) for j in joints], device=self.device)
             dmp = torch.tensor([float(j.damping[0]) for j in joints], device=self.device)
             lim = torch.tensor([float(j.force_limit[0]) for j in joints], device=self.device)
-            self._drive_gains = (k, dmp, lim)
-        k, dmp, lim = self._drive_gains
-        target = robot.get_drive_targets()[:, idx]
-        f = k * (target - robot.get_qpos()[:, idx]) - dmp * robot.get_qvel()[:, idx]
-        return torch.maximum(torch.minimum(f, lim), -lim)
+            self._drive_gains = (k, dmp, lim, -lim)
+        k, dmp, lim, neg_lim = self._drive_gains
+        qpos = robot.get_qpos()[:, idx] if qpos is None else qpos
+        qvel = robot.get_qvel()[:, idx] if qvel is None else qvel
+        f = k * (self.agent.drive_targets() - qpos) - dmp * qvel
+        return torch.maximum(torch.minimum(f, lim), neg_lim)
 
     def _get_obs_extra(self, info: dict):
         extra = dict(time=ob.time_encoding(self._elapsed_steps))

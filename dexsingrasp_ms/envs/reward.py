@@ -120,12 +120,16 @@ def singulation_term(
     neighbour_pos: torch.Tensor,
     neighbour_init_pos: torch.Tensor,
     neighbour_mask: torch.Tensor,
+    min_s: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """r_sing (B,) over the active neighbours (mask (B, 8)); 0 where a scene has none."""
+    """r_sing (B,) over the active neighbours (mask (B, 8)); 0 where a scene has none.
+
+    ``min_s``: :func:`min_neighbour_displacement` of the same arguments, if the caller has it.
+    """
     if cfg.singulation_form == "displacement":
-        m = min_neighbour_displacement(neighbour_pos, neighbour_init_pos, neighbour_mask).clamp(
-            0.0, cfg.singulation_cap
-        )
+        if min_s is None:
+            min_s = min_neighbour_displacement(neighbour_pos, neighbour_init_pos, neighbour_mask)
+        m = min_s.clamp(0.0, cfg.singulation_cap)
     else:
         value = (neighbour_pos - target_pos[:, None]).norm(dim=-1)
         value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
