@@ -125,9 +125,10 @@ class PalmDeltaController(_TargetJointController):
         return float(self._step_size_per_unit[0])
 
     def set_action(self, action):
+        # (no per-step ``_start_qpos = qpos`` read as in ManiSkill: it only feeds target interpolation,
+        # which these controllers do not do)
         action = self._preprocess_action(action).to(self.device)
         self._step = 0
-        self._start_qpos = self.qpos
         target = self._target_qpos + action.clamp(-1, 1) * self._step_size_per_unit
         self._target_qpos = torch.maximum(torch.minimum(target, self._upper), self._lower)
         self.set_drive_targets(self._target_qpos)
@@ -282,7 +283,6 @@ class SmoothedFingerController(_TargetJointController):
     def set_action(self, action):
         action = self._preprocess_action(action).to(self.device)
         self._step = 0
-        self._start_qpos = self.qpos
         lam = self.config.smoothing
         new = self.action_to_joint_target(action)
         self._target_qpos = lam * new + (1.0 - lam) * self._target_qpos

@@ -179,6 +179,16 @@ class _LeapHandBase(BaseAgent):
             [names.index(n) for n in self.palm_joints + HAND_JOINTS], device=self.device
         )
 
+    def set_action(self, action):
+        """ManiSkill's ``BaseAgent.set_action`` with its NaN check done in torch: ``np.isnan`` on a
+        tensor converts it to NumPy first, a large share of the control cost of one CPU env."""
+        if not self.scene.gpu_sim_enabled and isinstance(action, torch.Tensor):
+            if torch.isnan(action).any():
+                raise ValueError("Action cannot be NaN. Environment received:", action)
+            self.controller.set_action(action)
+        else:
+            super().set_action(action)
+
     # ------------------------------------------------------------------ batched kinematic queries
     def hand_link_poses(self) -> torch.Tensor:
         """(B, 17, 7) poses of ``hand_links`` (``HAND_LINKS`` order; the palm link first), one read."""

@@ -59,6 +59,7 @@ from dexsingrasp_ms.envs.reward import (
     hand_target_distances,
     min_neighbour_displacement,
     singulation_stage_reward,
+    singulation_stage_success,
     singulation_term,
     unified_reward,
 )
@@ -417,8 +418,11 @@ class DexSinGraspEnv(BaseEnv):
             self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal[None],
             action_up, r_sing,
         )  # fmt: skip
-        sing_reward, sing_success = singulation_stage_reward(self.reward_cfg, d["palm"], d["hand"], min_s)
-        reward = terms["reward"] if self.reward_cfg.objective == "unified" else sing_reward
+        if self.reward_cfg.objective == "unified":
+            reward = terms["reward"]
+            sing_success = singulation_stage_success(self.reward_cfg, d["palm"], min_s)  # the stage's reward unused
+        else:
+            reward, sing_success = singulation_stage_reward(self.reward_cfg, d["palm"], d["hand"], min_s)
         at_goal = terms["d_goal"] <= sc.SUCCESS_RADIUS
         newly = at_goal & ~self._success
         self._first_success = torch.where(newly, self._elapsed_steps.to(torch.long), self._first_success)
@@ -479,8 +483,29 @@ class DexSinGraspEnv(BaseEnv):
         f = k * (self.agent.drive_targets() - qpos) - dmp * qvel
         return torch.maximum(torch.minimum(f, lim), neg_lim)
 
+    def _time_encoding(self) -> torch.Tensor:
+        """``ob.time_encoding(self._elapsed_steps)``; for one CPU env memoised per step count (the
+        same call, made once per count: 14 sines and cosines a step otherwise)."""
+        if self.num_envs != 1 or self.gpu_sim_enabled:
+            return ob.time_encoding(self._elapsed_steps)
+        cache = self.__dict__.setdefault("_time_cache", {})
+        step = int(self._elapsed_steps[0])
+        enc = cache.get(step)
+        if enc is None:
+            enc = ob.time_encoding(self._elapsed_steps.clone())
+            if step <= 4 * MAX_EPISODE_STEPS:  # bounded, should steps run past the time limit
+                cache[step] = enc
+        return enc
+
+    def _flatten_raw_obs(self, obs: Any):
+        """State mode: the flat vector as ManiSkill's ``flatten_state_dict`` builds it (every piece is
+        a (B, n) float tensor, agent pieces then extra pieces), in one ``cat`` instead of its recursion."""
+        if self._obs_mode == "state" and isinstance(obs, dict) and obs.keys() == {"agent", "extra"}:
+            return torch.cat([*obs["agent"].values(), *obs["extra"].values()], dim=-1)
+        return super()._flatten_raw_obs(obs)
+
     def _get_obs_extra(self, info: dict):
-        extra = dict(time=ob.time_encoding(self._elapsed_steps))
+        extra = dict(time=self._time_encoding())
         if self.obs_mode_struct.use_state:
             extra = self._privileged_pieces(info, extra["time"])
         return ob.clip_pieces(extra)

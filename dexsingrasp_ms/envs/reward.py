@@ -114,6 +114,11 @@ def singulation_stage_reward(
     return reward, (min_s >= cfg.sing_success_min) & near
 
 
+def singulation_stage_success(cfg: RewardConfig, d_palm_raw: torch.Tensor, min_s: torch.Tensor) -> torch.Tensor:
+    """The success flag of :func:`singulation_stage_reward` alone (for tasks that do not use its reward)."""
+    return (min_s >= cfg.sing_success_min) & (d_palm_raw.clamp(max=cfg.palm_cap) <= cfg.sing_palm_radius)
+
+
 def singulation_term(
     cfg: RewardConfig,
     target_pos: torch.Tensor,
