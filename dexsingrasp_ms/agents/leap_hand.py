@@ -170,6 +170,9 @@ class _LeapHandBase(BaseAgent):
         self._point_link_index = torch.tensor([HAND_LINKS.index(n) for n, _ in REWARD_POINTS], device=self.device)
         self._point_offsets = torch.tensor([off for _, off in REWARD_POINTS], dtype=torch.float32, device=self.device)
         self._palm_offset = torch.tensor(PALM_POINT_OFFSET, dtype=torch.float32, device=self.device)
+        # hand_keypoints(): the palm point (on the palm link, index 0) first, then the 21 points
+        self._keypoint_links = torch.cat([self._point_link_index.new_zeros(1), self._point_link_index])
+        self._keypoint_offsets = torch.cat([self._palm_offset[None], self._point_offsets])
         self._pose_reader = None  # built lazily: GPU body indices exist only after the sim starts
         self._box_cache = None  # collision_boxes(): (pose reader, link index, local p, local q, half sizes)
         # Joint order of observations and of the 22-D action: palm joints, then motors 0..15.
@@ -204,10 +207,11 @@ class _LeapHandBase(BaseAgent):
         """
         raw = self.hand_link_poses() if link_poses is None else link_poses
         p, q = raw[..., :3], raw[..., 3:]
-        idx = self._point_link_index
-        points = p[:, idx] + quat_apply(q[:, idx], self._point_offsets.expand(p.shape[0], -1, -1))
-        palm = p[:, 0] + quat_apply(q[:, 0], self._palm_offset.expand(p.shape[0], 3))
-        return palm, points
+        # the palm point (palm link, index 0) and the 21 points in one batched rotation: every
+        # point's arithmetic is the same as rotating it alone, in half the tensor ops
+        idx = self._keypoint_links
+        points = p[:, idx] + quat_apply(q[:, idx], self._keypoint_offsets.expand(p.shape[0], -1, -1))
+        return points[:, 0], points[:, 1:]
 
     def collision_boxes(self) -> tuple[torch.Tensor, torch.Tensor]:
         """World poses (B, K, 7) ``[x, y, z, qw, qx, qy, qz]`` and half sizes (K, 3) of the robot's collision boxes.

@@ -262,6 +262,7 @@ class DexSinGraspEnv(BaseEnv):
         ).reshape(len(self.pieces), len(self.piece_types), 3) + torch.tensor([0, 0, h], device=self.device)
         if self.layout == "random":
             self._arrangements = torch.as_tensor(np.array(self._arrangements_np), device=self.device)
+        self._piece_kinds = torch.as_tensor(self.piece_types, device=self.device)  # (T,) type of pieces[s][k]
         self._pose_reader = None
         self._exclude_seg_ids = torch.tensor(
             [int(self.table.per_scene_id[0]), int(self.park_shelf.per_scene_id[0])], device=self.device
@@ -369,8 +370,7 @@ class DexSinGraspEnv(BaseEnv):
         if piece_poses is None:
             piece_poses = self._object_poses()[1]
         pos = piece_poses[..., :3]  # (B, 8, T, 3)
-        kind = torch.as_tensor(self.piece_types, device=self.device)
-        sel = (self._slot_type[..., None] == kind).float()  # (B, 8, T)
+        sel = (self._slot_type[..., None] == self._piece_kinds).float()  # (B, 8, T)
         return (pos * sel[..., None]).sum(2) + pos[:, :, 0] * (1 - sel.sum(-1, keepdim=True))
 
     def layout_arrays(self) -> torch.Tensor:

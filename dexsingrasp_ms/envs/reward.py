@@ -166,17 +166,17 @@ def unified_reward(
     r_joints = -d_joints
     r_tips = -d_tips
     r_goal = -cfg.goal_dist_weight * d_goal + (cfg.goal_const - cfg.goal_weight * d_goal)
-    r_lift = torch.where(
+    r_lift = cfg.lift_weight * torch.where(
         lifted,
         cfg.lifted_const + (cfg.lifted_goal_const - d_goal),
         cfg.lift_const + cfg.lift_action_coef * action_up,
-    )
+    )  # weighted once, for the sum and the reported term
     r_bonus = torch.where(d_goal <= cfg.bonus_radius, 1.0 / (1.0 + cfg.bonus_scale * d_goal), torch.zeros_like(d_goal))
     if not cfg.singulation:
         r_sing = torch.zeros_like(r_sing)
     zero = torch.zeros_like(d_palm)
     approach = r_palm + r_joints + r_sing
-    hold = r_joints + r_tips + r_palm + r_goal + cfg.lift_weight * r_lift + r_bonus + r_sing
+    hold = r_joints + r_tips + r_palm + r_goal + r_lift + r_bonus + r_sing
     reward = torch.where(holding, hold, approach)
     return {
         "reward": reward,
@@ -190,7 +190,7 @@ def unified_reward(
         "r_joints": r_joints,
         "r_tips": torch.where(holding, r_tips, zero),
         "r_goal": torch.where(holding, r_goal, zero),
-        "r_lift": torch.where(holding, cfg.lift_weight * r_lift, zero),
+        "r_lift": torch.where(holding, r_lift, zero),
         "r_bonus": torch.where(holding, r_bonus, zero),
         "r_sing": r_sing,
     }
