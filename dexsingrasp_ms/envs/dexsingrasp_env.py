@@ -390,13 +390,29 @@ class DexSinGraspEnv(BaseEnv):
         out[:, 1:, 3] = self._slot_type.float()
         return out
 
+    def _target_points(self, traw: torch.Tensor) -> torch.Tensor:
+        """(B, P, 3) world positions of the target's surface points at pose ``traw`` (B, 7).
+
+        On the CPU the last result is kept and reused while the target's pose is bitwise the same
+        (a resting target, most steps before contact): rotating the 1024 points is otherwise one
+        of the largest pieces of a step. Same inputs, same arithmetic, so the same numbers.
+        """
+        surface = self._target_surface  # a new tensor whenever a task rebuilds it (new shapes)
+        cached = getattr(self, "_target_points_cache", None)
+        if cached is not None and cached[0] is surface and torch.equal(cached[1], traw):
+            return cached[2]
+        points = traw[:, None, :3] + _rotate(traw[:, 3:], surface)
+        if not self.gpu_sim_enabled:  # (on the GPU the comparison would cost a sync every step)
+            self._target_points_cache = (surface, traw.clone(), points)
+        return points
+
     def _neighbour_mask(self) -> torch.Tensor:
         return self._slot_type >= 0
 
     def evaluate(self) -> dict[str, Any]:
         traw, piece_poses = self._object_poses()
-        target_pos, target_q = traw[:, :3], traw[:, 3:]
-        target_points = target_pos[:, None] + _rotate(target_q, self._target_surface)
+        target_pos = traw[:, :3]
+        target_points = self._target_points(traw)
         links = self.agent.hand_link_poses()
         palm, hand_points = self.agent.hand_keypoints(links)
         tips = hand_points[:, -4:]
