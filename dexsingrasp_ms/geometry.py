@@ -77,13 +77,21 @@ def box_surface_points(half_size, n: int = 1024, seed: int = 0) -> np.ndarray:
     return pts[idx].astype(np.float32)
 
 
-def min_distances(queries: torch.Tensor, cloud: torch.Tensor) -> torch.Tensor:
+def min_distances(queries: torch.Tensor, cloud: torch.Tensor, cloud_sq: torch.Tensor | None = None) -> torch.Tensor:
     """(B, Q) distance of each query point (B, Q, 3) to its nearest point of ``cloud`` (B, N, 3).
 
     Uses |a - b|^2 = |a|^2 - 2 a.b + |b|^2 with one batched matmul: on a CPU with several torch
     threads this is 20-100x faster than ``torch.cdist`` for these small sizes, and on the GPU it
-    needs only the (B, Q, N) distance matrix.
+    needs only the (B, Q, N) distance matrix. ``cloud_sq``: ``(cloud * cloud).sum(-1)`` (B, N) if the
+    caller keeps it for a cloud it queries repeatedly. The (B, Q, N) matrix is built in place (one
+    allocation instead of three; the same float operations).
     """
-    sq = (queries * queries).sum(-1, keepdim=True) - 2.0 * queries @ cloud.transpose(1, 2)
-    sq = sq + (cloud * cloud).sum(-1)[:, None]
+    if cloud_sq is None:
+        cloud_sq = (cloud * cloud).sum(-1)
+    prod = 2.0 * queries @ cloud.transpose(1, 2)
+    if prod.requires_grad:  # autograd cannot record out= / in-place here
+        sq = (queries * queries).sum(-1, keepdim=True) - prod + cloud_sq[:, None]
+    else:
+        sq = torch.sub((queries * queries).sum(-1, keepdim=True), prod, out=prod)
+        sq.add_(cloud_sq[:, None])
     return sq.min(dim=-1).values.clamp(min=0.0).sqrt()

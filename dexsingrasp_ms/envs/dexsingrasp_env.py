@@ -390,8 +390,9 @@ class DexSinGraspEnv(BaseEnv):
         out[:, 1:, 3] = self._slot_type.float()
         return out
 
-    def _target_points(self, traw: torch.Tensor) -> torch.Tensor:
-        """(B, P, 3) world positions of the target's surface points at pose ``traw`` (B, 7).
+    def _target_points(self, traw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, P, 3) world positions of the target's surface points at pose ``traw`` (B, 7), and
+        their squared norms (B, P) for :func:`~dexsingrasp_ms.geometry.min_distances`.
 
         On the CPU the last result is kept and reused while the target's pose is bitwise the same
         (a resting target, most steps before contact): rotating the 1024 points is otherwise one
@@ -402,9 +403,10 @@ class DexSinGraspEnv(BaseEnv):
         if cached is not None and cached[0] is surface and torch.equal(cached[1], traw):
             return cached[2]
         points = traw[:, None, :3] + _rotate(traw[:, 3:], surface)
+        out = points, (points * points).sum(-1)
         if not self.gpu_sim_enabled:  # (on the GPU the comparison would cost a sync every step)
-            self._target_points_cache = (surface, traw.clone(), points)
-        return points
+            self._target_points_cache = (surface, traw.clone(), out)
+        return out
 
     def _neighbour_mask(self) -> torch.Tensor:
         return self._slot_type >= 0
@@ -412,11 +414,11 @@ class DexSinGraspEnv(BaseEnv):
     def evaluate(self) -> dict[str, Any]:
         traw, piece_poses = self._object_poses()
         target_pos = traw[:, :3]
-        target_points = self._target_points(traw)
+        target_points, target_sq = self._target_points(traw)
         links = self.agent.hand_link_poses()
         palm, hand_points = self.agent.hand_keypoints(links)
         tips = hand_points[:, -4:]
-        d = hand_target_distances(palm, tips, hand_points, target_points)
+        d = hand_target_distances(palm, tips, hand_points, target_points, target_sq)
         # this step's reads, reused by the observation (one pose read per body per step)
         self._palm_point = palm
         self._palm_quat = links[:, 0, 3:]

@@ -77,15 +77,20 @@ class RewardConfig:
 
 
 def hand_target_distances(
-    palm_point: torch.Tensor, tip_points: torch.Tensor, hand_points: torch.Tensor, target_points: torch.Tensor
+    palm_point: torch.Tensor,
+    tip_points: torch.Tensor,
+    hand_points: torch.Tensor,
+    target_points: torch.Tensor,
+    target_sq: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Per-point and aggregated hand-target distances.
 
-    Args: palm_point (B, 3), tip_points (B, 4, 3), hand_points (B, 21, 3), target_points (B, P, 3).
-    Returns raw (uncapped) ``palm`` (B,), ``tips`` (B, 4) and ``hand`` (B, 21).
+    Args: palm_point (B, 3), tip_points (B, 4, 3), hand_points (B, 21, 3), target_points (B, P, 3),
+    optionally their squared norms target_sq (B, P). Returns raw (uncapped) ``palm`` (B,), ``tips``
+    (B, 4) and ``hand`` (B, 21).
     """
     queries = torch.cat([palm_point[:, None], tip_points, hand_points], dim=1)
-    d = min_distances(queries, target_points)
+    d = min_distances(queries, target_points, target_sq)
     return {"palm": d[:, 0], "tips": d[:, 1:5], "hand": d[:, 5:]}
 
 
