@@ -445,7 +445,7 @@ class DexSinGraspEnv(BaseEnv):
         newly = at_goal & ~self._success
         self._first_success = torch.where(newly, self._elapsed_steps.to(torch.long), self._first_success)
         self._success = self._success | at_goal
-        sing = torch.where(mask, (neigh - target_pos[:, None]).norm(dim=-1), torch.zeros_like(mask, dtype=torch.float))
+        sing = torch.where(mask, (neigh - target_pos[:, None]).norm(dim=-1), 0.0)
         return dict(
             success=self._success.clone(),
             fail=torch.zeros_like(self._success),

@@ -100,9 +100,9 @@ def min_neighbour_displacement(
     """min_s (B,): the smallest horizontal displacement of any active neighbour from its start
     (0 where a scene has no neighbours)."""
     value = (neighbour_pos[..., :2] - neighbour_init_pos[..., :2]).norm(dim=-1)
-    value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
+    value = torch.where(neighbour_mask, value, float("inf"))  # (scalar fills: no constant tensors per step)
     m = value.min(dim=1).values
-    return torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+    return torch.where(torch.isfinite(m), m, 0.0)
 
 
 def singulation_stage_reward(
@@ -176,10 +176,10 @@ def unified_reward(
         cfg.lifted_const + (cfg.lifted_goal_const - d_goal),
         cfg.lift_const + cfg.lift_action_coef * action_up,
     )  # weighted once, for the sum and the reported term
-    r_bonus = torch.where(d_goal <= cfg.bonus_radius, 1.0 / (1.0 + cfg.bonus_scale * d_goal), torch.zeros_like(d_goal))
+    r_bonus = torch.where(d_goal <= cfg.bonus_radius, 1.0 / (1.0 + cfg.bonus_scale * d_goal), 0.0)
     if not cfg.singulation:
         r_sing = torch.zeros_like(r_sing)
-    zero = torch.zeros_like(d_palm)
+    zero = 0.0  # torch.where fills with a scalar: no zero tensor per step
     approach = r_palm + r_joints + r_sing
     hold = r_joints + r_tips + r_palm + r_goal + r_lift + r_bonus + r_sing
     reward = torch.where(holding, hold, approach)
