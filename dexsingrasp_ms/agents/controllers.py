@@ -48,8 +48,29 @@ def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str) -> to
     return action
 
 
+def set_drive_targets_fast(controller, targets: torch.Tensor) -> None:
+    """``controller.set_drive_targets(targets)``, straight into the SAPIEN joints on the CPU.
+
+    ManiSkill's CPU path goes through its joint wrapper (a tensor conversion, a reshape and a
+    numpy round trip per joint: ~4 us a joint, 22 joints twice a step); this hands each PhysX
+    joint its float32 target as a Python float (exact), the same values in a twentieth of the
+    time. The GPU path is ManiSkill's (one scatter into PhysX's buffer).
+    """
+    if controller.scene.gpu_sim_enabled:
+        controller.articulation.set_joint_drive_targets(targets, controller.joints, controller.active_joint_indices)
+        return
+    px = getattr(controller, "_px_joints", None)
+    if px is None:
+        px = controller._px_joints = [j._objs[0] for j in controller.joints]
+    for joint, value in zip(px, targets[0].tolist(), strict=True):
+        joint.set_drive_target(value)
+
+
 class _TargetJointController(PDJointPosController):
     """A PD joint position controller whose target persists across steps (state = target qpos)."""
+
+    def set_drive_targets(self, targets):
+        set_drive_targets_fast(self, targets)
 
     def _initialize_action_space(self):
         raise NotImplementedError
@@ -104,9 +125,10 @@ class PalmDeltaController(_TargetJointController):
         return float(self._step_size_per_unit[0])
 
     def set_action(self, action):
+        # (no per-step ``_start_qpos = qpos`` read as in ManiSkill: it only feeds target interpolation,
+        # which these controllers do not do)
         action = self._preprocess_action(action).to(self.device)
         self._step = 0
-        self._start_qpos = self.qpos
         target = self._target_qpos + action.clamp(-1, 1) * self._step_size_per_unit
         self._target_qpos = torch.maximum(torch.minimum(target, self._upper), self._lower)
         self.set_drive_targets(self._target_qpos)
@@ -146,6 +168,9 @@ class PalmEEController(PDEEPosController):
     @property
     def translation_step(self) -> float:
         return float(self._pos_step)
+
+    def set_drive_targets(self, targets):
+        set_drive_targets_fast(self, targets)
 
     def _preprocess_action(self, action):
         return check_action(action, self.scene.num_envs, 6, type(self).__name__)
@@ -258,7 +283,6 @@ class SmoothedFingerController(_TargetJointController):
     def set_action(self, action):
         action = self._preprocess_action(action).to(self.device)
         self._step = 0
-        self._start_qpos = self.qpos
         lam = self.config.smoothing
         new = self.action_to_joint_target(action)
         self._target_qpos = lam * new + (1.0 - lam) * self._target_qpos

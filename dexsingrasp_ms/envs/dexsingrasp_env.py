@@ -59,6 +59,7 @@ from dexsingrasp_ms.envs.reward import (
     hand_target_distances,
     min_neighbour_displacement,
     singulation_stage_reward,
+    singulation_stage_success,
     singulation_term,
     unified_reward,
 )
@@ -261,6 +262,7 @@ class DexSinGraspEnv(BaseEnv):
         ).reshape(len(self.pieces), len(self.piece_types), 3) + torch.tensor([0, 0, h], device=self.device)
         if self.layout == "random":
             self._arrangements = torch.as_tensor(np.array(self._arrangements_np), device=self.device)
+        self._piece_kinds = torch.as_tensor(self.piece_types, device=self.device)  # (T,) type of pieces[s][k]
         self._pose_reader = None
         self._exclude_seg_ids = torch.tensor(
             [int(self.table.per_scene_id[0]), int(self.park_shelf.per_scene_id[0])], device=self.device
@@ -368,8 +370,7 @@ class DexSinGraspEnv(BaseEnv):
         if piece_poses is None:
             piece_poses = self._object_poses()[1]
         pos = piece_poses[..., :3]  # (B, 8, T, 3)
-        kind = torch.as_tensor(self.piece_types, device=self.device)
-        sel = (self._slot_type[..., None] == kind).float()  # (B, 8, T)
+        sel = (self._slot_type[..., None] == self._piece_kinds).float()  # (B, 8, T)
         return (pos * sel[..., None]).sum(2) + pos[:, :, 0] * (1 - sel.sum(-1, keepdim=True))
 
     def layout_arrays(self) -> torch.Tensor:
@@ -389,17 +390,38 @@ class DexSinGraspEnv(BaseEnv):
         out[:, 1:, 3] = self._slot_type.float()
         return out
 
+    def _target_points(self, traw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, P, 3) world positions of the target's surface points at pose ``traw`` (B, 7), and
+        their squared norms (B, P) for :func:`~dexsingrasp_ms.geometry.min_distances`.
+
+        On the CPU the last result is kept and reused while the target's pose is bitwise the same
+        (a resting target, most steps before contact): rotating the 1024 points is otherwise one
+        of the largest pieces of a step. Same inputs, same arithmetic, so the same numbers.
+        """
+        surface = self._target_surface  # a new tensor whenever a task rebuilds it (new shapes)
+        cached = getattr(self, "_target_points_cache", None)
+        if cached is not None and cached[0] is surface and torch.equal(cached[1], traw):
+            return cached[2]
+        points = traw[:, None, :3] + _rotate(traw[:, 3:], surface)
+        out = points, (points * points).sum(-1)
+        if not self.gpu_sim_enabled:  # (on the GPU the comparison would cost a sync every step)
+            self._target_points_cache = (surface, traw.clone(), out)
+        return out
+
     def _neighbour_mask(self) -> torch.Tensor:
         return self._slot_type >= 0
 
     def evaluate(self) -> dict[str, Any]:
         traw, piece_poses = self._object_poses()
-        target_pos, target_q = traw[:, :3], traw[:, 3:]
-        target_points = target_pos[:, None] + _rotate(target_q, self._target_surface)
-        palm, hand_points = self.agent.hand_keypoints()
+        target_pos = traw[:, :3]
+        target_points, target_sq = self._target_points(traw)
+        links = self.agent.hand_link_poses()
+        palm, hand_points = self.agent.hand_keypoints(links)
         tips = hand_points[:, -4:]
-        d = hand_target_distances(palm, tips, hand_points, target_points)
+        d = hand_target_distances(palm, tips, hand_points, target_points, target_sq)
+        # this step's reads, reused by the observation (one pose read per body per step)
         self._palm_point = palm
+        self._palm_quat = links[:, 0, 3:]
         self._hand_points = hand_points
         self._target_raw = traw
         mask = self._neighbour_mask()
@@ -407,20 +429,23 @@ class DexSinGraspEnv(BaseEnv):
             neigh = self.neighbour_positions(piece_poses)
         else:
             neigh = torch.zeros(self.num_envs, MAX_NEIGHBOURS, 3, device=self.device)
-        r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask)
+        min_s = min_neighbour_displacement(neigh, self._neigh_init, mask)
+        r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask, min_s)
         action_up = self._prev_action[:, 2]
         terms = unified_reward(
             self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal[None],
             action_up, r_sing,
         )  # fmt: skip
-        min_s = min_neighbour_displacement(neigh, self._neigh_init, mask)
-        sing_reward, sing_success = singulation_stage_reward(self.reward_cfg, d["palm"], d["hand"], min_s)
-        reward = terms["reward"] if self.reward_cfg.objective == "unified" else sing_reward
+        if self.reward_cfg.objective == "unified":
+            reward = terms["reward"]
+            sing_success = singulation_stage_success(self.reward_cfg, d["palm"], min_s)  # the stage's reward unused
+        else:
+            reward, sing_success = singulation_stage_reward(self.reward_cfg, d["palm"], d["hand"], min_s)
         at_goal = terms["d_goal"] <= sc.SUCCESS_RADIUS
         newly = at_goal & ~self._success
         self._first_success = torch.where(newly, self._elapsed_steps.to(torch.long), self._first_success)
         self._success = self._success | at_goal
-        sing = torch.where(mask, (neigh - target_pos[:, None]).norm(dim=-1), torch.zeros_like(mask, dtype=torch.float))
+        sing = torch.where(mask, (neigh - target_pos[:, None]).norm(dim=-1), 0.0)
         return dict(
             success=self._success.clone(),
             fail=torch.zeros_like(self._success),
@@ -442,21 +467,26 @@ class DexSinGraspEnv(BaseEnv):
 
     # -------------------------------------------------------------------------------- observations
     def _get_obs_agent(self):
-        qpos, qvel, _, limits = self.agent.joint_state()
+        robot, idx = self.agent.robot, self.agent.obs_joint_indices
+        qpos, qvel = robot.get_qpos()[:, idx], robot.get_qvel()[:, idx]  # read once, shared with the forces
+        limits = robot.get_qlimits()[0, idx]
         ppos = self._palm_point.clone()
         ppos[:, 2] -= sc.TABLE_HEIGHT
         pieces = dict(
             joint_pos=ob.normalize_joint_pos(qpos, limits),
             joint_vel=0.2 * qvel,
-            joint_force=10.0 * self.joint_drive_forces(),
+            joint_force=10.0 * self.joint_drive_forces(qpos, qvel),
             palm_pos=ppos,
-            palm_euler=quat_to_euler_xyz(self.agent.palm_link.pose.q),
+            palm_euler=quat_to_euler_xyz(self._palm_quat),  # evaluate() read the palm link this step
             prev_action=self._prev_action,
         )
         return ob.clip_pieces(pieces)
 
-    def joint_drive_forces(self) -> torch.Tensor:
-        """(B, 22) PD drive force of each joint in observation order, clamped to its force limit."""
+    def joint_drive_forces(self, qpos: torch.Tensor | None = None, qvel: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, 22) PD drive force of each joint in observation order, clamped to its force limit.
+
+        ``qpos``, ``qvel``: the (B, 22) joint state in observation order if already read this step.
+        """
         robot = self.agent.robot
         idx = self.agent.obs_joint_indices
         if not hasattr(self, "_drive_gains"):
@@ -464,14 +494,36 @@ class DexSinGraspEnv(BaseEnv):
             k = torch.tensor([float(j.stiffness[0]) for j in joints], device=self.device)
             dmp = torch.tensor([float(j.damping[0]) for j in joints], device=self.device)
             lim = torch.tensor([float(j.force_limit[0]) for j in joints], device=self.device)
-            self._drive_gains = (k, dmp, lim)
-        k, dmp, lim = self._drive_gains
-        target = robot.get_drive_targets()[:, idx]
-        f = k * (target - robot.get_qpos()[:, idx]) - dmp * robot.get_qvel()[:, idx]
-        return torch.maximum(torch.minimum(f, lim), -lim)
+            self._drive_gains = (k, dmp, lim, -lim)
+        k, dmp, lim, neg_lim = self._drive_gains
+        qpos = robot.get_qpos()[:, idx] if qpos is None else qpos
+        qvel = robot.get_qvel()[:, idx] if qvel is None else qvel
+        f = k * (self.agent.drive_targets() - qpos) - dmp * qvel
+        return torch.maximum(torch.minimum(f, lim), neg_lim)
+
+    def _time_encoding(self) -> torch.Tensor:
+        """``ob.time_encoding(self._elapsed_steps)``; for one CPU env memoised per step count (the
+        same call, made once per count: 14 sines and cosines a step otherwise)."""
+        if self.num_envs != 1 or self.gpu_sim_enabled:
+            return ob.time_encoding(self._elapsed_steps)
+        cache = self.__dict__.setdefault("_time_cache", {})
+        step = int(self._elapsed_steps[0])
+        enc = cache.get(step)
+        if enc is None:
+            enc = ob.time_encoding(self._elapsed_steps.clone())
+            if step <= 4 * MAX_EPISODE_STEPS:  # bounded, should steps run past the time limit
+                cache[step] = enc
+        return enc
+
+    def _flatten_raw_obs(self, obs: Any):
+        """State mode: the flat vector as ManiSkill's ``flatten_state_dict`` builds it (every piece is
+        a (B, n) float tensor, agent pieces then extra pieces), in one ``cat`` instead of its recursion."""
+        if self._obs_mode == "state" and isinstance(obs, dict) and obs.keys() == {"agent", "extra"}:
+            return torch.cat([*obs["agent"].values(), *obs["extra"].values()], dim=-1)
+        return super()._flatten_raw_obs(obs)
 
     def _get_obs_extra(self, info: dict):
-        extra = dict(time=ob.time_encoding(self._elapsed_steps))
+        extra = dict(time=self._time_encoding())
         if self.obs_mode_struct.use_state:
             extra = self._privileged_pieces(info, extra["time"])
         return ob.clip_pieces(extra)

@@ -77,15 +77,20 @@ class RewardConfig:
 
 
 def hand_target_distances(
-    palm_point: torch.Tensor, tip_points: torch.Tensor, hand_points: torch.Tensor, target_points: torch.Tensor
+    palm_point: torch.Tensor,
+    tip_points: torch.Tensor,
+    hand_points: torch.Tensor,
+    target_points: torch.Tensor,
+    target_sq: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Per-point and aggregated hand-target distances.
 
-    Args: palm_point (B, 3), tip_points (B, 4, 3), hand_points (B, 21, 3), target_points (B, P, 3).
-    Returns raw (uncapped) ``palm`` (B,), ``tips`` (B, 4) and ``hand`` (B, 21).
+    Args: palm_point (B, 3), tip_points (B, 4, 3), hand_points (B, 21, 3), target_points (B, P, 3),
+    optionally their squared norms target_sq (B, P). Returns raw (uncapped) ``palm`` (B,), ``tips``
+    (B, 4) and ``hand`` (B, 21).
     """
     queries = torch.cat([palm_point[:, None], tip_points, hand_points], dim=1)
-    d = min_distances(queries, target_points)
+    d = min_distances(queries, target_points, target_sq)
     return {"palm": d[:, 0], "tips": d[:, 1:5], "hand": d[:, 5:]}
 
 
@@ -95,9 +100,9 @@ def min_neighbour_displacement(
     """min_s (B,): the smallest horizontal displacement of any active neighbour from its start
     (0 where a scene has no neighbours)."""
     value = (neighbour_pos[..., :2] - neighbour_init_pos[..., :2]).norm(dim=-1)
-    value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
+    value = torch.where(neighbour_mask, value, float("inf"))  # (scalar fills: no constant tensors per step)
     m = value.min(dim=1).values
-    return torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+    return torch.where(torch.isfinite(m), m, 0.0)
 
 
 def singulation_stage_reward(
@@ -114,18 +119,27 @@ def singulation_stage_reward(
     return reward, (min_s >= cfg.sing_success_min) & near
 
 
+def singulation_stage_success(cfg: RewardConfig, d_palm_raw: torch.Tensor, min_s: torch.Tensor) -> torch.Tensor:
+    """The success flag of :func:`singulation_stage_reward` alone (for tasks that do not use its reward)."""
+    return (min_s >= cfg.sing_success_min) & (d_palm_raw.clamp(max=cfg.palm_cap) <= cfg.sing_palm_radius)
+
+
 def singulation_term(
     cfg: RewardConfig,
     target_pos: torch.Tensor,
     neighbour_pos: torch.Tensor,
     neighbour_init_pos: torch.Tensor,
     neighbour_mask: torch.Tensor,
+    min_s: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """r_sing (B,) over the active neighbours (mask (B, 8)); 0 where a scene has none."""
+    """r_sing (B,) over the active neighbours (mask (B, 8)); 0 where a scene has none.
+
+    ``min_s``: :func:`min_neighbour_displacement` of the same arguments, if the caller has it.
+    """
     if cfg.singulation_form == "displacement":
-        m = min_neighbour_displacement(neighbour_pos, neighbour_init_pos, neighbour_mask).clamp(
-            0.0, cfg.singulation_cap
-        )
+        if min_s is None:
+            min_s = min_neighbour_displacement(neighbour_pos, neighbour_init_pos, neighbour_mask)
+        m = min_s.clamp(0.0, cfg.singulation_cap)
     else:
         value = (neighbour_pos - target_pos[:, None]).norm(dim=-1)
         value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
@@ -157,17 +171,17 @@ def unified_reward(
     r_joints = -d_joints
     r_tips = -d_tips
     r_goal = -cfg.goal_dist_weight * d_goal + (cfg.goal_const - cfg.goal_weight * d_goal)
-    r_lift = torch.where(
+    r_lift = cfg.lift_weight * torch.where(
         lifted,
         cfg.lifted_const + (cfg.lifted_goal_const - d_goal),
         cfg.lift_const + cfg.lift_action_coef * action_up,
-    )
-    r_bonus = torch.where(d_goal <= cfg.bonus_radius, 1.0 / (1.0 + cfg.bonus_scale * d_goal), torch.zeros_like(d_goal))
+    )  # weighted once, for the sum and the reported term
+    r_bonus = torch.where(d_goal <= cfg.bonus_radius, 1.0 / (1.0 + cfg.bonus_scale * d_goal), 0.0)
     if not cfg.singulation:
         r_sing = torch.zeros_like(r_sing)
-    zero = torch.zeros_like(d_palm)
+    zero = 0.0  # torch.where fills with a scalar: no zero tensor per step
     approach = r_palm + r_joints + r_sing
-    hold = r_joints + r_tips + r_palm + r_goal + cfg.lift_weight * r_lift + r_bonus + r_sing
+    hold = r_joints + r_tips + r_palm + r_goal + r_lift + r_bonus + r_sing
     reward = torch.where(holding, hold, approach)
     return {
         "reward": reward,
@@ -181,7 +195,7 @@ def unified_reward(
         "r_joints": r_joints,
         "r_tips": torch.where(holding, r_tips, zero),
         "r_goal": torch.where(holding, r_goal, zero),
-        "r_lift": torch.where(holding, cfg.lift_weight * r_lift, zero),
+        "r_lift": torch.where(holding, r_lift, zero),
         "r_bonus": torch.where(holding, r_bonus, zero),
         "r_sing": r_sing,
     }
