@@ -35,7 +35,8 @@ class StubTrainer:
             self.fail_on = None
             raise KeyboardInterrupt  # killed mid-stage
         (ckpt / "best.pt").write_text(cfg.env_id)
-        return SimpleNamespace(best=ckpt / "best.pt", iteration=getattr(cfg, "iterations", 0), best_eval={"success_rate": 0.5})
+        iteration = getattr(cfg, "iterations", 0)
+        return SimpleNamespace(best=ckpt / "best.pt", iteration=iteration, best_eval={"success_rate": 0.5})
 
 
 def test_walks_all_stages_with_warm_starts_and_writes_teachers(tmp_path):
@@ -124,8 +125,9 @@ def test_real_tiny_curriculum_warm_starts_each_stage(tmp_path):
 
 def test_teacher_algo_passes_teacher_configs_and_keeps_every_stage(tmp_path):
     stub = StubTrainer()
-    cfg = CurriculumConfig(run_dir=str(tmp_path), stages=("SO", "D4", "D8"), algo="teacher",
-                           teacher=TeacherConfig(rl_iterations=5, demo_episodes=30), stage_iterations={"D8": 9})  # fmt: skip
+    teacher = TeacherConfig(rl_iterations=5, demo_episodes=30)
+    cfg = CurriculumConfig(run_dir=str(tmp_path), stages=("SO", "D4", "D8"), algo="teacher", teacher=teacher,
+                           stage_iterations={"D8": 9})  # fmt: skip
     state = run_curriculum(cfg, train_fn=stub, require_random_data=False)
     assert all(isinstance(c, TeacherConfig) and c.demo_episodes == 30 for c in stub.calls)
     assert [c.rl_iterations for c in stub.calls] == [5, 5, 9]

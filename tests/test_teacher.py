@@ -87,6 +87,21 @@ class ConstLearner(RecordingExpert):
     pass
 
 
+class GatedExpert(RecordingExpert):
+    """Says its label holds on any state on every third call only."""
+
+    def __init__(self, value: float):
+        super().__init__(value)
+        self.calls = 0
+
+    def __call__(self, obs):
+        self.calls += 1
+        return super().__call__(obs)
+
+    def state_determined(self):
+        return torch.tensor([self.calls % 3 == 0])
+
+
 @pytest.fixture(scope="module")
 def so_env():
     env = make_rollout_env("SO")
@@ -109,6 +124,34 @@ def test_rollouts_label_with_the_expert_and_execute_the_mixture(so_env):
     assert steps.episode.tolist() == [5] * 300 and steps.episode_beta.tolist() == [pytest.approx(0.3)]
     with pytest.raises(ValueError, match="learner"):
         labelled_rollouts(env, expert, [5], beta=0.5)
+
+
+def test_gated_dagger_keeps_only_labels_that_hold_off_the_experts_path(so_env):
+    expert, learner = GatedExpert(0.0), ConstLearner(0.5)
+    gated = labelled_rollouts(so_env, expert, [5], learner=learner, beta=0.0, gate_labels=True)
+    # the reset state (nobody drove yet) and calls 3, 6, ..., 300
+    assert len(gated) == 101 and gated.episode.tolist() == [5] * 101
+    # the expert driving (beta 1): its hidden state matches the trajectory, every label is kept
+    assert len(labelled_rollouts(so_env, GatedExpert(0.0), [5], gate_labels=True)) == 300
+    with pytest.raises(ValueError, match="state_determined"):
+        labelled_rollouts(so_env, RecordingExpert(0.0), [5], learner=learner, beta=0.0, gate_labels=True)
+
+
+def test_scripted_expert_is_state_determined_in_its_lift_phase_only(so_env):
+    from dexsingrasp_ms.policies import SingulateGraspPolicy
+
+    expert = SingulateGraspPolicy(1)
+    obs, _ = so_env.reset(seed=3)
+    expert.reset()
+    seen = []
+    for _ in range(80):
+        a = expert(torch.as_tensor(obs).reshape(1, -1))
+        seen.append((expert.phase()[0], bool(expert.state_determined()[0])))
+        obs, *_ = so_env.step(a)
+    assert any(det for _, det in seen) and any(not det for _, det in seen)
+    # the flag describes the phase whose action was returned: before the lift it is off
+    first_lift = next(i for i, (_, det) in enumerate(seen) if det)
+    assert all(not det for _, det in seen[:first_lift]) and all(det for _, det in seen[first_lift:])
 
 
 def test_noisy_demonstrations_keep_the_mean_label_and_stop_after_success(so_env):
@@ -158,7 +201,7 @@ def tiny(tmp_path, **kw) -> TeacherConfig:
         env_id="DexSinGrasp-SO", run_dir=str(tmp_path / "run"), demo_episodes=4, rounds=1, round_episodes=2,
         bc_steps=60, bc_round_steps=20, bc_batch=128, rl_iterations=0, rl_horizon=32, rl_critic_warmup=1,
         eval_episodes=2, eval_every=1, checkpoint_every=1, progress=False, actor_hidden=(64, 64),
-        critic_hidden=(64, 64),
+        critic_hidden=(64, 64), bc_ema=0.9,  # an average over ~10 of the few BC steps
     )  # fmt: skip
     base.update(kw)
     return TeacherConfig(**base)
@@ -177,6 +220,14 @@ def test_tiny_so_run_learns_to_lift_and_loads_as_a_policy(tmp_path):
     assert result.best_eval["success_rate"] == 1.0
     policy = load_policy(result.best)  # a plain PPO-format checkpoint: ckpt:PATH works
     assert evaluate_task("SO", policy, ecfg)["sr"] == 100.0
+    # the shippable export: no optimizer or RNG state, the same actions
+    from dexsingrasp_ms.rl.checkpoint import export_policy
+
+    shipped = export_policy(result.best, tmp_path / "teacher_SO.pt", command="train_teacher ...")
+    small = load_checkpoint(shipped)
+    assert "bc_optimizer" not in small and "rng" not in small and small["command"] == "train_teacher ..."
+    obs = torch.randn(5, 168)
+    assert torch.equal(load_policy(shipped)(obs), policy(obs))
     ckpt = load_checkpoint(result.latest)
     assert ckpt["progress"]["trained"] == 2 and ckpt["progress"]["env_steps"] > 0
     hist = ckpt["history"]

@@ -197,6 +197,7 @@ class SingulateGraspPolicy:
         self.palm_target = torch.zeros(b, 3, device=dev)  # joint space (root x, y, z)
         self.finger_target = torch.zeros(b, 16, device=dev)
         self.hold_x = torch.zeros(b, device=dev)  # palm x when the phase began
+        self._last_phase = torch.zeros(b, dtype=torch.long, device=dev)  # phase of the last returned action
 
     # ------------------------------------------------------------------------------------------
     def reset(self, env_idx: torch.Tensor | None = None):
@@ -220,6 +221,15 @@ class SingulateGraspPolicy:
 
     def _phase_index(self) -> torch.Tensor:
         return torch.bucketize(self.t, self.end, right=True).clamp(max=len(self.phase_names) - 1)
+
+    def state_determined(self) -> torch.Tensor:
+        """(B,) bool: whether the action this policy just returned is a function of the observation and
+        of the controllers' targets (which :meth:`executed` keeps in step with what ran), i.e. holds on
+        any state, including states another policy drove the env to. True in the ``lift`` phase (a servo
+        on ``goal_rel``); False elsewhere, where phase timers and event latches that the observation
+        does not show decide the action. DAgger keeps labels of learner-driven states only where this
+        is True (:func:`dexsingrasp_ms.rl.demos.labelled_rollouts`)."""
+        return self._last_phase == self._idx["lift"]
 
     def phase(self) -> list[str]:
         """Current phase name of every env (for logging)."""
@@ -250,6 +260,7 @@ class SingulateGraspPolicy:
         pos = q_palm + self.root  # palm_lower origin, table frame
         target = obs[:, OBS_SLICES["object_pos"]]
         k = self._phase_index()
+        self._last_phase = k
         entering = self.t == self.start[k]
         # the grasp aims at the target where it is until the descent (tipping may have nudged it)
         aim = first | (k == self._idx["grasp_raise"]) | (k == self._idx["grasp_approach"])

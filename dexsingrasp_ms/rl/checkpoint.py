@@ -69,3 +69,18 @@ def set_rng_state(state: dict) -> None:
 
 def _tuplify(x):
     return tuple(_tuplify(v) for v in x) if isinstance(x, (list, tuple)) else x
+
+
+#: The keys a policy checkpoint keeps when exported for shipping (what ``load_policy`` reads, plus
+#: the record of how it was made and how it scored).
+POLICY_KEYS = ("format", "algo", "iteration", "global_step", "config", "obs_dim", "act_dim", "model", "eval",
+               "best", "history", "progress", "init_from")  # fmt: skip
+
+
+def export_policy(src: str | os.PathLike, dst: str | os.PathLike, **extra) -> Path:
+    """Write ``src``'s policy without optimizer, RNG or buffer state (a shippable file of a few MB);
+    ``extra`` adds JSON-able notes (e.g. ``command=...``). ``load_policy(dst)`` gives the same policy."""
+    ckpt = load_checkpoint(src)
+    out = {k: ckpt[k] for k in POLICY_KEYS if k in ckpt}
+    out.update(extra, exported_from=os.fspath(src))
+    return atomic_save(out, dst)

@@ -11,6 +11,10 @@ stay the corrections it would make from the visited state:
 * ``beta = 1``, noise 0: plain demonstrations; ``beta = 1``, noise > 0: DART-style noisy
   demonstrations (executed = mean + noise, label = mean);
 * ``beta < 1``: DAgger (Ross et al., 2011): states visited by the learner, labelled by the expert.
+  With ``gate_labels`` a step is kept only if the expert drove every step of its episode so far
+  (its hidden phase state then matches the trajectory) or the expert says its label holds on any
+  state (``expert.state_determined()``, e.g. the scripted controller's lift servo): labels of a
+  stateful expert on learner-driven states otherwise contradict its demonstrations.
 
 An episode stops ``post_success_steps`` after its first success (nothing after the first success
 counts for SR / AS) or at the episode limit. A round's steps are a :class:`LabelledSteps`, stored as
@@ -102,19 +106,23 @@ def labelled_rollouts(
     generator: torch.Generator | None = None,
     noisy_every: int = 1,
     progress=None,
+    gate_labels: bool = False,
 ) -> LabelledSteps:
     """Run one episode per seed (one env; ``env.reset(seed=s)``) and label every visited state.
 
     ``beta``: probability that a step executes the expert's action (1 without a learner).
     ``action_noise``: std of the Gaussian noise added to the executed action (then clipped), on
     the episodes whose index is a multiple of ``noisy_every`` (``noisy_every=2``: every other
-    episode is clean). ``generator`` drives the beta coin and the noise."""
+    episode is clean). ``generator`` drives the beta coin and the noise. ``gate_labels``: see the
+    module docstring (needs ``expert.state_determined``)."""
     if not 0.0 <= beta <= 1.0:
         raise ValueError(f"beta must be in [0, 1], got {beta}")
     if learner is None and beta < 1.0:
         raise ValueError(f"beta={beta} < 1 needs a learner policy")
     if beta < 1.0 and not hasattr(expert, "executed"):
         raise ValueError(f"the expert {type(expert).__name__} cannot follow executed actions (no .executed)")
+    if gate_labels and not hasattr(expert, "state_determined"):
+        raise ValueError(f"gate_labels needs an expert with .state_determined(); {type(expert).__name__} has none")
     from mani_skill.utils.gym_utils import find_max_episode_steps_value
 
     gen = generator if generator is not None else torch.Generator().manual_seed(0)
@@ -128,20 +136,27 @@ def labelled_rollouts(
         if learner is not None:
             learner.reset()
         noise = action_noise if (i % max(1, noisy_every) == 0) else 0.0
-        first, stop_at = -1, max_steps
+        first, stop_at, kept = -1, max_steps, 0
+        expert_drove = True  # every executed step of this episode so far was the expert's
         for t in range(max_steps):
             label = torch.as_tensor(expert(obs), dtype=torch.float32).reshape(1, -1)
             action = label
+            keep = True
             if beta < 1.0:
                 mine = torch.as_tensor(learner(obs), dtype=torch.float32).reshape(1, -1)
                 use_expert = torch.rand(1, 1, generator=gen) < beta
                 action = torch.where(use_expert, label, mine)
+                if gate_labels:
+                    keep = expert_drove or bool(expert.state_determined().reshape(-1)[0])
+                expert_drove = expert_drove and bool(use_expert.all())
             if noise > 0:
                 action = (action + noise * torch.randn(action.shape, generator=gen)).clamp(-1.0, 1.0)
             if (noise > 0 or beta < 1.0) and hasattr(expert, "executed"):
                 expert.executed(action)
-            obs_all.append(obs)
-            label_all.append(label)
+            if keep:
+                obs_all.append(obs)
+                label_all.append(label)
+                kept += 1
             obs, _, _, _, info = env.step(action)
             obs = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
             if first < 0 and bool(torch.as_tensor(info["success"]).reshape(-1)[0]):
@@ -149,14 +164,16 @@ def labelled_rollouts(
                 stop_at = min(max_steps, t + 1 + post_success_steps)
             if t + 1 >= stop_at:
                 break
-        ep_all.append(torch.full((t + 1,), int(seed), dtype=torch.long))
+        ep_all.append(torch.full((kept,), int(seed), dtype=torch.long))
         success.append(first >= 0)
         first_success.append(first)
         if progress is not None:
             progress(i + 1, len(seeds), sum(success))
+    empty = (torch.zeros(0, env.unwrapped.single_observation_space.shape[-1]),
+             torch.zeros(0, env.unwrapped.single_action_space.shape[-1]))
     return LabelledSteps(
-        obs=torch.cat(obs_all),
-        label=torch.cat(label_all),
+        obs=torch.cat(obs_all) if obs_all else empty[0],
+        label=torch.cat(label_all) if label_all else empty[1],
         episode=torch.cat(ep_all),
         episode_seed=torch.as_tensor(list(seeds), dtype=torch.long),
         episode_success=torch.as_tensor(success, dtype=torch.bool),

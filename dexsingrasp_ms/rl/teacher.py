@@ -10,25 +10,30 @@ with its clean action teaches the recoveries plain cloning never sees; Ross et a
 DAgger) that labelling the learner's own states removes compounding errors, which needs an
 expert whose label is a function of the state. Ours is not quite: the scripted controller keeps
 phase timers and event latches that the observation does not show, so on states the learner
-reached its labels contradict the demonstrations (measured on D-4: the BC loss rises round
-after round and the selection SR falls from 80% to 35%, docs/teacher_training.md). Hence the
-default rounds are DART rounds (``beta0 = 1``: the expert drives, with noise); ``beta0 < 1``
-gives DAgger for experts that are Markov in the observation.
+reached its labels can contradict its demonstrations (measured on D-4 with only 150
+demonstrations: DAgger rounds with per-step mixing made the BC loss rise round after round and
+the selection SR fall from 80% to 35%; docs/teacher_training.md). So the rounds start from many
+demonstrations, round 1 adds noisy demonstrations (beta 1: the expert drives), later rounds mix
+the learner in (beta 0.5, 0.25, ...) and, by default, keep a learner-driven step's label only
+where the expert declares it state-determined (``gate_labels``; the scripted lift servo). The
+cloned actor is the moving average of its weights (``bc_ema``): single BC weights gave selection
+SRs from 20% to 100% between rounds on the same data, the average 95% on held-out seeds.
 
 1. **Round 0, demonstrations**: ``demo_episodes`` expert episodes, every ``demo_noisy_every``-th
    one executed with Gaussian action noise ``demo_noise`` and labelled with the expert's mean
    action; behaviour cloning (``bc_steps`` Adam steps, MSE to the mean action).
 2. **Rounds 1..``rounds``**: ``round_episodes`` episodes in which each step executes the expert's
-   action with probability ``beta_r = beta0 * beta_decay^(r-1)`` (1 by default), else the current
-   network's, plus noise ``round_noise``; every visited state is labelled by the expert; the
-   labelled steps of all rounds are aggregated and the network is trained ``bc_round_steps``
-   more steps. (With beta 1 a round just adds noisy demonstrations, and the selection after each
-   round shows SR against data.)
+   action with probability ``beta_r = beta0 * beta_decay^(r-1)`` (1, 0.5, 0.25 by default), else
+   the current network's, plus noise ``round_noise``; the visited states are labelled by the
+   expert (gated, see above); the labelled steps of all rounds are aggregated and the network is
+   trained ``bc_round_steps`` more steps.
 3. **DAPG fine-tuning** (``rl_iterations``, 0 to skip): PPO on the task's own reward (one CPU env,
    ``rl_horizon`` steps an iteration, time-outs bootstrapped), the actor's loss plus
    ``lambda0 * lambda1^k`` times the BC loss on a minibatch of the aggregated labelled steps; the
    critic is trained alone for the first ``rl_critic_warmup`` iterations; the observation
-   normaliser stays the one fitted to the round-0 demonstrations.
+   normaliser stays the one fitted to the round-0 demonstrations. Off by default: on D-4 it took
+   an 80% policy to 0-10% within 40-80 iterations while the return rose (the unified reward's
+   -2 d^P - d^J terms penalise the tipping strategy, whose palm works 7-14 cm from the target).
 
 After every round (and every ``eval_every`` RL iterations) the deterministic policy is evaluated
 with :func:`dexsingrasp_ms.eval.runner.evaluate_task` on ``eval_episodes`` seeds from
@@ -78,7 +83,9 @@ ALGO = "dagger+dapg"
 
 @dataclass
 class TeacherConfig:
-    """Demonstrations (DART / DAgger rounds) + DAPG on one task (CPU). Every field is a flag of scripts/train_teacher.py."""
+    """Demonstrations (DART / DAgger rounds) + DAPG on one task (CPU).
+
+    Every field is a flag of scripts/train_teacher.py."""
 
     env_id: str = "DexSinGrasp-SO"
     """task id (``dexsingrasp_ms:`` prefix optional)"""
@@ -104,22 +111,29 @@ class TeacherConfig:
     rounds: int = 3
     round_episodes: int = 150
     beta0: float = 1.0
-    """probability that a step of round 1 executes the expert's action (1: DART rounds; < 1: DAgger)"""
+    """probability that a step of round 1 executes the expert's action (1: noisy demonstrations)"""
     beta_decay: float = 0.5
     """round r >= 1 uses beta0 * beta_decay^(r-1)"""
     round_noise: float = 0.1
     """std of the executed-action noise in rounds >= 1"""
+    gate_labels: bool = True
+    """with beta < 1, keep a learner-driven step's label only where the expert says it holds on any state
+    (``state_determined``; the scripted controller: its lift servo)"""
     post_success_steps: int = 10
     """an episode of labelled data stops this many steps after its first success"""
 
     # ------------------------------------------------------------------ behaviour cloning
     bc_steps: int = 8000
     """Adam steps after the demonstrations (round 0)"""
-    bc_round_steps: int = 5000
+    bc_round_steps: int = 8000
     """Adam steps after each DAgger round, on all labelled steps so far"""
     bc_batch: int = 512
     bc_lr: float = 1e-3
     """per round: cosine decay from bc_lr to bc_lr / 10"""
+    bc_ema: float = 0.999
+    """the actor kept after a round is the exponential moving average of its weights over that round's
+    steps (decay per step; 0: the last weights): closed-loop success of cloned policies varies a lot
+    between neighbouring weights, the average is steadier"""
 
     # ------------------------------------------------------------------ DAPG fine-tuning
     rl_iterations: int = 0
@@ -142,7 +156,7 @@ class TeacherConfig:
     """demonstration-loss weight lambda0 * lambda1^k at RL iteration k (DAPG)"""
 
     # ------------------------------------------------------------------ evaluation, checkpoints
-    eval_episodes: int = 20
+    eval_episodes: int = 30
     eval_seed: int = 900_000
     eval_every: int = 25
     """RL iterations between evaluations"""
@@ -211,8 +225,12 @@ def bc_fit(
     generator: torch.Generator,
 ) -> float:
     """``steps`` Adam steps of :func:`dapg.bc_loss` on uniform minibatches of ``data`` (cosine lr
-    from ``bc_lr`` to ``bc_lr / 10``); returns the mean loss of the last 10% of steps."""
+    from ``bc_lr`` to ``bc_lr / 10``); with ``bc_ema`` the actor ends as the moving average of its
+    weights (torch's ``AveragedModel``). Returns the mean loss of the last 10% of steps."""
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
     model.train()
+    ema = AveragedModel(model.actor, multi_avg_fn=get_ema_multi_avg_fn(cfg.bc_ema)) if cfg.bc_ema > 0 else None
     tail: list[float] = []
     for s in range(steps):
         lr = cfg.bc_lr * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * s / max(1, steps))))
@@ -223,8 +241,14 @@ def bc_fit(
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
+        if ema is not None:
+            ema.update_parameters(model.actor)
         if s >= int(0.9 * steps):
             tail.append(loss.item())
+    if ema is not None and steps > 0:
+        with torch.no_grad():
+            for p, q in zip(model.actor.parameters(), ema.module.parameters(), strict=True):
+                p.copy_(q)
     return float(np.mean(tail)) if tail else float("nan")
 
 
@@ -338,7 +362,7 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
                     action_noise=cfg.demo_noise if r == 0 else cfg.round_noise,
                     post_success_steps=cfg.post_success_steps,
                     generator=torch.Generator().manual_seed(cfg.seed * 1000 + r),
-                    noisy_every=cfg.demo_noisy_every if r == 0 else 1,
+                    noisy_every=cfg.demo_noisy_every if r == 0 else 1, gate_labels=cfg.gate_labels and beta < 1.0,
                     progress=_progress_printer(log, f"{cfg.task} round {r} (beta {beta:.2f})", cfg.progress),
                 )  # fmt: skip
                 model.train()
@@ -358,7 +382,8 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
             )  # fmt: skip
             st["trained"] = r + 1
             logger.log({"bc/loss": loss, "bc/steps": len(data)}, r)
-            record("round", r, dict(bc_loss=round(loss, 5), labelled_steps=len(data), bc_s=round(time.perf_counter() - t0)))
+            bc_s = round(time.perf_counter() - t0)
+            record("round", r, dict(bc_loss=round(loss, 5), labelled_steps=len(data), bc_s=bc_s))
             atomic_save(checkpoint(), latest_path)
     finally:
         if env is not None:
@@ -416,7 +441,9 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
             st["env_steps"] += horizon
             with torch.no_grad():
                 next_value = model.value(obs)
-            adv, ret = ppo.compute_gae(rollout.rewards, rollout.values, rollout.dones, next_value, cfg.gamma, cfg.gae_lambda)
+            adv, ret = ppo.compute_gae(
+                rollout.rewards, rollout.values, rollout.dones, next_value, cfg.gamma, cfg.gae_lambda
+            )
             b = rollout.flat(adv, ret)
             lam = dapg.demo_weight(k, cfg.demo_lambda0, cfg.demo_lambda1)
             stats: dict[str, list] = dict(policy=[], value=[], demo=[], kl=[])
@@ -441,7 +468,8 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
                     if kl > 1.5 * cfg.target_kl:
                         stop = True
                         break
-                    pg, _ = ppo.clipped_policy_loss(new_logp, b["logp"][idx], ppo.normalize(b["advantages"][idx]), cfg.clip_coef)
+                    adv_mb = ppo.normalize(b["advantages"][idx])
+                    pg, _ = ppo.clipped_policy_loss(new_logp, b["logp"][idx], adv_mb, cfg.clip_coef)
                     d_obs, d_label = dapg.sample_demo_batch(data.obs, data.label, mb, demo_gen)
                     demo = dapg.bc_loss(model.mean_action(d_obs), d_label)
                     actor_opt.zero_grad(set_to_none=True)
