@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+from dexsingrasp_ms.io_utils import atomic_output  # noqa: E402
 
 
 def find_runs(paths: list[str]) -> list[tuple[str, list[dict]]]:
@@ -58,14 +58,9 @@ def main() -> None:
     ax_sr.grid(alpha=0.3)
     ax_as.grid(alpha=0.3)
     fig.tight_layout()
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=out.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=100)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, out)
-    print(f"wrote {out}")
+    with atomic_output(args.out) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

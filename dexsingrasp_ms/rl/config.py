@@ -12,6 +12,17 @@ from dataclasses import asdict, dataclass
 import torch
 
 
+def parse_env_kwargs(text: str) -> dict:
+    """The ``--env-kwargs`` JSON object as a dict (empty text: {}); anything else: ValueError naming it."""
+    try:
+        kwargs = json.loads(text) if text else {}
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--env-kwargs must be a JSON object, got {text!r}: {e}") from e
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object, got {text!r}")
+    return kwargs
+
+
 @dataclass
 class PPOConfig:
     """PPO on a DexSinGrasp task. Defaults: the reference (original code's) hyperparameters."""
@@ -98,13 +109,7 @@ class PPOConfig:
     """initial action std of the state-independent learned log-std"""
 
     def env_kwargs_dict(self) -> dict:
-        try:
-            kwargs = json.loads(self.env_kwargs) if self.env_kwargs else {}
-        except json.JSONDecodeError as e:
-            raise ValueError(f"--env-kwargs must be a JSON object, got {self.env_kwargs!r}: {e}") from e
-        if not isinstance(kwargs, dict):
-            raise ValueError(f"--env-kwargs must be a JSON object, got {self.env_kwargs!r}")
-        return kwargs
+        return parse_env_kwargs(self.env_kwargs)
 
     def torch_device(self) -> torch.device:
         if self.device == "auto":

@@ -72,6 +72,7 @@ import torch
 from dexsingrasp_ms.io_utils import write_json_atomic
 from dexsingrasp_ms.rl import dapg, ppo
 from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_copy, atomic_save, load_checkpoint, rng_state, set_rng_state
+from dexsingrasp_ms.rl.config import parse_env_kwargs
 from dexsingrasp_ms.rl.demos import LabelledSteps, labelled_rollouts, load_steps, make_rollout_env, save_steps
 from dexsingrasp_ms.rl.logger import Logger
 from dexsingrasp_ms.rl.networks import ActorCritic
@@ -172,13 +173,7 @@ class TeacherConfig:
     obs_norm_clip: float = 5.0
 
     def env_kwargs_dict(self) -> dict:
-        try:
-            kwargs = json.loads(self.env_kwargs) if self.env_kwargs else {}
-        except json.JSONDecodeError as e:
-            raise ValueError(f"--env-kwargs must be a JSON object, got {self.env_kwargs!r}: {e}") from e
-        if not isinstance(kwargs, dict):
-            raise ValueError(f"--env-kwargs must be a JSON object, got {self.env_kwargs!r}")
-        return kwargs
+        return parse_env_kwargs(self.env_kwargs)
 
     def to_dict(self) -> dict:
         d = asdict(self)
