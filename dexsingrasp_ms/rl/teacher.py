@@ -77,7 +77,14 @@ from dexsingrasp_ms.rl.demos import LabelledSteps, labelled_rollouts, load_steps
 from dexsingrasp_ms.rl.logger import Logger
 from dexsingrasp_ms.rl.networks import ActorCritic
 from dexsingrasp_ms.rl.policy import PPOPolicy
-from dexsingrasp_ms.rl.trainer import TrainResult, is_better, make_adam, seed_everything
+from dexsingrasp_ms.rl.trainer import (
+    TrainResult,
+    apply_warm_start,
+    is_better,
+    make_adam,
+    seed_everything,
+    start_run,
+)  # fmt: skip
 
 ALGO = "dagger+dapg"
 
@@ -260,10 +267,6 @@ def evaluate_policy(model: ActorCritic, cfg: TeacherConfig) -> dict:
     return dict(success_rate=res["sr"] / 100.0, avg_steps=res["as"], episodes=res["episodes"])
 
 
-def _load_rounds(data_dir: Path, upto: int) -> LabelledSteps:
-    return LabelledSteps.cat([load_steps(data_dir / f"round_{r:03d}.pt")[0] for r in range(upto)])
-
-
 def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
     cfg.validate()
     torch.set_num_threads(1)  # physx_cpu shares the cores; more threads only contend
@@ -272,17 +275,13 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
     latest_path, best_path = ckpt_dir / "latest.pt", ckpt_dir / "best.pt"
     env_kwargs = cfg.env_kwargs_dict()
 
-    resumed = load_checkpoint(latest_path) if cfg.resume else None  # FileNotFoundError if there is none
-    if resumed is None:
-        if latest_path.exists():
-            raise FileExistsError(f"{run_dir} already holds a run ({latest_path}): pass --resume or another --run-dir")
-        for stale in [best_path, *data_dir.glob("round_*.pt")]:
-            stale.unlink(missing_ok=True)
+    resumed = start_run(run_dir, latest_path, cfg.resume, [best_path, *data_dir.glob("round_*.pt")])
+    warm = load_checkpoint(cfg.init_from) if (cfg.init_from and resumed is None) else None  # bad files fail here
     seed_everything(cfg.seed)
 
-    probe = make_rollout_env(cfg.task, env_kwargs)
-    obs_dim = int(np.prod(probe.unwrapped.single_observation_space.shape))
-    act_dim = int(np.prod(probe.unwrapped.single_action_space.shape))
+    env = make_rollout_env(cfg.task, env_kwargs)  # the rounds' rollouts run on it; closed before DAPG
+    obs_dim = int(np.prod(env.unwrapped.single_observation_space.shape))
+    act_dim = int(np.prod(env.unwrapped.single_action_space.shape))
     model = ActorCritic(
         obs_dim, act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs, cfg.obs_norm_clip
     )
@@ -302,14 +301,8 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
         st, best_eval, history = dict(resumed["progress"]), resumed.get("best"), list(resumed.get("history", []))
         set_rng_state(resumed["rng"])
         log(f"[teacher] resuming {run_dir}: {st}")
-    elif cfg.init_from:
-        warm = load_checkpoint(cfg.init_from)
-        if (warm["obs_dim"], warm["act_dim"]) != (obs_dim, act_dim):
-            raise ValueError(f"{cfg.init_from}: obs/act dims {warm['obs_dim']}/{warm['act_dim']} do not match the env")
-        try:
-            model.load_state_dict(warm["model"])
-        except RuntimeError as e:
-            raise ValueError(f"--init-from {cfg.init_from}: its network does not match this run's sizes: {e}") from e
+    elif warm is not None:
+        apply_warm_start(model, warm, cfg.init_from, obs_dim, act_dim)
 
     def checkpoint(eval_metrics: dict | None = None) -> dict:
         return dict(
@@ -341,12 +334,17 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
         log(f"[teacher] {cfg.task} {kind} {index}: " + ", ".join(f"{k}={v}" for k, v in entry.items()))
 
     # ---------------------------------------------------------------- rounds: demos, DAgger, BC
-    env = None
+    rounds: list[LabelledSteps] = []  # each round file is read once
+
+    def rounds_upto(n: int) -> LabelledSteps:
+        while len(rounds) < n:
+            rounds.append(load_steps(data_dir / f"round_{len(rounds):03d}.pt")[0])
+        return LabelledSteps.cat(rounds[:n])
+
     try:
         for r in range(st["trained"], cfg.rounds + 1):
             path = data_dir / f"round_{r:03d}.pt"
             if st["collected"] <= r:
-                env = env or make_rollout_env(cfg.task, env_kwargs)
                 expert = _make_expert(cfg.expert)
                 beta = dapg.dagger_beta(r, cfg.beta0, cfg.beta_decay)
                 learner = PPOPolicy(model, "cpu") if r > 0 else None
@@ -367,7 +365,7 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
                 atomic_save(checkpoint(), latest_path)
                 log(f"[teacher] {cfg.task} round {r}: {len(steps)} steps, {len(seeds)} episodes, "
                     f"executed-policy SR {steps.success_rate:.2f}, {time.perf_counter() - t0:.0f} s")  # fmt: skip
-            data = _load_rounds(data_dir, r + 1)
+            data = rounds_upto(r + 1)
             if r == 0 and cfg.normalize_obs:
                 dapg.fit_normalizer(model.obs_rms, data.obs)
             t0 = time.perf_counter()
@@ -381,12 +379,11 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
             record("round", r, dict(bc_loss=round(loss, 5), labelled_steps=len(data), bc_s=bc_s))
             atomic_save(checkpoint(), latest_path)
     finally:
-        if env is not None:
-            env.close()
+        env.close()
 
     # ---------------------------------------------------------------- DAPG fine-tuning
     if st["rl"] < cfg.rl_iterations:
-        data = _load_rounds(data_dir, cfg.rounds + 1)
+        data = rounds_upto(cfg.rounds + 1)
         _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record, checkpoint, latest_path, log)
     if not best_path.exists():
         atomic_copy(latest_path, best_path)

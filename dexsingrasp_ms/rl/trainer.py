@@ -75,6 +75,29 @@ def is_better(metrics: dict, best: dict | None) -> bool:
     return (metrics["success_rate"], -metrics["avg_steps"]) > (best["success_rate"], -best["avg_steps"])
 
 
+def start_run(run_dir: Path, latest_path: Path, resume: bool, stale: list[Path]) -> dict | None:
+    """The checkpoint to resume from (``resume``; FileNotFoundError when there is none), or None for a
+    fresh run, after refusing to overwrite an existing run and deleting its ``stale`` leftovers."""
+    if resume:
+        return load_checkpoint(latest_path)
+    if latest_path.exists():
+        raise FileExistsError(f"{run_dir} already holds a run ({latest_path}): pass --resume or another --run-dir")
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return None
+
+
+def apply_warm_start(model: ActorCritic, warm: dict, path, obs_dim: int, act_dim: int) -> None:
+    """Load a warm-start checkpoint's weights (and normaliser) into ``model``; mismatched dims or
+    sizes: ValueError naming ``path``."""
+    if (warm["obs_dim"], warm["act_dim"]) != (obs_dim, act_dim):
+        raise ValueError(f"{path}: obs/act dims {warm['obs_dim']}/{warm['act_dim']} do not match the env")
+    try:
+        model.load_state_dict(warm["model"])
+    except RuntimeError as e:
+        raise ValueError(f"--init-from {path}: its network does not match this run's sizes: {e}") from e
+
+
 def train(cfg: PPOConfig) -> TrainResult:
     cfg.validate()
     if cfg.torch_threads > 0:
@@ -87,12 +110,7 @@ def train(cfg: PPOConfig) -> TrainResult:
     latest_path, best_path = ckpt_dir / "latest.pt", ckpt_dir / "best.pt"
     env_kwargs = cfg.env_kwargs_dict()
 
-    resumed = load_checkpoint(latest_path) if cfg.resume else None  # FileNotFoundError if there is none
-    if resumed is None:
-        if latest_path.exists():
-            raise FileExistsError(f"{run_dir} already holds a run ({latest_path}): pass --resume or another --run-dir")
-        for stale in [best_path, *ckpt_dir.glob("iter_*.pt")]:
-            stale.unlink(missing_ok=True)
+    resumed = start_run(run_dir, latest_path, cfg.resume, [best_path, *ckpt_dir.glob("iter_*.pt")])
     warm = load_checkpoint(cfg.init_from) if (cfg.init_from and resumed is None) else None
     seed_everything(cfg.seed)
 
@@ -110,12 +128,7 @@ def train(cfg: PPOConfig) -> TrainResult:
         best_eval = resumed.get("best")
         set_rng_state(resumed["rng"])
     elif warm is not None:
-        if (warm["obs_dim"], warm["act_dim"]) != (envs.obs_dim, envs.act_dim):
-            raise ValueError(f"{cfg.init_from}: obs/act dims {warm['obs_dim']}/{warm['act_dim']} do not match the env")
-        try:
-            model.load_state_dict(warm["model"])
-        except RuntimeError as e:
-            raise ValueError(f"--init-from {cfg.init_from}: its network does not match this run's sizes: {e}") from e
+        apply_warm_start(model, warm, cfg.init_from, envs.obs_dim, envs.act_dim)
 
     def checkpoint(iteration: int, eval_metrics: dict | None = None) -> dict:
         return dict(
