@@ -535,6 +535,18 @@ def test_remove_points_in_batched_boxes():
         remove_points_in_boxes(torch.stack([pts] * 3), poses, [0.05] * 3)
 
 
+def floor_band(frames, points: torch.Tensor) -> float:
+    """Height (m) of one pixel's footprint at the farthest of ``points`` from any camera: max D / fx.
+
+    The lowest pixel row of a face that clears the crop floor lies within this height above it."""
+    far = 0.0
+    for f in frames:
+        cam = torch.as_tensor(f["cam2world"], dtype=torch.float64)[:3, 3]
+        fx = float(torch.as_tensor(f["intrinsic"])[0, 0])
+        far = max(far, float((points.double() - cam).norm(dim=1).max()) / fx)
+    return far
+
+
 def test_self_filter_reproduces_student_cloud(student_lockstep):
     """``process_rgbd(frames, robot_boxes=agent.collision_boxes())`` ~ the env's ``student_obs`` cloud.
 
@@ -546,9 +558,20 @@ def test_self_filter_reproduces_student_cloud(student_lockstep):
 
     * filtered: symmetric Chamfer distance to the student cloud 2.0 / 3.3 mm (bound 5 mm; the voxel
       sampling floor is ~3 mm, see ``test_process_rgbd_matches_env_pointcloud``); 99th percentile of
-      our points' nearest distance to the student cloud 9.6 / 9.9 mm (bound 15 mm; max 13.5 / 17.5 mm),
-      none beyond 2 cm; every student point is within 0.64 / 0.71 mm on average of our filtered fused
-      points (bound 1 mm; up to 13 mm for cube points within the margin of a finger).
+      our points' nearest distance to the student cloud 9.6 / 9.9 mm (bound 15 mm); every student point
+      is within 0.64 / 0.71 mm on average of our filtered fused points (bound 1 mm; up to 13 mm for cube
+      points within the margin of a finger).
+    * none of our points beyond 2 cm from the student cloud, except in the floor band. The cameras look
+      across the table from 18-21 cm up, at 160 x 120 (fx 87.7 px), so one pixel spans up to
+      D_max / fx = 6.3 mm at the farthest crop point (D_max 0.55 m). The lowest pixel row of each visible
+      cube face that clears the crop floor (``table_margin``, 4 mm) lies somewhere in
+      [4, 4 + 6.3] mm above the table, decided by the rasteriser's sub-pixel coverage: one sparse row
+      (2-5 fused points within 1 cm, against 20-36 on a face), which the 1,024-point sample of either
+      cloud keeps or skips independently. Points in that band are held to the Chamfer / percentile
+      bounds only; the band lies below the lowest visible hand point (17 mm), so no hand remnant can
+      hide in it. Measured on two renderer set-ups (Mesa lavapipe on two x86-64 CPU models): max
+      distance 13.5 / 17.5 mm on one; 13.5 / 48.8 mm on the other, whose 3 points beyond 2 cm lie at
+      4.2-8.0 mm above the table (max above the band 11.9 mm).
     * unfiltered: Chamfer 25.8 / 16.6 mm (bound > 12 mm); our points' distance to the student cloud
       max 224 / 94 mm (bound > 3 cm), 25 / 47 % of them beyond 2 cm (bound > 20 %).
     """
@@ -563,7 +586,11 @@ def test_self_filter_reproduces_student_cloud(student_lockstep):
         # filtered ~ student cloud
         assert chamfer(cut.points, ref) < 0.005
         d = min_distances(cut.points[None], ref[None])[0]
-        assert float(d.quantile(0.99)) < 0.015 and not bool((d > 0.02).any())
+        assert float(d.quantile(0.99)) < 0.015
+        band = TABLE_HEIGHT + 0.004 + floor_band(frames, cut.candidates)
+        assert 0.006 < band - TABLE_HEIGHT - 0.004 < 0.007  # one pixel at 0.55 m, fx 87.7
+        assert not bool((d[cut.points[:, 2] >= band] > 0.02).any())
+        assert float((d > 0.02).double().mean()) < 0.01  # strays in the band are rare
         assert float(min_distances(ref[None], cut.candidates[None]).mean()) < 0.001
         # unfiltered: the hand points are extra
         assert chamfer(full.points, ref) > 0.012
@@ -577,3 +604,5 @@ def test_self_filter_reproduces_student_cloud(student_lockstep):
     full = fuse_rgbd(frames, refine_with_icp=False)
     hand = full.candidates[~remove_points_in_boxes(full.candidates, poses[0], half, margin=0.005)]
     assert float(hand[:, 2].min()) - TABLE_HEIGHT < 0.05
+    # ... but stay above the floor band the stray check leaves out
+    assert float(hand[:, 2].min()) > TABLE_HEIGHT + 0.004 + floor_band(frames, full.candidates)
