@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 
@@ -56,9 +58,16 @@ def farthest_point_sample(points: torch.Tensor, k: int, valid: torch.Tensor | No
 def box_surface_points(half_size, n: int = 1024, seed: int = 0) -> np.ndarray:
     """``n`` points (n, 3) on the surface of an axis-aligned box, farthest-point sampled.
 
-    Deterministic for a given seed: a dense area-weighted random sample, then FPS.
+    Deterministic for a given seed: a dense area-weighted random sample, then FPS. The result is
+    memoised (a fresh copy each call): the env asks for it at every scene rebuild, and the FPS of
+    8n candidates costs ~0.4 s.
     """
     hx, hy, hz = (float(v) for v in half_size)
+    return _box_surface_points(hx, hy, hz, int(n), int(seed)).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _box_surface_points(hx: float, hy: float, hz: float, n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     areas = np.array([hy * hz, hy * hz, hx * hz, hx * hz, hx * hy, hx * hy])
     m = 8 * n

@@ -38,6 +38,16 @@ def parse_mix(items: list[str]) -> dict[str, float]:
     return mix
 
 
+def parse_teachers(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        task, sep, spec = item.partition("=")
+        if not sep or not spec:
+            raise SystemExit(f"collect_teacher_data.py: bad --teacher entry {item!r} (expected TASK=SPEC)")
+        out[task] = spec
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=CollectConfig.out_dir)
@@ -45,6 +55,7 @@ def main(argv=None) -> int:
     p.add_argument("--mix", nargs="+", default=[f"{k}={v}" for k, v in PAPER_MIX.items()], help="TASK=WEIGHT ...")
     p.add_argument("--dense-teacher", default="scripted", help="policy spec for D-n (the D-8 teacher)")
     p.add_argument("--random-teacher", default="scripted", help="policy spec for R-n (the R-8 teacher)")
+    p.add_argument("--teacher", nargs="+", default=[], metavar="TASK=SPEC", help="per-task teacher (overrides)")
     p.add_argument("--keep-failures", action="store_true", help="keep unsuccessful episodes too")
     p.add_argument("--seed-offset", type=int, default=CollectConfig.seed_offset)
     p.add_argument("--chunk-size", type=int, default=CollectConfig.chunk_size, help="attempts per file")
@@ -57,7 +68,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     cfg = CollectConfig(
         out_dir=a.out, episodes=a.episodes, mix=parse_mix(a.mix), dense_teacher=a.dense_teacher,
-        random_teacher=a.random_teacher, keep_failures=a.keep_failures, seed_offset=a.seed_offset,
+        random_teacher=a.random_teacher, teachers=parse_teachers(a.teacher), keep_failures=a.keep_failures,
+        seed_offset=a.seed_offset,
         chunk_size=a.chunk_size, max_attempts_factor=a.max_attempts_factor, num_points=a.num_points,
         sampler=a.sampler, action_noise=a.action_noise, progress=not a.no_progress,
     )  # fmt: skip

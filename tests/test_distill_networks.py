@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 
@@ -100,7 +102,7 @@ def test_pretrain_lowers_loss_and_loads_frozen_encoder(tmp_path):
     untrained = PointCloudAutoencoder(num_points=64).loss(clouds).item()
     path = tmp_path / "ae.pt"
     out = pretrain_autoencoder(clouds, str(path), _cfg(10), progress=False, log=lambda *a: None)
-    ckpt = torch.load(path, weights_only=False)
+    ckpt = torch.load(path, weights_only=True)
     hist = ckpt["history"]
     assert len(hist) == 10 and out["epochs_run"] == 10 and ckpt["epoch"] == 10
     assert out["train_chamfer"] == hist[-1]["train_chamfer"] < 0.5 * untrained
@@ -127,7 +129,7 @@ def test_pretrain_resume_equivalence(tmp_path):
     pretrain_autoencoder(clouds, split, _cfg(2), **quiet)
     out = pretrain_autoencoder(clouds, split, _cfg(4), resume=True, **quiet)
     assert out["epochs_run"] == 2 and out["epoch"] == 4
-    a, b = torch.load(straight, weights_only=False), torch.load(split, weights_only=False)
+    a, b = torch.load(straight, weights_only=True), torch.load(split, weights_only=True)
     assert a["epoch"] == b["epoch"] == 4
     for part in ("encoder", "decoder"):
         for k in a[part]:
@@ -220,3 +222,48 @@ def test_student_fits_regression(cls):
         loss.backward()
         opt.step()
     assert loss.item() < 0.7 * first
+
+
+class _RunsCode:
+    """A pickle that would create ``marker`` when unpickled by a loader that runs code."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (os.makedirs, (self.marker,))
+
+
+def test_no_checkpoint_loader_runs_code(tmp_path):
+    """Checkpoints are exchanged between researchers: every loader reads them with
+    ``weights_only=True``, so a crafted file is refused (ValueError naming it) and its code never runs."""
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.distill.pretrain import PretrainConfig, pretrain_autoencoder
+    from dexsingrasp_ms.eval.policies import PolicySpecError, make_policy
+    from dexsingrasp_ms.rl.demos import load_steps
+
+    marker = tmp_path / "code_ran"
+    enc = PointNetEncoder()
+    evil = tmp_path / "evil.pt"
+    torch.save(
+        {
+            "kind": "dexsingrasp_student",
+            "encoder": enc.state_dict(),
+            "encoder_config": enc.config,
+            "x": _RunsCode(marker),
+        },
+        evil,
+    )
+    loaders = [
+        lambda: load_encoder(evil),
+        lambda: load_student_checkpoint(str(evil)),
+        lambda: load_steps(str(evil)),
+        lambda: pretrain_autoencoder(_box_clouds(4, 64), evil, PretrainConfig(epochs=1), progress=False),
+    ]
+    for load in loaders:
+        with pytest.raises(ValueError, match="evil.pt"):
+            load()
+    for spec in (f"student:{evil}", f"ckpt:{evil}"):
+        with pytest.raises(PolicySpecError, match="evil.pt"):
+            make_policy(spec, 1)
+    assert not marker.exists()

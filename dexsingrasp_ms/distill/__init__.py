@@ -8,6 +8,7 @@
 * :mod:`.networks`: student networks (MLP; per-group token transformer).
 * :mod:`.dataset`: trajectory batches of 275-D student observations and teacher mean actions.
 * :mod:`.bc`: behaviour cloning (MSE, AdamW), checkpoints, resume.
+* :mod:`.dagger`: DAgger rounds (student-driven episodes labelled by the teacher), aggregation, resume.
 * :mod:`.policy`: a trained student as an evaluation policy (``student:PATH``).
 
 Submodules are imported on use (``from dexsingrasp_ms.distill import bc``), so importing the task

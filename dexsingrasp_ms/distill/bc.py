@@ -84,12 +84,22 @@ def evaluate_mse(model, ds: StudentDataset, idx: list[int], batch: int, device) 
 def load_student_checkpoint(path: str, device="cpu") -> dict:
     """A student checkpoint, checked. Missing: FileNotFoundError; unreadable / not a student:
     ValueError (both name the file)."""
-    ckpt = load_torch_file(path, map_location=device, weights_only=False)
-    if ckpt.get("kind") != CHECKPOINT_KIND:
+    ckpt = load_torch_file(path, map_location=device, weights_only=True)
+    if not isinstance(ckpt, dict) or ckpt.get("kind") != CHECKPOINT_KIND:
         raise ValueError(f"{path} is not a dexsingrasp_ms student checkpoint (kind {CHECKPOINT_KIND!r})")
     if ckpt.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: student checkpoint format {ckpt.get('format_version')!r}, expected {FORMAT_VERSION}")
     return ckpt
+
+
+def student_checkpoint(model, network: str, encoder, encoder_path, extra: dict | None = None) -> dict:
+    """The dict a student checkpoint holds: what :class:`~dexsingrasp_ms.distill.policy.StudentPolicy` and the env's
+    ``student_encoder=PATH`` read (network, weights, the frozen encoder) plus ``extra`` (training state, provenance)."""
+    return dict(
+        kind=CHECKPOINT_KIND, format_version=FORMAT_VERSION, network=network, network_config=model.config,
+        model=model.state_dict(), encoder=encoder.state_dict(), encoder_config=encoder.config,
+        encoder_path=str(encoder_path), student_state_pieces=STUDENT_STATE_PIECES, **(extra or {}),
+    )  # fmt: skip
 
 
 def model_from_checkpoint(ckpt: dict, path: str = "<checkpoint>"):
@@ -139,16 +149,11 @@ def train_student(
     data_dirs = [str(d) for d in _as_list(data_dir)]
 
     def checkpoint(path: str) -> None:
-        torch_save_atomic(
-            dict(
-                kind=CHECKPOINT_KIND, format_version=FORMAT_VERSION, network=cfg.network,
-                network_config=model.config, model=model.state_dict(), optimizer=opt.state_dict(),
-                encoder=encoder.state_dict(), encoder_config=encoder.config, encoder_path=str(encoder_path),
-                epoch=epoch, history=history, best_val=best, rng=gen.get_state(), config=asdict(cfg),
-                student_state_pieces=STUDENT_STATE_PIECES, dataset=dict(ds.summary(), data_dirs=data_dirs),
-            ),
-            path,
+        extra = dict(
+            optimizer=opt.state_dict(), epoch=epoch, history=history, best_val=best, rng=gen.get_state(),
+            config=asdict(cfg), dataset=dict(ds.summary(), data_dirs=data_dirs),
         )  # fmt: skip
+        torch_save_atomic(student_checkpoint(model, cfg.network, encoder, encoder_path, extra), path)
 
     bar = None
     if cfg.progress:

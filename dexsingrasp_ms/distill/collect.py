@@ -32,8 +32,10 @@ from dexsingrasp_ms.io_utils import write_json_atomic
 PAPER_MIX = {"D4": 0.1, "D6": 0.2, "D8": 0.2, "R4": 0.1, "R6": 0.2, "R8": 0.2}
 #: Settings that change the data; a resume must use the same ones.
 DATA_SETTINGS = (
-    "dense_teacher", "random_teacher", "keep_failures", "seed_offset", "num_points", "sampler", "split", "action_noise",
+    "dense_teacher", "random_teacher", "teachers", "keep_failures", "seed_offset", "num_points", "sampler", "split",
+    "action_noise", "beta",
 )  # fmt: skip
+# (``learner`` is recorded in each chunk's meta but not compared: it is a path, and a run folder may move)
 
 
 @dataclass
@@ -46,6 +48,9 @@ class CollectConfig:
     """policy spec (``scripted``, ``ckpt:teacher_D8.pt``, ...) for the D-n tasks."""
     random_teacher: str = "scripted"
     """policy spec for the R-n tasks (the paper: the R-8 teacher)."""
+    teachers: dict = field(default_factory=dict)
+    """per-task policy specs that override ``dense_teacher`` / ``random_teacher`` (e.g. ``{"D4":
+    "ckpt:checkpoints/teacher_D4.pt"}``: a curriculum's last teacher may have forgotten the first tasks)."""
     keep_failures: bool = False
     seed_offset: int = 100_000
     chunk_size: int = 10
@@ -59,7 +64,22 @@ class CollectConfig:
     """std of Gaussian noise added to the executed action (clipped to [-1, 1]; seeded by the episode
     seed); the label stays the teacher's mean action. Noise shows the student the teacher's
     corrections around its own path (as in DART), which plain BC otherwise never sees."""
+    learner: str | None = None
+    """a student checkpoint that drives the episodes (DAgger): at each step the teacher's action is
+    executed with probability ``beta`` (a seeded coin per step), the learner's otherwise; every step
+    is labelled with the teacher's mean action. The env then also computes ``obs["student"]``."""
+    beta: float = 1.0
     progress: bool = True
+
+
+def teacher_spec(cfg: CollectConfig, task: str) -> str:
+    """The policy spec that labels (and, without a learner, drives) ``task``."""
+    from dexsingrasp_ms.eval.runner import normalize_task
+
+    for k, v in cfg.teachers.items():
+        if normalize_task(k) == task:
+            return v
+    return cfg.dense_teacher if task.startswith("D") else cfg.random_teacher
 
 
 def episode_targets(total: int, mix: dict) -> dict[str, int]:
@@ -83,6 +103,7 @@ def episode_targets(total: int, mix: dict) -> dict[str, int]:
 
 
 def make_collection_env(task: str, cfg: CollectConfig):
+    """The task's point-cloud env for collection (with ``student_encoder=cfg.learner`` when a learner drives)."""
     import gymnasium as gym
     from mani_skill.utils.gym_utils import find_max_episode_steps_value
 
@@ -102,6 +123,8 @@ def make_collection_env(task: str, cfg: CollectConfig):
         kwargs["render_backend"] = "cpu"
     if task.startswith("R"):
         kwargs["split"] = cfg.split
+    if cfg.learner is not None:
+        kwargs["student_encoder"] = str(cfg.learner)
     env = gym.make(f"DexSinGrasp-{task}", **kwargs)
     env_info = dict(
         env_id=f"dexsingrasp_ms:DexSinGrasp-{task}",
@@ -123,9 +146,14 @@ def _stack_trees(trees: list):
     return np.stack(trees)
 
 
-def run_episode(env, policy, seed: int, episode_id: int, teacher: str, action_noise: float = 0.0) -> tj.Episode:
-    """One teacher episode from ``reset(seed=seed)`` until success or the time limit; with
-    ``action_noise`` the executed action is the mean plus seeded Gaussian noise."""
+def run_episode(
+    env, policy, seed: int, episode_id: int, teacher: str, action_noise: float = 0.0, learner=None, beta: float = 1.0
+) -> tj.Episode:
+    """One episode from ``reset(seed=seed)`` until success or the time limit, every step labelled
+    with the teacher ``policy``'s mean action on the privileged state. The executed action is that
+    mean (plus seeded Gaussian ``action_noise``), or, with a ``learner`` (a policy on the env's
+    observation dict), the learner's action at each step where a coin seeded by ``seed`` falls above
+    ``beta``."""
     base = env.unwrapped
     obs, _ = env.reset(seed=seed)
     policy.reset()
@@ -141,14 +169,20 @@ def run_episode(env, policy, seed: int, episode_id: int, teacher: str, action_no
     actions, means, rewards, term, trunc, succ, fail = [], [], [], [], [], [], []
     info = {}
     noise_rng = torch.Generator().manual_seed(int(seed))
+    coin_rng = torch.Generator().manual_seed(int(seed) + 1)
+    if learner is not None:
+        learner.reset()
     while True:
         with torch.no_grad():
             mean = torch.as_tensor(policy(obs["state"])).reshape(1, -1).float().cpu()
         a = mean
         if action_noise > 0:
             a = (mean + action_noise * torch.randn(mean.shape, generator=noise_rng)).clamp(-1.0, 1.0)
-            if hasattr(policy, "executed"):  # a policy that integrates its own commands follows the real ones
-                policy.executed(a)
+        if learner is not None and float(torch.rand((), generator=coin_rng)) >= beta:
+            with torch.no_grad():
+                a = torch.as_tensor(learner(obs)).reshape(1, -1).float().cpu().clamp(-1.0, 1.0)
+        if (action_noise > 0 or learner is not None) and hasattr(policy, "executed"):
+            policy.executed(a)  # a policy that integrates its own commands follows the real ones
         obs, r, te, tr, info = env.step(a)
         actions.append(a[0].numpy())
         means.append(mean[0].numpy())
@@ -212,7 +246,14 @@ def collect(cfg: CollectConfig, log=print) -> dict:
     if cfg.chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {cfg.chunk_size}")
     # fail on bad teacher specs before anything is written
-    teachers = {t: make_policy(cfg.dense_teacher if t.startswith("D") else cfg.random_teacher, 1) for t in targets}
+    teachers = {t: make_policy(teacher_spec(cfg, t), 1) for t in targets}
+    learner = None
+    if cfg.learner is not None:
+        if not 0.0 <= cfg.beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {cfg.beta}")
+        from dexsingrasp_ms.distill.policy import StudentPolicy
+
+        learner = StudentPolicy(cfg.learner)
     os.makedirs(cfg.out_dir, exist_ok=True)
     _check_settings(cfg)
     bar = None
@@ -229,7 +270,7 @@ def collect(cfg: CollectConfig, log=print) -> dict:
             if bar is not None:
                 bar.update(min(kept, target))
             max_attempts = math.ceil(cfg.max_attempts_factor * target)
-            spec = cfg.dense_teacher if task.startswith("D") else cfg.random_teacher
+            spec = teacher_spec(cfg, task)
             env = None
             successes = attempts_run = 0
             while kept < target and attempt < max_attempts:
@@ -237,7 +278,8 @@ def collect(cfg: CollectConfig, log=print) -> dict:
                     env, env_info = make_collection_env(task, cfg)
                 first, episodes = attempt, []
                 while attempt < first + cfg.chunk_size and kept + len(episodes) < target and attempt < max_attempts:
-                    ep = run_episode(env, teachers[task], cfg.seed_offset + attempt, attempt, spec, cfg.action_noise)
+                    seed = cfg.seed_offset + attempt
+                    ep = run_episode(env, teachers[task], seed, attempt, spec, cfg.action_noise, learner, cfg.beta)
                     attempt += 1
                     attempts_run += 1
                     successes += int(ep.info["success"])
@@ -249,7 +291,7 @@ def collect(cfg: CollectConfig, log=print) -> dict:
                         bar.set_postfix(task=task, teacher_sr=f"{100.0 * successes / attempts_run:.0f}%")
                 meta = dict(task=task, teacher=spec, attempts=[first, attempt], seed_offset=cfg.seed_offset)
                 meta.update(keep_failures=cfg.keep_failures, num_points=cfg.num_points, sampler=cfg.sampler)
-                meta.update(action_noise=cfg.action_noise)
+                meta.update(action_noise=cfg.action_noise, learner=cfg.learner, beta=cfg.beta)
                 tj.write_chunk(task_dir, tj.chunk_name(task, first), episodes, env_info, meta)
                 kept += len(episodes)
             if env is not None:

@@ -97,7 +97,7 @@ def pretrain_autoencoder(
 
     start, history = 0, []
     if resume and out_path.exists():
-        ckpt = load_torch_file(out_path, device, weights_only=False)
+        ckpt = load_torch_file(out_path, device, weights_only=True)
         if ckpt.get("kind") != CHECKPOINT_KIND or ckpt.get("num_points") != num_points:
             raise ValueError(
                 f"cannot resume from {out_path}: kind={ckpt.get('kind')!r}, num_points={ckpt.get('num_points')!r} "
@@ -178,7 +178,7 @@ def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     (state_dict) and ``"encoder_config"`` (PointNetEncoder kwargs). Missing file: FileNotFoundError; unreadable,
     truncated, not a dict, missing keys or mismatching shapes: ValueError. Both name ``path``.
     """
-    ckpt = load_torch_file(path, device, weights_only=False)
+    ckpt = load_torch_file(path, device, weights_only=True)
     missing = [k for k in ("encoder", "encoder_config") if k not in ckpt]
     if missing:
         raise ValueError(f"checkpoint file {path} has no encoder (missing keys {missing})")

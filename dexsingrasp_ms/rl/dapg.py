@@ -6,10 +6,16 @@
   fine-tuning (DAPG, Rajeswaran et al., 2018: lambda_0 * lambda_1^k).
 * :func:`sample_demo_batch`: a seeded minibatch of labelled steps, mixed into every RL minibatch.
 * :func:`fit_normalizer`: set the running observation normaliser to a dataset's statistics.
+* :func:`fit_bc`: steps of :func:`bc_loss` on uniform minibatches, cosine lr, weight averaging
+  (the teacher's and the student's behaviour cloning).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+
+import numpy as np
 import torch
 
 from dexsingrasp_ms.rl.networks import RunningMeanStd
@@ -54,3 +60,44 @@ def fit_normalizer(rms: RunningMeanStd, obs: torch.Tensor) -> None:
     rms.mean.copy_(x.mean(0))
     rms.var.copy_(x.var(0, unbiased=False))
     rms.count.fill_(float(x.shape[0]))
+
+
+def fit_bc(
+    averaged: torch.nn.Module,
+    predict: Callable[[torch.Tensor], torch.Tensor],
+    obs: torch.Tensor,
+    label: torch.Tensor,
+    steps: int,
+    optimizer: torch.optim.Optimizer,
+    batch_size: int,
+    lr: float,
+    ema: float,
+    generator: torch.Generator,
+) -> float:
+    """``steps`` optimiser steps of :func:`bc_loss` (``predict(obs_batch)`` against ``label``) on
+    minibatches of :func:`sample_demo_batch`, lr on a cosine from ``lr`` to ``lr / 10``; with ``ema``
+    > 0 the weights of ``averaged`` end as their exponential moving average (torch's
+    ``AveragedModel``, decay ``ema``). Returns the mean loss of the last 10% of steps."""
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    avg = AveragedModel(averaged, multi_avg_fn=get_ema_multi_avg_fn(ema)) if ema > 0 else None
+    tail: list[float] = []
+    for s in range(steps):
+        for g in optimizer.param_groups:
+            g["lr"] = lr * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * s / max(1, steps))))
+        x, y = sample_demo_batch(obs, label, batch_size, generator)
+        loss = bc_loss(predict(x), y)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"behaviour-cloning loss is {float(loss)} at step {s}")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if avg is not None:
+            avg.update_parameters(averaged)
+        if s >= int(0.9 * steps):
+            tail.append(loss.item())
+    if avg is not None and steps > 0:
+        with torch.no_grad():
+            for p, q in zip(averaged.parameters(), avg.module.parameters(), strict=True):
+                p.copy_(q)
+    return float(np.mean(tail)) if tail else float("nan")

@@ -229,29 +229,11 @@ def bc_fit(
     """``steps`` Adam steps of :func:`dapg.bc_loss` on uniform minibatches of ``data`` (cosine lr
     from ``bc_lr`` to ``bc_lr / 10``); with ``bc_ema`` the actor ends as the moving average of its
     weights (torch's ``AveragedModel``). Returns the mean loss of the last 10% of steps."""
-    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
-
     model.train()
-    ema = AveragedModel(model.actor, multi_avg_fn=get_ema_multi_avg_fn(cfg.bc_ema)) if cfg.bc_ema > 0 else None
-    tail: list[float] = []
-    for s in range(steps):
-        lr = cfg.bc_lr * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * s / max(1, steps))))
-        for g in optimizer.param_groups:
-            g["lr"] = lr
-        obs, label = dapg.sample_demo_batch(data.obs, data.label, cfg.bc_batch, generator)
-        loss = dapg.bc_loss(model.mean_action(obs), label)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        if ema is not None:
-            ema.update_parameters(model.actor)
-        if s >= int(0.9 * steps):
-            tail.append(loss.item())
-    if ema is not None and steps > 0:
-        with torch.no_grad():
-            for p, q in zip(model.actor.parameters(), ema.module.parameters(), strict=True):
-                p.copy_(q)
-    return float(np.mean(tail)) if tail else float("nan")
+    return dapg.fit_bc(
+        model.actor, model.mean_action, data.obs, data.label, steps, optimizer, cfg.bc_batch, cfg.bc_lr, cfg.bc_ema,
+        generator,
+    )  # fmt: skip
 
 
 def evaluate_policy(model: ActorCritic, cfg: TeacherConfig) -> dict:

@@ -1,0 +1,233 @@
+"""DAgger for the point-cloud student: roll the student out, label every state with the teacher.
+
+Behaviour cloning of teacher episodes alone leaves the student on states the teacher never visits
+within a few dozen steps, where it was never labelled. DAgger (Ross et al., 2011) fixes that by
+aggregation: round 0 is the teacher's own episodes (with DART action noise, Laskey et al., 2017);
+round ``r >= 1`` is driven by the student of round ``r - 1``, the teacher's action executed instead
+at each step with probability ``beta_r`` (:func:`~dexsingrasp_ms.rl.dapg.dagger_beta`), and every
+step of every episode, failed ones included, is labelled with the teacher's mean action on the
+privileged 168-D state the env returns beside the student's observation. After each round a
+fresh student is fitted on all rounds so far.
+
+Each task has its own teacher (``teachers``): a curriculum's last teacher can forget the first
+tasks (the D-8 teacher solves 20% of D-4 on train seeds; the D-4 teacher 95%).
+
+Run layout (``out_dir``)::
+
+    rounds/round_NNN/      one collection folder per round (scripts/collect_teacher_data.py's
+                           format: <task>/<task>_<first>.h5/.json chunks, collection.json)
+    encoder.pt             the point-cloud autoencoder, pre-trained on round 0's clouds (or
+                           ``encoder`` given), then frozen
+    students/round_NNN.pt  the student fitted on rounds 0..NNN (student checkpoint format)
+    student.pt             the last round's student
+    history.json           per round: beta, episodes, labelled steps, rollout SR, wall clock
+
+Every piece resumes: a round's collection continues from its finished chunks (no episode
+duplicated or dropped), an existing encoder or round student is reused, and a round folder
+written with other settings is refused. Round ``r`` resets attempt ``i`` with seed
+``seed_offset + r * round_seed_stride + i``; all of them are far from the evaluation seeds.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+
+import torch
+
+from dexsingrasp_ms.distill import trajectories as tj
+from dexsingrasp_ms.distill.bc import student_checkpoint
+from dexsingrasp_ms.distill.collect import CollectConfig, collect, episode_targets, task_progress
+from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset, load_clouds
+from dexsingrasp_ms.distill.networks import build_student
+from dexsingrasp_ms.distill.pretrain import PretrainConfig, load_encoder, pretrain_autoencoder
+from dexsingrasp_ms.envs.observation import STUDENT_DIM
+from dexsingrasp_ms.io_utils import torch_save_atomic, write_json_atomic
+from dexsingrasp_ms.rl import dapg
+
+
+@dataclass
+class DaggerConfig:
+    out_dir: str = os.path.join("runs", "student")
+    mix: dict = field(default_factory=lambda: {"D4": 1.0, "D8": 1.0})
+    """tasks and their share of each round's episodes."""
+    teachers: dict = field(
+        default_factory=lambda: {"D4": "ckpt:checkpoints/teacher_D4.pt", "D8": "ckpt:checkpoints/teacher_D8.pt"}
+    )
+    """policy spec per task (tasks not named use ``dense_teacher`` / ``random_teacher``)."""
+    dense_teacher: str = "scripted"
+    random_teacher: str = "scripted"
+    rounds: int = 3
+    """DAgger rounds after round 0."""
+    round0_episodes: int = 160
+    round_episodes: int = 120
+    round0_noise: float = 0.1
+    """std of the action noise of round 0 (the teacher's own episodes, labelled with its mean)."""
+    beta0: float = 0.5
+    beta_decay: float = 0.0
+    """round r >= 1 executes the teacher with probability beta0 * beta_decay^(r-1)."""
+    seed_offset: int = 200_000
+    round_seed_stride: int = 10_000
+    chunk_size: int = 10
+    encoder: str | None = None
+    """a pre-trained encoder checkpoint; None: pre-train one on round 0's clouds."""
+    encoder_epochs: int = 6
+    encoder_max_clouds: int = 3000
+    """autoencoder pre-training budget: ~1.3 s per batch of 64 clouds on one core, so these
+    defaults take ~6 minutes."""
+    encoder_stride: int = 2
+    hidden: tuple[int, ...] = (512, 512, 256)
+    bc_steps: int = 8000
+    bc_batch: int = 512
+    bc_lr: float = 1e-3
+    bc_ema: float = 0.999
+    seed: int = 0
+    progress: bool = True
+
+    def validate(self) -> None:
+        if self.rounds < 0:
+            raise ValueError(f"rounds must be >= 0, got {self.rounds}")
+        if self.round0_episodes < 1 or (self.rounds > 0 and self.round_episodes < 1):
+            raise ValueError(
+                f"round0_episodes and round_episodes must be >= 1, got {self.round0_episodes}, {self.round_episodes}"
+            )
+        if not (0.0 <= self.beta0 <= 1.0 and 0.0 <= self.beta_decay <= 1.0):
+            raise ValueError(f"beta0 and beta_decay must be in [0, 1], got {self.beta0}, {self.beta_decay}")
+        if self.bc_steps < 0 or self.bc_batch < 1 or not self.bc_lr > 0:
+            raise ValueError(f"bad BC settings: steps {self.bc_steps}, batch {self.bc_batch}, lr {self.bc_lr}")
+        if self.round_seed_stride < self.max_attempts():
+            raise ValueError(
+                f"round_seed_stride {self.round_seed_stride} is below the attempts a round may use "
+                f"({self.max_attempts()}): rounds would share seeds"
+            )
+        episode_targets(max(self.round0_episodes, self.round_episodes), self.mix)  # checks the mix
+
+    def max_attempts(self) -> int:
+        return math.ceil(5.0 * max(self.round0_episodes, self.round_episodes))
+
+    def beta(self, r: int) -> float:
+        return dapg.dagger_beta(r, self.beta0, self.beta_decay)
+
+    def round_dir(self, r: int) -> str:
+        return os.path.join(self.out_dir, "rounds", f"round_{r:03d}")
+
+    def student_path(self, r: int) -> str:
+        return os.path.join(self.out_dir, "students", f"round_{r:03d}.pt")
+
+    def collect_config(self, r: int) -> CollectConfig:
+        """Round ``r``'s collection: the teachers drive round 0; the round ``r - 1`` student the others."""
+        return CollectConfig(
+            out_dir=self.round_dir(r),
+            episodes=self.round0_episodes if r == 0 else self.round_episodes,
+            mix=dict(self.mix),
+            dense_teacher=self.dense_teacher,
+            random_teacher=self.random_teacher,
+            teachers=dict(self.teachers),
+            keep_failures=True,
+            seed_offset=self.seed_offset + r * self.round_seed_stride,
+            chunk_size=self.chunk_size,
+            action_noise=self.round0_noise if r == 0 else 0.0,
+            learner=None if r == 0 else self.student_path(r - 1),
+            beta=self.beta(r),
+            progress=self.progress,
+        )
+
+
+def round_outcome(round_dir: str) -> dict:
+    """Episodes, labelled steps and rollout success (overall and per task) of a collected round."""
+    out = dict(episodes=0, steps=0, successes=0, per_task={})
+    tasks_root = round_dir
+    for task in sorted(os.listdir(tasks_root)) if os.path.isdir(tasks_root) else []:
+        if not os.path.isdir(os.path.join(tasks_root, task)):
+            continue
+        _, _, metas = task_progress(os.path.join(tasks_root, task), task)
+        eps = [e for m in metas for e in m["episodes"]]
+        ok = sum(bool(e["info"]["success"]) for e in eps)
+        steps = sum(int(e["elapsed_steps"]) for e in eps)
+        out["per_task"][task] = dict(episodes=len(eps), successes=ok, sr=ok / max(1, len(eps)))
+        out["episodes"] += len(eps)
+        out["steps"] += steps
+        out["successes"] += ok
+    out["sr"] = out["successes"] / max(1, out["episodes"])
+    return out
+
+
+def fit_student(datasets, encoder, encoder_path: str, cfg: DaggerConfig, extra: dict) -> tuple[dict, float]:
+    """A fresh student fitted on the steps of ``datasets`` (StudentDatasets): its checkpoint and last loss."""
+    merged = StudentDataset(
+        *(sum((getattr(ds, k) for ds in datasets), []) for k in ("obs", "actions", "tasks", "seeds"))
+    )
+    obs, label = torch.cat(merged.obs), torch.cat(merged.actions)
+    with torch.random.fork_rng():
+        torch.manual_seed(cfg.seed)
+        model = build_student("mlp", obs_dim=STUDENT_DIM, hidden=cfg.hidden)
+    model.set_normalizer(*merged.normalizer())
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.bc_lr)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    model.train()
+    loss = dapg.fit_bc(model, model, obs, label, cfg.bc_steps, opt, cfg.bc_batch, cfg.bc_lr, cfg.bc_ema, gen)
+    model.eval()
+    ckpt = student_checkpoint(model, "mlp", encoder, encoder_path, dict(extra, bc_loss=loss, steps=int(len(obs))))
+    return ckpt, loss
+
+
+def _history(path: str) -> list[dict]:
+    return list(tj.read_json(path)["rounds"]) if os.path.isfile(path) else []
+
+
+def train_dagger(cfg: DaggerConfig, log=print) -> dict:
+    """Run (or resume) round 0 .. ``cfg.rounds``; returns the history and the final student's path."""
+    cfg.validate()
+    os.makedirs(os.path.join(cfg.out_dir, "students"), exist_ok=True)
+    hist_path = os.path.join(cfg.out_dir, "history.json")
+    history = {h["round"]: h for h in _history(hist_path)}
+    encoder_path = cfg.encoder or os.path.join(cfg.out_dir, "encoder.pt")
+    datasets: list = []
+    encoder = None
+    for r in range(cfg.rounds + 1):
+        t0 = time.time()
+        ccfg = cfg.collect_config(r)
+        log(f"[dagger] round {r}: beta {ccfg.beta:g}, {ccfg.episodes} episodes -> {ccfg.out_dir}")
+        collect(ccfg, log=log)
+        t_collect = time.time() - t0
+        if encoder is None:
+            if not os.path.isfile(encoder_path):
+                if cfg.encoder is not None:
+                    raise FileNotFoundError(f"encoder checkpoint {cfg.encoder} does not exist")
+                clouds = load_clouds(cfg.round_dir(0), cfg.encoder_max_clouds, cfg.encoder_stride, cfg.seed)
+                log(f"[dagger] pre-training the encoder on {len(clouds)} round-0 clouds")
+                pretrain_autoencoder(
+                    clouds,
+                    encoder_path,
+                    PretrainConfig(epochs=cfg.encoder_epochs, seed=cfg.seed),
+                    progress=cfg.progress,
+                )
+            encoder = load_encoder(encoder_path)
+        datasets.append(build_student_dataset(cfg.round_dir(r), encoder, progress=cfg.progress))
+        t1 = time.time()
+        path = cfg.student_path(r)
+        if os.path.isfile(path) and r in history:
+            log(f"[dagger] round {r}: student exists ({path})")
+        else:
+            outcome = round_outcome(cfg.round_dir(r))
+            extra = dict(dagger=dict(round=r, config=asdict(cfg), rounds=[cfg.round_dir(i) for i in range(r + 1)]))
+            ckpt, loss = fit_student(datasets, encoder, encoder_path, cfg, extra)
+            torch_save_atomic(ckpt, path)
+            history[r] = dict(
+                round=r, beta=ccfg.beta, driver="teacher" if r == 0 else f"student round {r - 1}",
+                episodes=outcome["episodes"], labelled_steps=outcome["steps"], rollout_sr=outcome["sr"],
+                rollout_per_task=outcome["per_task"], total_steps=sum(ds.num_steps for ds in datasets),
+                bc_loss=loss, collect_s=round(t_collect, 1), train_s=round(time.time() - t1, 1),
+            )  # fmt: skip
+            write_json_atomic(hist_path, dict(config=asdict(cfg), rounds=[history[k] for k in sorted(history)]))
+            log(
+                f"[dagger] round {r}: {outcome['episodes']} episodes, {outcome['steps']} steps labelled, "
+                f"rollout SR {100 * outcome['sr']:.0f}%, BC loss {loss:.4f} -> {path}"
+            )
+    final = os.path.join(cfg.out_dir, "student.pt")
+    shutil.copyfile(cfg.student_path(cfg.rounds), final + ".tmp")
+    os.replace(final + ".tmp", final)
+    return dict(history=[history[k] for k in sorted(history)], student=final)

@@ -1,0 +1,37 @@
+"""Distil the point-cloud student from the learned teachers by DAgger (see
+dexsingrasp_ms/distill/dagger.py for the method and the run layout).
+
+Examples::
+
+    # D-4 and D-8, each labelled by its own shipped teacher: round 0 = 160 noisy teacher episodes,
+    # then 3 rounds of 120 student-driven episodes (beta 0.5, 0, 0)
+    python scripts/train_dagger.py --out-dir runs/student
+    # killed? the same command resumes (finished chunks, the encoder and round students are kept)
+    python scripts/train_dagger.py --out-dir runs/student
+    # evaluate the result on the test seeds
+    python scripts/evaluate.py --policy student:runs/student/student.pt --tasks D4 D8
+
+The student (RUN/student.pt) embeds its frozen encoder: ``student:PATH`` is all the evaluator needs.
+"""
+
+import os
+import sys
+
+import torch
+import tyro
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from dexsingrasp_ms.distill.dagger import DaggerConfig, train_dagger  # noqa: E402
+
+if __name__ == "__main__":
+    cfg = tyro.cli(DaggerConfig, description=__doc__)
+    if (os.cpu_count() or 1) <= 2:
+        torch.set_num_threads(1)
+    result = train_dagger(cfg)
+    for h in result["history"]:
+        print(
+            f"round {h['round']}: beta {h['beta']:g}, {h['episodes']} episodes, {h['labelled_steps']} steps, "
+            f"rollout SR {100 * h['rollout_sr']:.0f}%"
+        )
+    print(f"student: {result['student']}")

@@ -1,0 +1,135 @@
+"""DAgger for the point-cloud student (dexsingrasp_ms.distill.dagger): a tiny two-round run end to
+end with the shipped D-4 teacher network, its labels, its mixing, and resume without duplicated or
+dropped labelled steps."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+import dexsingrasp_ms  # noqa: F401
+from dexsingrasp_ms.distill import trajectories as tj
+from dexsingrasp_ms.distill.dagger import DaggerConfig, round_outcome, train_dagger
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+TEACHER = os.path.join(ROOT, "checkpoints", "teacher_D4.pt")
+
+
+def tiny(out: str, **kw) -> DaggerConfig:
+    base = dict(
+        out_dir=out, mix={"D4": 1.0}, teachers={"D4": f"ckpt:{TEACHER}"}, rounds=1, round0_episodes=2,
+        round_episodes=2, chunk_size=1, beta0=0.5, encoder_epochs=1, encoder_max_clouds=64, encoder_stride=10,
+        hidden=(64, 64), bc_steps=30, bc_batch=64, progress=False,
+    )  # fmt: skip
+    base.update(kw)
+    return DaggerConfig(**base)
+
+
+def episodes(round_dir: str, obs_keys=("state",)) -> list[tj.Episode]:
+    return [ep for c in tj.find_chunks(os.path.join(round_dir, "D4")) for ep in tj.read_chunk(c, obs_keys=obs_keys)]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("dagger") / "run")
+    return out, train_dagger(tiny(out), log=lambda *_: None)
+
+
+def test_two_rounds_end_to_end(run):
+    out, result = run
+    hist = result["history"]
+    assert [h["round"] for h in hist] == [0, 1]
+    assert [h["beta"] for h in hist] == [1.0, 0.5]
+    assert [h["driver"] for h in hist] == ["teacher", "student round 0"]
+    assert all(h["episodes"] == 2 for h in hist)
+    assert hist[1]["total_steps"] == hist[0]["labelled_steps"] + hist[1]["labelled_steps"]
+    for r in (0, 1):
+        assert os.path.isfile(os.path.join(out, "students", f"round_{r:03d}.pt"))
+    # the shipped file is the last round's student, and the evaluator's student:PATH loads it
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    last = load_student_checkpoint(os.path.join(out, "students", "round_001.pt"))
+    final = load_student_checkpoint(result["student"])
+    assert all(torch.equal(final["model"][k], v) for k, v in last["model"].items())
+    assert final["dagger"]["round"] == 1 and final["steps"] == hist[1]["total_steps"]
+    policy = make_policy(f"student:{result['student']}", 1)
+    assert policy(torch.zeros(1, 275)).shape == (1, 22)
+    with open(os.path.join(out, "history.json")) as f:
+        assert [h["round"] for h in json.load(f)["rounds"]] == [0, 1]
+
+
+def test_labels_are_the_teacher_mean_on_the_stored_state(run):
+    """Every stored label equals the teacher network's mean action on the privileged state stored
+    beside the student's observation (the teacher is stateless, so this holds step by step)."""
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    out, _ = run
+    teacher = make_policy(f"ckpt:{TEACHER}", 1)
+    for r in (0, 1):
+        for ep in episodes(os.path.join(out, "rounds", f"round_{r:03d}")):
+            state = torch.from_numpy(ep.obs["state"][: ep.length])
+            with torch.no_grad():
+                want = torch.stack([torch.as_tensor(teacher(s[None]))[0] for s in state]).numpy()
+            np.testing.assert_allclose(ep.teacher_mean_action, want, atol=1e-5, rtol=0)
+
+
+def test_round_zero_is_noisy_teacher_and_round_one_mixes_at_beta(run):
+    out, _ = run
+    r0 = episodes(os.path.join(out, "rounds", "round_000"))
+    for ep in r0:  # DART: executed = mean + N(0, 0.1) (clipped), label = mean
+        d = ep.actions - ep.teacher_mean_action
+        assert 0.07 < float(d[np.abs(ep.actions) < 0.99].std()) < 0.13
+    r1 = episodes(os.path.join(out, "rounds", "round_001"))
+    same = np.concatenate([np.all(ep.actions == ep.teacher_mean_action, axis=1) for ep in r1])
+    # beta 0.5: each step runs the teacher's action with probability 0.5 (the student's is never
+    # bit-equal to it): the share lies within 4 binomial standard deviations of 0.5
+    n = len(same)
+    assert n >= 100 and abs(float(same.mean()) - 0.5) < 4 * (0.25 / n) ** 0.5
+
+
+def test_resume_neither_duplicates_nor_drops_labelled_steps(run, tmp_path):
+    """Kill after round 1's first chunk: the resumed run re-collects only the missing episode and
+    aggregates exactly the straight run's steps; a finished run resumes to itself."""
+    out, result = run
+    cut = str(tmp_path / "cut")
+    shutil.copytree(out, cut)
+    chunks = tj.find_chunks(os.path.join(cut, "rounds", "round_001", "D4"))
+    assert len(chunks) == 2
+    for ext in (".json", ".h5"):
+        os.remove(chunks[-1][: -len(".json")] + ext)
+    os.remove(os.path.join(cut, "students", "round_001.pt"))
+    os.remove(os.path.join(cut, "student.pt"))
+    with open(os.path.join(cut, "history.json")) as f:
+        h = json.load(f)
+    h["rounds"] = h["rounds"][:1]
+    with open(os.path.join(cut, "history.json"), "w") as f:
+        json.dump(h, f)
+    resumed = train_dagger(tiny(cut), log=lambda *_: None)
+    for r in (0, 1):
+        a = episodes(os.path.join(out, "rounds", f"round_{r:03d}"), obs_keys=("state", "student_state"))
+        b = episodes(os.path.join(cut, "rounds", f"round_{r:03d}"), obs_keys=("state", "student_state"))
+        assert [e.seed for e in a] == [e.seed for e in b] and len({e.seed for e in a}) == len(a)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x.teacher_mean_action, y.teacher_mean_action)
+            np.testing.assert_array_equal(x.obs["student_state"], y.obs["student_state"])
+    assert resumed["history"][1]["total_steps"] == result["history"][1]["total_steps"]
+    assert round_outcome(os.path.join(cut, "rounds", "round_001")) == round_outcome(
+        os.path.join(out, "rounds", "round_001")
+    )
+    again = train_dagger(tiny(cut), log=lambda *_: None)
+    assert again["history"] == resumed["history"]
+
+
+def test_bad_settings_name_the_value(tmp_path):
+    with pytest.raises(ValueError, match="beta0"):
+        train_dagger(tiny(str(tmp_path), beta0=1.5))
+    with pytest.raises(ValueError, match="round_seed_stride"):
+        train_dagger(tiny(str(tmp_path), round_seed_stride=3))
+    with pytest.raises(ValueError, match="XX"):
+        train_dagger(tiny(str(tmp_path), mix={"XX": 1.0}))
