@@ -954,14 +954,20 @@ def read_instance(directory: str) -> IrregularClutter:
 def load_instance(
     seed: int, params: IrregularParams | dict | None = None, cache_dir: str | os.PathLike | None = None
 ) -> IrregularClutter:
-    """The instance for ``seed`` from the cache, generating (and caching) it when missing."""
+    """The instance for ``seed`` from the cache, generating (and caching) it when missing.
+
+    A generated instance is returned as read back from its files, not as generated: the stored
+    form rounds the meshes, and the same seed must give the same scene (and episode) whether its
+    instance was generated now or earlier (they differed by ~1e-5 in the state otherwise)."""
     p = params if isinstance(params, IrregularParams) else IrregularParams.from_dict(params)
     d = instance_dir(seed, p, cache_dir)
     if os.path.isfile(os.path.join(d, "meta.json")):
         return read_instance(d)
-    inst = build_instance(seed, p)
-    save_instance(inst, d)
-    return inst
+    made = build_instance(seed, p)
+    save_instance(made, d)
+    return replace(
+        read_instance(d), from_cache=False, generation_seconds=made.generation_seconds, coacd_seconds=made.coacd_seconds
+    )
 
 
 # ------------------------------------------------------------------------------------ splits

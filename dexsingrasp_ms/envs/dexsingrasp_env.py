@@ -30,6 +30,14 @@ instead of the object state, hand-cloud distances, time; no singulation distance
 ``obs["student"]`` (B, 275) = those pieces + the frozen encoder's 128-D cloud feature: the paper's
 student observation, computed by the same code for data, evaluation and deployment.
 ``privileged_state=True`` adds the teacher's 168-D vector as ``obs["state"]`` (data collection).
+
+**Reproducibility.** On ``physx_cpu`` a seeded ``reset(seed=s)`` rebuilds the scene (ManiSkill's
+``reconfigure``, ~0.4 s), so seed ``s`` gives the same episode whatever ran before: PhysX keeps
+contact state across pose-only resets (the same seed and actions after another episode match
+bit for bit until the first finger contact, then drift apart), and neither waking, re-adding the
+bodies nor PhysX's enhanced determinism clears it. ``rebuild_on_seeded_reset=False`` keeps
+pose-only resets (faster, history-dependent); unseeded resets and partial (``env_idx``) resets
+only move poses.
 """
 
 from __future__ import annotations
@@ -115,8 +123,10 @@ class DexSinGraspEnv(BaseEnv):
         student_encoder: str | None = None,
         privileged_state: bool = False,
         reconfiguration_freq: int | None = None,
+        rebuild_on_seeded_reset: bool = True,
         **kwargs,
     ):
+        self.rebuild_on_seeded_reset = bool(rebuild_on_seeded_reset)
         if layout not in ("dense", "random"):
             raise ValueError(f"layout must be 'dense' or 'random', got {layout!r}")
         if not 0 <= num_neighbours <= MAX_NEIGHBOURS:
@@ -174,6 +184,21 @@ class DexSinGraspEnv(BaseEnv):
         if reconfiguration_freq is None:
             reconfiguration_freq = 0  # layouts change by poses; nothing needs rebuilding
         super().__init__(*args, robot_uids=robot_uids, reconfiguration_freq=reconfiguration_freq, **kwargs)
+
+    def reset(self, seed=None, options=None):
+        """ManiSkill's reset; on the CPU simulator a seeded full reset rebuilds the scene (see the
+        module docstring, *Reproducibility*)."""
+        if (
+            seed is not None
+            and self.rebuild_on_seeded_reset
+            and getattr(self, "scene", None) is not None  # (the first reset builds it anyway)
+            and not self.gpu_sim_enabled
+            and "env_idx" not in (options or {})
+            and "reset_to_env_states" not in (options or {})
+        ):
+            options = dict(options or {})
+            options.setdefault("reconfigure", True)
+        return super().reset(seed=seed, options=options)
 
     # ------------------------------------------------------------------------------- configuration
     @property
