@@ -244,11 +244,20 @@ class DexSinGraspEnv(BaseEnv):
         pose = sapien.Pose(p=np.asarray(pose.p) + [0, 0, sc.TABLE_HEIGHT], q=pose.q)
         self.agent = cls(self.scene, self._control_freq, self._control_mode, initial_pose=pose)
 
+    def render_material(self, color) -> sapien.render.RenderMaterial:
+        """The env's one render material per colour: creating one costs ~20 ms, and every scene
+        rebuild (each seeded reset on the CPU) would otherwise make one per actor."""
+        cache = self.__dict__.setdefault("_render_materials", {})
+        key = tuple(float(c) for c in color)
+        if key not in cache:
+            cache[key] = sapien.render.RenderMaterial(base_color=list(key))
+        return cache[key]
+
     def _box(self, name, half, density, color, pose, static=False, friction=sc.FRICTION):
         builder = self.scene.create_actor_builder()
         mat = sapien.pysapien.physx.PhysxMaterial(static_friction=friction, dynamic_friction=friction, restitution=0.0)
         builder.add_box_collision(half_size=half, material=mat, density=density)
-        builder.add_box_visual(half_size=half, material=sapien.render.RenderMaterial(base_color=color))
+        builder.add_box_visual(half_size=half, material=self.render_material(color))
         builder.initial_pose = pose
         return builder.build_static(name=name) if static else builder.build(name=name)
 

@@ -137,7 +137,7 @@ class DexSinGraspIrregularEnv(DexSinGraspEnv):
         )
         builder = self.scene.create_actor_builder()
         builder.add_multiple_convex_collisions_from_file(pc.hulls_path, material=mat, density=density)
-        builder.add_visual_from_file(pc.visual_path, material=sapien.render.RenderMaterial(base_color=colour))
+        builder.add_visual_from_file(pc.visual_path, material=self.render_material(colour))
         builder.initial_pose = sapien.Pose(
             p=[float(pc.centroid[0]), float(pc.centroid[1]), sc.TABLE_HEIGHT + p.height / 2]
         )
