@@ -60,6 +60,7 @@ from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.agents.leap_hand import AGENT_UIDS, ActionConfig
 from dexsingrasp_ms.clutter.dense import DENSE_CELLS, sample_dense_cells
 from dexsingrasp_ms.clutter.specs import MAX_NEIGHBOURS, TYPE_HALF_SIZES
+from dexsingrasp_ms.envs import domain_randomization as dr_physics
 from dexsingrasp_ms.envs import observation as ob
 from dexsingrasp_ms.envs.pointcloud import CropBox, process_pointcloud
 from dexsingrasp_ms.envs.reward import (
@@ -166,11 +167,14 @@ class DexSinGraspEnv(BaseEnv):
         self.reward_cfg = RewardConfig(**(reward_config or {}))
         self.action_cfg = replace(ActionConfig(), **(action_config or {}))
         self.dr = dict(object_pos_noise=0.0, object_yaw_noise=0.0, hand_pos_noise=0.0)
+        self.dr.update({k: None for k in dr_physics.PHYSICS_KEYS})
         if domain_randomization:
             unknown = set(domain_randomization) - set(self.dr)
             if unknown:
                 raise ValueError(f"unknown domain_randomization keys {sorted(unknown)}; known: {sorted(self.dr)}")
             self.dr.update(domain_randomization)
+        self._physics_ranges = dr_physics.check_ranges(self.dr)
+        self.physics_draws: dict[str, torch.Tensor] = {}
         self.num_points = num_points
         if pointcloud_sampler not in ("voxel", "fps"):
             raise ValueError(f"pointcloud_sampler must be 'voxel' or 'fps', got {pointcloud_sampler!r}")
@@ -308,6 +312,32 @@ class DexSinGraspEnv(BaseEnv):
         self._target_init = torch.zeros(b, 3, device=self.device)
         self._success = torch.zeros(b, dtype=torch.bool, device=self.device)
         self._first_success = torch.full((b,), -1, dtype=torch.long, device=self.device)
+        self._randomize_physics()
+
+    def _randomize_physics(self) -> None:
+        """Draw and apply this build's physics randomisation (:mod:`.domain_randomization`);
+        ``physics_draws`` holds the (B,) values per enabled key. Called at the end of
+        ``_load_scene``: after the robot and the table exist, before a GPU simulation is set up."""
+        self._drive_gains = None  # the robot was (re)built
+        self.physics_draws = {}
+        if not any(r is not None for r in self._physics_ranges.values()):
+            return
+        rng = getattr(self, "_batched_episode_rng", None)
+        if rng is None:
+            from mani_skill.envs.utils.randomization.batched_rng import BatchedRNG
+
+            rng = BatchedRNG.from_seeds(list(range(self.num_envs)))
+        draws = dr_physics.sample_physics(rng, self._physics_ranges, self.num_envs)
+        if "hand_friction" in draws:
+            dr_physics.set_friction(list(self.agent.robot.links), draws["hand_friction"])
+        if "table_friction" in draws:
+            dr_physics.set_friction(self.table, draws["table_friction"])
+        if "joint_stiffness_scale" in draws or "joint_damping_scale" in draws:
+            from dexsingrasp_ms.agents.leap_hand import HAND_JOINTS
+
+            fingers = [j for j in self.agent.robot.active_joints if j.name in HAND_JOINTS]
+            dr_physics.scale_drives(fingers, draws.get("joint_stiffness_scale"), draws.get("joint_damping_scale"))
+        self.physics_draws = {k: torch.as_tensor(v, dtype=torch.float32, device=self.device) for k, v in draws.items()}
 
     # ------------------------------------------------------------------------------ episodes
     def sample_layout(self, n_envs: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -523,11 +553,11 @@ class DexSinGraspEnv(BaseEnv):
         """
         robot = self.agent.robot
         idx = self.agent.obs_joint_indices
-        if not hasattr(self, "_drive_gains"):
+        if getattr(self, "_drive_gains", None) is None:  # (B, 22) each: per sub-scene (domain randomisation)
             joints = [robot.active_joints[i] for i in idx.tolist()]
-            k = torch.tensor([float(j.stiffness[0]) for j in joints], device=self.device)
-            dmp = torch.tensor([float(j.damping[0]) for j in joints], device=self.device)
-            lim = torch.tensor([float(j.force_limit[0]) for j in joints], device=self.device)
+            k = torch.stack([j.stiffness.float() for j in joints], dim=-1).to(self.device)
+            dmp = torch.stack([j.damping.float() for j in joints], dim=-1).to(self.device)
+            lim = torch.stack([j.force_limit.float() for j in joints], dim=-1).to(self.device)
             self._drive_gains = (k, dmp, lim, -lim)
         k, dmp, lim, neg_lim = self._drive_gains
         qpos = robot.get_qpos()[:, idx] if qpos is None else qpos

@@ -192,6 +192,7 @@ class DexSinGraspIrregularEnv(DexSinGraspEnv):
         self._target_init = torch.zeros(b, 3, device=dev)
         self._success = torch.zeros(b, dtype=torch.bool, device=dev)
         self._first_success = torch.full((b,), -1, dtype=torch.long, device=dev)
+        self._randomize_physics()
 
     # ------------------------------------------------------------------------------ episodes
     def sample_layout(self, n_envs: int):
