@@ -1,8 +1,9 @@
 """Our own robot descriptions (right LEAP hand, floating LEAP hand, xArm6 + LEAP hand) as URDF strings.
 
-Everything here is generated from the parameter tables below, which transcribe
-``/work/shared/facts/leap_hand_xarm6.md``. Collision and visual geometry are primitive shapes only
-(boxes for the hand links, cylinders / boxes for the arm), so no mesh files are needed.
+Everything here is generated from the parameter tables below, which transcribe the public LEAP Hand
+and xArm6 descriptions (summarised in ``docs/reference_facts.md``). Collision and visual geometry are
+primitive shapes only (boxes for the hand links, cylinders / boxes for the arm), so no mesh files are
+needed.
 
 Conventions (standard URDF):
 

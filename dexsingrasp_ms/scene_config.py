@@ -1,6 +1,6 @@
 """Physical constants of the DexSinGrasp scene, shared by the tasks and the layout settle check.
 
-Values follow the original implementation (see ``shared/facts/reference_method.md``): control at
+Values follow the original implementation (see ``docs/reference_facts.md``): control at
 60 Hz with two physics substeps, 8 solver position iterations, 2 mm contact offset and zero rest
 offset, friction 1.0 on table and objects, target density 500 kg/m^3 and 1000 for the others.
 """

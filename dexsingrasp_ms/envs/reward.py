@@ -1,6 +1,6 @@
 """The DexSinGrasp unified reward as pure batched torch functions.
 
-Terms and weights follow the original implementation (``shared/facts/reference_method.md``):
+Terms and weights follow the original implementation (``docs/reference_facts.md``, *Unified reward*):
 
 * ``d_palm`` = min distance palm point -> target surface points, capped at 0.5.
 * ``d_tips`` = sum over the 4 fingertip points of their min distance, capped at 3.
@@ -14,7 +14,7 @@ Terms and weights follow the original implementation (``shared/facts/reference_m
   of the neighbour's horizontal displacement from its start, 0, 0.02)`` (at most 1.0). The
   paper's table form (``"paper"``): ``50 * min over neighbours of ||p_target - p_i||``.
 
-On the lifting term: the facts file writes it ``0.1 - 0.3 a_z`` in the original's action frame;
+On the lifting term: the original code writes it ``0.1 - 0.3 a_z`` in its own action frame;
 the paper's table writes ``+ a_z`` with ``a_z`` "palm translation along +z, corresponding to the
 lifting motion", and the term exists to encourage lifting. We therefore define it on ``a_up``,
 the palm action component that moves the palm up in our frame (our z action), so it rewards
