@@ -133,3 +133,27 @@ def test_bad_settings_name_the_value(tmp_path):
         train_dagger(tiny(str(tmp_path), round_seed_stride=3))
     with pytest.raises(ValueError, match="XX"):
         train_dagger(tiny(str(tmp_path), mix={"XX": 1.0}))
+
+
+def test_shipped_student_acts_from_its_checkpoint_alone():
+    """checkpoints/student.pt holds the network and its frozen encoder: ``student:PATH`` and the env's
+    ``student_encoder=PATH`` need nothing else (and load it without unpickling code)."""
+    import gymnasium as gym
+
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    path = os.path.join(ROOT, "checkpoints", "student.pt")
+    ckpt = load_student_checkpoint(path)
+    assert ckpt["dagger"]["round"] == 4 and ckpt["network"] == "mlp"
+    policy = make_policy(f"student:{path}", 1)
+    env = gym.make("DexSinGrasp-D4", num_envs=1, sim_backend="physx_cpu", render_backend="cpu", **policy.env_kwargs)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs["student"].shape == (1, 275)
+        for _ in range(3):
+            a = policy(obs)
+            assert a.shape == (1, 22) and bool(torch.isfinite(a).all()) and float(a.abs().max()) <= 1.0
+            obs, *_ = env.step(a)
+    finally:
+        env.close()
