@@ -106,7 +106,8 @@ class DaggerConfig:
         episode_targets(max(self.round0_episodes, self.round_episodes), self.mix)  # checks the mix
 
     def max_attempts(self) -> int:
-        return math.ceil(5.0 * max(self.round0_episodes, self.round_episodes))
+        """The most attempts a round's collection may use (the collector's give-up factor)."""
+        return math.ceil(CollectConfig.max_attempts_factor * max(self.round0_episodes, self.round_episodes))
 
     def beta(self, r: int) -> float:
         return dapg.dagger_beta(r, self.beta0, self.beta_decay)
@@ -139,11 +140,10 @@ class DaggerConfig:
 def round_outcome(round_dir: str) -> dict:
     """Episodes, labelled steps and rollout success (overall and per task) of a collected round."""
     out = dict(episodes=0, steps=0, successes=0, per_task={})
-    tasks_root = round_dir
-    for task in sorted(os.listdir(tasks_root)) if os.path.isdir(tasks_root) else []:
-        if not os.path.isdir(os.path.join(tasks_root, task)):
+    for task in sorted(os.listdir(round_dir)) if os.path.isdir(round_dir) else []:
+        if not os.path.isdir(os.path.join(round_dir, task)):
             continue
-        _, _, metas = task_progress(os.path.join(tasks_root, task), task)
+        _, _, metas = task_progress(os.path.join(round_dir, task), task)
         eps = [e for m in metas for e in m["episodes"]]
         ok = sum(bool(e["info"]["success"]) for e in eps)
         steps = sum(int(e["elapsed_steps"]) for e in eps)
@@ -178,6 +178,19 @@ def _history(path: str) -> list[dict]:
     return list(tj.read_json(path)["rounds"]) if os.path.isfile(path) else []
 
 
+def _encoder(cfg: DaggerConfig, encoder_path: str, log):
+    """The frozen encoder: ``cfg.encoder``, or the run's own, pre-trained on round 0's clouds if missing."""
+    if not os.path.isfile(encoder_path):
+        if cfg.encoder is not None:
+            raise FileNotFoundError(f"encoder checkpoint {cfg.encoder} does not exist")
+        clouds = load_clouds(cfg.round_dir(0), cfg.encoder_max_clouds, cfg.encoder_stride, cfg.seed)
+        log(f"[dagger] pre-training the encoder on {len(clouds)} round-0 clouds")
+        pretrain_autoencoder(
+            clouds, encoder_path, PretrainConfig(epochs=cfg.encoder_epochs, seed=cfg.seed), progress=cfg.progress
+        )
+    return load_encoder(encoder_path)
+
+
 def train_dagger(cfg: DaggerConfig, log=print) -> dict:
     """Run (or resume) round 0 .. ``cfg.rounds``; returns the history and the final student's path."""
     cfg.validate()
@@ -193,25 +206,16 @@ def train_dagger(cfg: DaggerConfig, log=print) -> dict:
         log(f"[dagger] round {r}: beta {ccfg.beta:g}, {ccfg.episodes} episodes -> {ccfg.out_dir}")
         collect(ccfg, log=log)
         t_collect = time.time() - t0
-        if encoder is None:
-            if not os.path.isfile(encoder_path):
-                if cfg.encoder is not None:
-                    raise FileNotFoundError(f"encoder checkpoint {cfg.encoder} does not exist")
-                clouds = load_clouds(cfg.round_dir(0), cfg.encoder_max_clouds, cfg.encoder_stride, cfg.seed)
-                log(f"[dagger] pre-training the encoder on {len(clouds)} round-0 clouds")
-                pretrain_autoencoder(
-                    clouds,
-                    encoder_path,
-                    PretrainConfig(epochs=cfg.encoder_epochs, seed=cfg.seed),
-                    progress=cfg.progress,
-                )
-            encoder = load_encoder(encoder_path)
-        datasets.append(build_student_dataset(cfg.round_dir(r), encoder, progress=cfg.progress))
-        t1 = time.time()
         path = cfg.student_path(r)
         if os.path.isfile(path) and r in history:
             log(f"[dagger] round {r}: student exists ({path})")
         else:
+            if encoder is None:
+                encoder = _encoder(cfg, encoder_path, log)
+            # rounds are encoded only when a fit needs them (a finished run resumes without encoding)
+            for i in range(len(datasets), r + 1):
+                datasets.append(build_student_dataset(cfg.round_dir(i), encoder, progress=cfg.progress))
+            t1 = time.time()
             outcome = round_outcome(cfg.round_dir(r))
             extra = dict(dagger=dict(round=r, config=asdict(cfg), rounds=[cfg.round_dir(i) for i in range(r + 1)]))
             ckpt, loss = fit_student(datasets, encoder, encoder_path, cfg, extra)
