@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from dexsingrasp_ms import OBS_SLICES
-from dexsingrasp_ms.rl import MultiStagePolicy, PPOConfig, rollout_metrics
+from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task, selection_metrics
+from dexsingrasp_ms.rl import MultiStagePolicy, PPOConfig
 from dexsingrasp_ms.rl.baselines import (
-    EvalConfig,
     GraspRewardOnlyConfig,
     MultiStageConfig,
     run_grasp_reward_only,
@@ -73,32 +73,54 @@ def test_switch_fires_exactly_when_the_distance_criterion_is_met():
     assert a[:, 0].tolist() == [-1.0, -1.0]
 
 
-def test_rollout_metrics_counts_failures_as_the_episode_limit():
+def test_selection_metrics_count_failures_as_the_episode_limit():
+    """The trainers' selection numbers are the shared evaluator's, in the trainers' units."""
     from dexsingrasp_ms.policies import TopDownGraspPolicy
 
-    m = rollout_metrics("DexSinGrasp-SO", Constant(0.0), episodes=2, seed=0, env_kwargs={"max_episode_steps": 5})
+    quick = EvalConfig(episodes=2, progress=False, env_kwargs={"max_episode_steps": 5})
+    m = selection_metrics(evaluate_task("SO", Constant(0.0), quick))
     assert m == dict(success_rate=0.0, avg_steps=5.0, episodes=2, successes=0)
-    scripted = TopDownGraspPolicy(1)
-    m = rollout_metrics("DexSinGrasp-SO", scripted, episodes=1, seed=0)
-    # the scripted top-down grasp lifts a lone cube (at step 202 with this seed): AS = first success step
-    assert m["successes"] == 1 and 150 < m["avg_steps"] < 300
+    res = evaluate_task("SO", TopDownGraspPolicy(1), EvalConfig(episodes=1, progress=False))
+    m = selection_metrics(res)
+    # the scripted top-down grasp lifts a lone cube: AS = its first success step
+    assert m["successes"] == 1 and 150 < m["avg_steps"] < 300 and m["avg_steps"] == res["first_success_step"][0]
+
+
+def test_the_evaluator_leaves_the_callers_rng_alone():
+    torch.manual_seed(5)
+    expected = torch.rand(3)
+    torch.manual_seed(5)
+    evaluate_task("SO", Constant(0.0), EvalConfig(episodes=1, progress=False, env_kwargs={"max_episode_steps": 2}))
+    assert torch.equal(torch.rand(3), expected)
+
+
+def test_success_key_counts_another_info_flag():
+    """A singulation-only policy is selected on ``singulation_success``: the key replaces ``success``.
+    The top-down grasp succeeds on this episode (test above); counted on ``fail`` (never True) it fails."""
+    from dexsingrasp_ms.policies import TopDownGraspPolicy
+
+    res = evaluate_task("SO", TopDownGraspPolicy(1), EvalConfig(episodes=1, progress=False, success_key="fail"))
+    assert res["success_key"] == "fail" and res["successes"] == 0 and res["as"] == 300.0
 
 
 TINY = PPOConfig(iterations=1, horizon=2, num_minibatches=1, update_epochs=1, actor_hidden=(16,), critic_hidden=(16,),
                  eval_episodes=0, progress=False)  # fmt: skip
-QUICK_EVAL = EvalConfig(tasks=("D4",), episodes=1, max_episode_steps=5)
+QUICK_EVAL = EvalConfig(episodes=1, progress=False, env_kwargs={"max_episode_steps": 5})
 
 
 def test_grasp_reward_only_trains_on_so_without_singulation_then_evaluates(tmp_path):
-    cfg = GraspRewardOnlyConfig(run_dir=str(tmp_path), ppo=replace(TINY, env_id="DexSinGrasp-D8"), eval=QUICK_EVAL)
+    cfg = GraspRewardOnlyConfig(
+        run_dir=str(tmp_path), ppo=replace(TINY, env_id="DexSinGrasp-D8"), tasks=("D4",), eval=QUICK_EVAL
+    )
     out = run_grasp_reward_only(cfg)
     train_cfg = json.loads((tmp_path / "train" / "config.json").read_text())
     assert train_cfg["env_id"] == "DexSinGrasp-SO"  # forced
     assert json.loads(train_cfg["env_kwargs"])["reward_config"] == {"singulation": False}
-    assert out["results"]["D4"] == dict(success_rate=0.0, avg_steps=5.0, episodes=1, successes=0)
+    d4 = out["results"]["D4"]
+    assert (d4["sr"], d4["as"], d4["episodes"], d4["seeds"]) == (0.0, 5.0, 1, [0])  # the evaluator's record
     saved = json.loads((tmp_path / "results.json").read_text())
-    assert saved["method"] == "GraspReward-Only" and "D4" in saved["results"]
-    assert "SR D4" in (tmp_path / "results.md").read_text()
+    assert saved["method"] == "GraspReward-Only" and "D4" in saved["tasks"] and saved["checkpoint"] == out["checkpoint"]
+    assert "D-4 SR (%)" in (tmp_path / "table.md").read_text()  # the paper's table, the shared writer
 
 
 def test_multi_stage_trains_both_policies_then_evaluates(tmp_path):
@@ -106,6 +128,7 @@ def test_multi_stage_trains_both_policies_then_evaluates(tmp_path):
         run_dir=str(tmp_path),
         sing=replace(TINY, env_id="DexSinGrasp-D4", eval_success_key="singulation_success"),
         grasp=TINY,
+        tasks=("D4",),
         eval=QUICK_EVAL,
     )
     out = run_multi_stage(cfg)
@@ -124,5 +147,6 @@ def test_multi_stage_trains_both_policies_then_evaluates(tmp_path):
             grasp_checkpoint=out["grasp_checkpoint"],
         )  # fmt: skip
     )
-    assert again["results"] == out["results"]
+    outcome = lambda r: {t: (v["seeds"], v["success"], v["first_success_step"]) for t, v in r["results"].items()}  # noqa: E731
+    assert outcome(again) == outcome(out)
     assert not (tmp_path / "reuse" / "singulation").exists()

@@ -95,7 +95,9 @@ def test_alternative_orders(tmp_path):
 
 
 def test_missing_random_data_is_reported_up_front(tmp_path, monkeypatch):
-    monkeypatch.setattr(cur, "RANDOM_DATA", tmp_path / "none.npz")
+    import dexsingrasp_ms.tasks as tasks
+
+    monkeypatch.setattr(tasks, "RANDOM_DATA", tmp_path / "none.npz")
     with pytest.raises(FileNotFoundError, match="none.npz"):
         run_curriculum(CurriculumConfig(run_dir=str(tmp_path / "c")), train_fn=StubTrainer())
 

@@ -107,9 +107,9 @@ def test_bad_arguments_are_rejected():
 
 
 def test_missing_random_arrangements_are_skipped(monkeypatch):
-    import dexsingrasp_ms.clutter.arrangements as arr
+    import dexsingrasp_ms.tasks as tasks
 
-    monkeypatch.setattr(arr, "DATA_FILE", arr.DATA_FILE.with_name("no_such_file.npz"))
+    monkeypatch.setattr(tasks, "RANDOM_DATA", tasks.RANDOM_DATA.with_name("no_such_file.npz"))
     run = ev.evaluate("zero", ["R4"], ev.EvalConfig(episodes=1, **CFG), log=None)
     assert run["tasks"] == {} and "missing" in run["skipped"]["R4"]
     assert "Skipped R-4" in ev.markdown_table([dict(run, tasks={"SO": dict(sr=0.0, episodes=1, **{"as": 300.0})})])

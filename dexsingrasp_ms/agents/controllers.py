@@ -33,6 +33,8 @@ from mani_skill.utils.geometry.rotation_conversions import (
 )
 from mani_skill.utils.structs import Pose
 
+from dexsingrasp_ms import control as ctl
+
 
 def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str) -> torch.Tensor:
     """Validate a batched action: shape ``(num_envs, dim)`` and finite. Raises ValueError naming it."""
@@ -136,14 +138,14 @@ class PalmDeltaController(_TargetJointController):
 
 @dataclass
 class PalmDeltaControllerConfig(ControllerConfig):
-    stiffness: Union[float, Sequence[float]] = (50.0, 50.0, 150.0, 100.0, 100.0, 100.0)
-    damping: Union[float, Sequence[float]] = 20.0
-    force_limit: Union[float, Sequence[float]] = 1e3
+    stiffness: Union[float, Sequence[float]] = ctl.FLOATING_PALM_STIFFNESS
+    damping: Union[float, Sequence[float]] = ctl.FLOATING_PALM_DAMPING
+    force_limit: Union[float, Sequence[float]] = ctl.FLOATING_PALM_FORCE_LIMIT
     friction: Union[float, Sequence[float]] = 0.0
-    palm_step_scale: float = 20.0
+    palm_step_scale: float = ctl.PALM_STEP_SCALE
     """Translation target step per unit action is ``palm_step_scale / control_freq`` metres."""
     enable_rotation: bool = False
-    rot_step_scale: float = 3.0
+    rot_step_scale: float = ctl.ROT_STEP_SCALE
     """Rotation target step per unit action is ``rot_step_scale / control_freq`` radians."""
     drive_mode: str = "force"
     lower: None = None
@@ -228,12 +230,12 @@ class PalmEEController(PDEEPosController):
 class PalmEEControllerConfig(PDEEPosControllerConfig):
     pos_lower: float = -1.0
     pos_upper: float = 1.0
-    stiffness: Union[float, Sequence[float]] = 1000.0
-    damping: Union[float, Sequence[float]] = 100.0
-    force_limit: Union[float, Sequence[float]] = (50.0, 50.0, 32.0, 32.0, 32.0, 20.0)
-    palm_step_scale: float = 20.0
+    stiffness: Union[float, Sequence[float]] = ctl.XARM_STIFFNESS
+    damping: Union[float, Sequence[float]] = ctl.XARM_DAMPING
+    force_limit: Union[float, Sequence[float]] = ctl.XARM_FORCE_LIMIT
+    palm_step_scale: float = ctl.PALM_STEP_SCALE
     enable_rotation: bool = False
-    rot_step_scale: float = 3.0
+    rot_step_scale: float = ctl.ROT_STEP_SCALE
     max_lead: float = 0.05
     """Largest distance (m) the palm target may run ahead of the palm (IK stays in one branch)."""
     workspace_lower: tuple = (-0.25, -0.25, -0.02)
@@ -295,11 +297,11 @@ class SmoothedFingerControllerConfig(ControllerConfig):
     """(n_joints, n_actions) matrix from normalised actions to normalised joint targets."""
     fixed_qpos: Union[float, Sequence[float]] = 0.0
     """Target of the joints no action drives (rows of ``coupling`` that are all zero)."""
-    smoothing: float = 0.1
+    smoothing: float = ctl.FINGER_SMOOTHING
     """lambda of ``target = lambda * new + (1 - lambda) * previous``."""
-    stiffness: Union[float, Sequence[float]] = 100.0
-    damping: Union[float, Sequence[float]] = 5.0
-    force_limit: Union[float, Sequence[float]] = 0.95
+    stiffness: Union[float, Sequence[float]] = ctl.FINGER_STIFFNESS
+    damping: Union[float, Sequence[float]] = ctl.FINGER_DAMPING
+    force_limit: Union[float, Sequence[float]] = ctl.FINGER_FORCE_LIMIT
     friction: Union[float, Sequence[float]] = 0.0
     drive_mode: str = "force"
     lower: None = None

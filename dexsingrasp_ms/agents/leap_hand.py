@@ -38,6 +38,7 @@ from mani_skill.agents.controllers.pd_joint_pos import PDJointPosControllerConfi
 from mani_skill.agents.registration import register_agent
 from mani_skill.utils.geometry.rotation_conversions import quaternion_multiply
 
+from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms import robot_description as rd
 from dexsingrasp_ms.agents.controllers import (
     PalmDeltaControllerConfig,
@@ -59,7 +60,7 @@ FINGERTIP_LINKS = rd.FINGERTIP_LINKS
 HAND_LINKS = rd.HAND_LINK_NAMES
 
 #: Palm reference point in ``palm_lower`` (the original method's palm point).
-PALM_POINT_OFFSET = (-0.01, -0.05, -0.04)
+PALM_POINT_OFFSET = ctl.PALM_POINT_OFFSET
 #: Fingertip reference point: tip link origin + 0.02 along the tip's local z.
 FINGERTIP_POINT_OFFSET = (0.0, 0.0, 0.02)
 
@@ -105,11 +106,11 @@ def coupling_matrix(dexterity: str) -> np.ndarray:
 class ActionConfig:
     """Parameters of the DexSinGrasp action shared by both agents."""
 
-    palm_step_scale: float = 20.0
+    palm_step_scale: float = ctl.PALM_STEP_SCALE
     """Palm translation target moves ``palm_step_scale * dt * a`` metres a control step."""
     enable_rotation: bool = False
     """Use the rotation part of the palm action (the original method keeps it off)."""
-    finger_smoothing: float = 0.1
+    finger_smoothing: float = ctl.FINGER_SMOOTHING
     """lambda of the finger target smoothing."""
 
 
@@ -146,9 +147,10 @@ class _LeapHandBase(BaseAgent):
     @property
     def _controller_configs(self):
         all_joints = self.palm_joints + HAND_JOINTS
-        stiffness = list(self._palm_pd[0]) + [100.0] * 16
-        damping = list(self._palm_pd[1]) + [5.0] * 16
-        force = list(self._palm_pd[2]) + [0.95] * 16
+        # the same drives as the dexsingrasp mode's controllers (one source: dexsingrasp_ms.control)
+        stiffness = list(self._palm_pd[0]) + [ctl.FINGER_STIFFNESS] * 16
+        damping = list(self._palm_pd[1]) + [ctl.FINGER_DAMPING] * 16
+        force = list(self._palm_pd[2]) + [ctl.FINGER_FORCE_LIMIT] * 16
         return dict(
             dexsingrasp=dict(palm=self._palm_config(), fingers=self._finger_config()),
             pd_joint_pos=PDJointPosControllerConfig(
@@ -315,7 +317,7 @@ class FloatingLeapHand(_LeapHandBase):
     uid = "floating_leap_hand"
     urdf_path = str(ASSET_DIR / "floating_leap_hand_right.urdf")
     keyframes = dict(rest=Keyframe(pose=sapien.Pose(p=[0, 0, 0.3]), qpos=np.zeros(22)))
-    _palm_pd = ((50.0, 50.0, 150.0, 100.0, 100.0, 100.0), (20.0,) * 6, (1e3,) * 6)
+    _palm_pd = (ctl.FLOATING_PALM_STIFFNESS, ctl.FLOATING_PALM_DAMPING, ctl.FLOATING_PALM_FORCE_LIMIT)
 
     def _palm_config(self):
         cfg = self.action_config
@@ -353,7 +355,7 @@ class XArm6LeapHand(_LeapHandBase):
     urdf_path = str(ASSET_DIR / "xarm6_leap_hand_right.urdf")
     urdf_config = _materials(HAND_LINKS + [f"link{i}" for i in range(1, 7)])
     palm_joints = ARM_JOINTS
-    _palm_pd = ((1000.0,) * 6, (100.0,) * 6, (50.0, 50.0, 32.0, 32.0, 32.0, 20.0))
+    _palm_pd = (ctl.XARM_STIFFNESS, ctl.XARM_DAMPING, ctl.XARM_FORCE_LIMIT)
     keyframes = dict(rest=Keyframe(pose=XARM_BASE_POSE, qpos=np.concatenate([XARM_REST_QPOS, np.zeros(16)])))
 
     def _palm_config(self):

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dexsingrasp_ms.tasks import RANDOM_DATA as DATA_FILE  # (one source: the task registry)
+
 from .specs import MAX_OBJECTS, NUM_TYPES
 
-DATA_FILE = Path(__file__).resolve().parent / "data" / "random_arrangements.npz"
 RANDOM_NS = (4, 6, 8)
 SPLITS = ("train", "test")
 

@@ -27,6 +27,7 @@ import torch
 
 from dexsingrasp_ms.distill import trajectories as tj
 from dexsingrasp_ms.io_utils import write_json_atomic
+from dexsingrasp_ms.tasks import normalize_task
 
 #: The paper's mix: D-4 and R-4 10% each, D-6, D-8, R-6, R-8 20% each.
 PAPER_MIX = {"D4": 0.1, "D6": 0.2, "D8": 0.2, "R4": 0.1, "R6": 0.2, "R8": 0.2}
@@ -74,8 +75,6 @@ class CollectConfig:
 
 def teacher_spec(cfg: CollectConfig, task: str) -> str:
     """The policy spec that labels (and, without a learner, drives) ``task``."""
-    from dexsingrasp_ms.eval.runner import normalize_task
-
     for k, v in cfg.teachers.items():
         if normalize_task(k) == task:
             return v
@@ -84,8 +83,6 @@ def teacher_spec(cfg: CollectConfig, task: str) -> str:
 
 def episode_targets(total: int, mix: dict) -> dict[str, int]:
     """Episodes per task: ``total`` split by the ``mix`` weights (largest-remainder rounding)."""
-    from dexsingrasp_ms.eval.runner import normalize_task
-
     if total < 1:
         raise ValueError(f"episodes must be >= 1, got {total}")
     if not mix:

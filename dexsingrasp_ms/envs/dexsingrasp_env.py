@@ -56,6 +56,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SceneConfig, SimConfig
 
+from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.agents.leap_hand import AGENT_UIDS, ActionConfig
 from dexsingrasp_ms.clutter.dense import DENSE_CELLS, sample_dense_cells
@@ -74,18 +75,10 @@ from dexsingrasp_ms.envs.reward import (
 )
 from dexsingrasp_ms.geometry import box_surface_points, quat_apply, quat_to_euler_xyz, yaw_to_quat
 from dexsingrasp_ms.pose_reader import PoseReader
+from dexsingrasp_ms.tasks import CUBOID_TASKS, MAX_EPISODE_STEPS, TASK_SPECS
 
-#: Task id suffix -> (layout kind, number of neighbours).
-TASKS: dict[str, tuple[str, int]] = {
-    "SO": ("dense", 0),
-    "D4": ("dense", 4),
-    "D6": ("dense", 6),
-    "D8": ("dense", 8),
-    "R4": ("random", 4),
-    "R6": ("random", 6),
-    "R8": ("random", 8),
-}
-MAX_EPISODE_STEPS = 300
+#: Cuboid task id suffix -> (layout kind, number of neighbours), read from the task registry.
+TASKS: dict[str, tuple[str, int]] = {k: (TASK_SPECS[k].layout, TASK_SPECS[k].num_neighbours) for k in CUBOID_TASKS}
 CUBE_HALF = float(TYPE_HALF_SIZES[0][0])
 #: Paper cameras (eye, look-at) relative to the table centre.
 CAMERAS = {
@@ -538,7 +531,7 @@ class DexSinGraspEnv(BaseEnv):
         ppos[:, 2] -= sc.TABLE_HEIGHT
         pieces = dict(
             joint_pos=ob.normalize_joint_pos(qpos, limits),
-            joint_vel=0.2 * qvel,
+            joint_vel=ctl.VELOCITY_OBS_SCALE * qvel,
             joint_force=10.0 * self.joint_drive_forces(qpos, qvel),
             palm_pos=ppos,
             palm_euler=quat_to_euler_xyz(self._palm_quat),  # evaluate() read the palm link this step
@@ -601,7 +594,7 @@ class DexSinGraspEnv(BaseEnv):
             object_pos=pos,
             object_quat=traw[:, 3:],
             object_linvel=self.target.linear_velocity,
-            object_angvel=0.2 * self.target.angular_velocity,
+            object_angvel=ctl.VELOCITY_OBS_SCALE * self.target.angular_velocity,
             goal_rel=self._goal[None] - traw[:, :3],
             hand_object_dist=info["hand_object_dist"],
             time=time,
@@ -759,7 +752,7 @@ def _rotate(q: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
 
 def _register_all():
     for suffix, (kind, n) in TASKS.items():
-        register_env(f"DexSinGrasp-{suffix}", max_episode_steps=MAX_EPISODE_STEPS, layout=kind, num_neighbours=n)(
+        register_env(TASK_SPECS[suffix].env_id, max_episode_steps=MAX_EPISODE_STEPS, layout=kind, num_neighbours=n)(
             type(
                 f"DexSinGrasp{suffix}Env",
                 (DexSinGraspEnv,),

@@ -46,11 +46,12 @@ from mani_skill.utils.structs.pose import Pose
 from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.clutter import irregular as irr
 from dexsingrasp_ms.clutter.specs import MAX_NEIGHBOURS
-from dexsingrasp_ms.envs.dexsingrasp_env import MAX_EPISODE_STEPS, DexSinGraspEnv
+from dexsingrasp_ms.envs.dexsingrasp_env import DexSinGraspEnv
 from dexsingrasp_ms.geometry import farthest_point_sample, quat_to_euler_xyz, yaw_to_quat
 from dexsingrasp_ms.pose_reader import PoseReader
+from dexsingrasp_ms.tasks import MAX_EPISODE_STEPS, TASK_SPECS
 
-ENV_ID = "DexSinGrasp-Irregular"
+ENV_ID = TASK_SPECS["Irregular"].env_id
 NUM_NEIGHBOURS = irr.NUM_NEIGHBOURS
 TARGET_COLOUR = [0.55, 0.2, 0.75, 1]
 NEIGHBOUR_COLOURS = (

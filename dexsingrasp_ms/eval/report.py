@@ -15,8 +15,8 @@ import io
 import json
 import os
 
-from dexsingrasp_ms.eval.runner import ALL_TASKS, PRETTY, normalize_task
 from dexsingrasp_ms.io_utils import write_bytes_atomic, write_json_atomic
+from dexsingrasp_ms.tasks import ALL_TASKS, PRETTY, normalize_task
 
 
 # ------------------------------------------------------------------------------------------- I/O
@@ -99,7 +99,8 @@ def markdown_table(runs: list[dict], tasks: list[str] | None = None) -> str:
         lines.append("| " + " | ".join(row) + " |")
     episodes = sorted({int(res["episodes"]) for r in runs for res in r.get("tasks", {}).values()})
     note = f"\nSR: success rate over {'/'.join(map(str, episodes))} seeded episodes per task; AS: average steps to the "
-    note += "first success, a failed episode counting as 300.\n"
+    limits = sorted({int(res.get("max_episode_steps", 300)) for r in runs for res in r.get("tasks", {}).values()})
+    note += f"first success, a failed episode counting as {'/'.join(map(str, limits)) or 300}.\n"
     skipped = {t: why for r in runs for t, why in r.get("skipped", {}).items()}
     if skipped:
         note += "".join(f"Skipped {PRETTY.get(t, t)}: {why}.\n" for t, why in skipped.items())

@@ -31,11 +31,16 @@ import gymnasium as gym
 import torch
 
 import dexsingrasp_ms  # noqa: F401  (registers the tasks)
-
-#: Task order of the tables (the paper's); ``Irregular`` only when asked for.
-DEFAULT_TASKS = ("SO", "D4", "D6", "D8", "R4", "R6", "R8")
-ALL_TASKS = DEFAULT_TASKS + ("Irregular",)
-PRETTY = {"SO": "SO", "D4": "D-4", "D6": "D-6", "D8": "D-8", "R4": "R-4", "R6": "R-6", "R8": "R-8"}
+from dexsingrasp_ms.eval.report import write_json
+from dexsingrasp_ms.tasks import (  # noqa: F401  (re-exported: the eval layer's task vocabulary)
+    ALL_TASKS,
+    DEFAULT_TASKS,
+    PRETTY,
+    env_id,
+    normalize_task,
+    task_unavailable,
+    uses_split,
+)
 
 
 @dataclass
@@ -56,6 +61,9 @@ class EvalConfig:
     video_dir: str | None = None
     progress: bool = True
     env_kwargs: dict = field(default_factory=dict)
+    success_key: str = "success"
+    """the info flag whose first True counts as the episode's success (e.g. ``"singulation_success"``
+    for a singulation-only policy); AS counts the steps to it"""
 
     def resolved_reconfigure(self) -> bool:
         if self.reconfigure is not None:
@@ -65,40 +73,6 @@ class EvalConfig:
 
 def _is_gpu(sim_backend: str) -> bool:
     return "cuda" in sim_backend or "gpu" in sim_backend
-
-
-def normalize_task(task: str) -> str:
-    """``"D-8"``, ``"d8"``, ``"DexSinGrasp-D8"`` -> ``"D8"``; ``"irregular"`` -> ``"Irregular"``."""
-    t = str(task).strip()
-    if t.startswith("DexSinGrasp-"):
-        t = t[len("DexSinGrasp-") :]
-    if t.lower() == "irregular":
-        return "Irregular"
-    t = t.replace("-", "").upper()
-    if t not in ALL_TASKS:
-        raise ValueError(f"unknown task {task!r}; expected one of {', '.join(ALL_TASKS)}")
-    return t
-
-
-def env_id(task: str) -> str:
-    return f"DexSinGrasp-{normalize_task(task)}"
-
-
-def task_unavailable(task: str) -> str | None:
-    """Why a task cannot run here (None if it can): missing random arrangements, unregistered env."""
-    task = normalize_task(task)
-    if task.startswith("R"):
-        from dexsingrasp_ms.clutter.arrangements import DATA_FILE
-
-        if not os.path.isfile(DATA_FILE):
-            return f"random arrangements {DATA_FILE} are missing (scripts/generate_random_arrangements.py)"
-    if env_id(task) not in gym.registry:
-        return f"{env_id(task)} is not registered"
-    return None
-
-
-def _uses_split(task: str) -> bool:
-    return task.startswith("R") or task == "Irregular"
 
 
 def make_env(task: str, cfg: EvalConfig, render: bool = False, policy_env_kwargs: dict | None = None):
@@ -115,7 +89,7 @@ def make_env(task: str, cfg: EvalConfig, render: bool = False, policy_env_kwargs
         kwargs["render_backend"] = "cpu"
     elif not (render or needs_cameras):
         kwargs["render_backend"] = "none"
-    if _uses_split(task):
+    if uses_split(task):
         kwargs["split"] = cfg.split
     kwargs.update(cfg.env_kwargs)
     return gym.make(env_id(task), **kwargs)
@@ -131,7 +105,7 @@ def _progress(total: int, desc: str, enabled: bool):
     return tqdm(total=total, desc=desc, unit="ep", file=sys.stderr, dynamic_ncols=True, leave=True)
 
 
-def _run_round(env, policy, seeds: list[int], reconfigure: bool, max_steps: int, full: bool):
+def _run_round(env, policy, seeds: list[int], reconfigure: bool, max_steps: int, full: bool, key: str = "success"):
     """One round of ``len(seeds)`` parallel episodes -> first success step per env (-1: failed)."""
     base = env.unwrapped
     n = base.num_envs
@@ -143,8 +117,8 @@ def _run_round(env, policy, seeds: list[int], reconfigure: bool, max_steps: int,
     for t in range(max_steps):
         action = torch.as_tensor(policy(obs))
         obs, _, _, _, info = env.step(action.to(sim_device))
-        succ = torch.as_tensor(info["success"]).reshape(n).cpu().bool()
-        if "first_success_step" in info:
+        succ = torch.as_tensor(info[key]).reshape(n).cpu().bool()
+        if key == "success" and "first_success_step" in info:
             step = torch.as_tensor(info["first_success_step"]).reshape(n).cpu().long()
         else:
             step = torch.full((n,), t + 1, dtype=torch.long)
@@ -157,7 +131,26 @@ def _run_round(env, policy, seeds: list[int], reconfigure: bool, max_steps: int,
 def evaluate_task(task: str, policy, cfg: EvalConfig | None = None, method: str | None = None) -> dict:
     """Evaluate ``policy`` (an object with ``reset`` / ``__call__``, or a spec string for
     :func:`~dexsingrasp_ms.eval.policies.make_policy`) on one task; returns the per-task result dict
-    (``sr`` in %, ``as`` in steps, per-episode ``seeds`` / ``success`` / ``first_success_step``)."""
+    (``sr`` in %, ``as`` in steps, per-episode ``seeds`` / ``success`` / ``first_success_step``).
+
+    The caller's torch RNG streams are left as they were (a trainer's resume stays exact)."""
+    devices = [torch.cuda.current_device()] if torch.cuda.is_available() else []
+    with torch.random.fork_rng(devices=devices), torch.no_grad():
+        return _evaluate_task(task, policy, cfg, method)
+
+
+def selection_metrics(result: dict) -> dict:
+    """The trainers' view of an :func:`evaluate_task` result: ``success_rate`` (0..1), ``avg_steps``,
+    ``episodes``, ``successes`` (what best-checkpoint selection and the training logs read)."""
+    return dict(
+        success_rate=result["successes"] / result["episodes"],
+        avg_steps=result["as"],
+        episodes=result["episodes"],
+        successes=result["successes"],
+    )
+
+
+def _evaluate_task(task: str, policy, cfg: EvalConfig | None, method: str | None) -> dict:
     from mani_skill.utils.gym_utils import find_max_episode_steps_value
 
     cfg = cfg or EvalConfig()
@@ -204,7 +197,7 @@ def evaluate_task(task: str, policy, cfg: EvalConfig | None = None, method: str 
                     )
                 max_steps = int(find_max_episode_steps_value(env))
             seeds = [cfg.seed_offset + r * n + j for j in range(n)]
-            first = _run_round(env, policy, seeds, reconfigure, max_steps, recording)
+            first = _run_round(env, policy, seeds, reconfigure, max_steps, recording, cfg.success_key)
             if recording:
                 env.flush_video(name=f"{task}_seed{seeds[0]}" + (f"-{seeds[-1]}" if n > 1 else ""))
             keep = min(n, cfg.episodes - r * n)
@@ -234,11 +227,12 @@ def evaluate_task(task: str, policy, cfg: EvalConfig | None = None, method: str 
         seeds=[cfg.seed_offset + i for i in range(int(first.numel()))],
         success=[bool(x) for x in ok.tolist()],
         first_success_step=[int(x) for x in first.tolist()],
-        split=cfg.split if _uses_split(task) else None,
+        split=cfg.split if uses_split(task) else None,
         num_envs=n,
         sim_backend=cfg.sim_backend,
         reconfigure=reconfigure,
         wall_time_s=round(time.time() - t0, 2),
+        success_key=cfg.success_key,
     )
 
 
@@ -255,7 +249,6 @@ def evaluate(
     each task's result is written to ``out_dir/<task>.json`` as soon as it is done and the whole
     run to ``out_dir/results.json`` (atomically)."""
     from dexsingrasp_ms.eval.policies import make_policy, policy_label
-    from dexsingrasp_ms.eval.report import write_json
 
     cfg = cfg or EvalConfig()
     spec = policy if isinstance(policy, str) else None

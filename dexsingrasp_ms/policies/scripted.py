@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import torch
 
+from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms.envs.observation import OBS_SLICES
 from dexsingrasp_ms.robot_description import HAND_JOINT_LIMITS
 
 #: palm reference point minus palm_lower origin with the palm down (identity orientation)
-PALM_POINT_OFFSET = torch.tensor([-0.01, -0.05, -0.04])
+PALM_POINT_OFFSET = torch.tensor(ctl.PALM_POINT_OFFSET)
 _LIMITS = torch.tensor(HAND_JOINT_LIMITS, dtype=torch.float32)
 
 
@@ -86,8 +87,7 @@ class TopDownGraspPolicy:
         z = torch.where(t < t1, p.hover_height, torch.where(t < t3, p.grasp_height, p.lift_height))
         z = torch.as_tensor(z, dtype=torch.float32, device=self.device)
         goal = torch.cat([xy, z[:, None]], dim=1)
-        step = 20.0 / 60.0
-        a_palm = ((goal - palm_origin) * p.gain / step).clamp(-1.0, 1.0)
+        a_palm = ((goal - palm_origin) * p.gain / ctl.PALM_STEP).clamp(-1.0, 1.0)
         lifting = (t >= t3)[:, None]
         a_palm = torch.where(lifting, a_palm.clamp(-p.lift_speed, p.lift_speed), a_palm)
         closing = (t >= t2)[:, None]

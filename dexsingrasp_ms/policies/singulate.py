@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms.envs.observation import OBS_SLICES
 from dexsingrasp_ms.policies.scripted import PALM_POINT_OFFSET, finger_action
 from dexsingrasp_ms.robot_description import HAND_JOINT_LIMITS, ROOT_JOINT_NAMES, ROOT_JOINT_TABLE
@@ -210,14 +211,15 @@ class SingulateGraspPolicy:
     def executed(self, action: torch.Tensor) -> None:
         """Tell the policy the action the env actually executed (e.g. its output plus noise).
 
-        The controller integrates its own commands (palm target += 20 dt a; finger target smoothed
-        0.1 / 0.9), so it re-integrates them from the executed action to keep tracking the
-        controllers' real targets."""
+        The controller integrates its own commands (palm target += ``PALM_STEP`` a; finger target
+        smoothed with ``FINGER_SMOOTHING``, both from :mod:`dexsingrasp_ms.control`), so it
+        re-integrates them from the executed action to keep tracking the controllers' real targets."""
         palm_before, finger_before = self._targets_before
         a = torch.as_tensor(action).to(self.device, torch.float32).reshape(palm_before.shape[0], -1)
-        palm = palm_before + a[:, :3].clamp(-1.0, 1.0) * (20.0 / 60.0)
+        palm = palm_before + a[:, :3].clamp(-1.0, 1.0) * ctl.PALM_STEP
         self.palm_target = torch.maximum(torch.minimum(palm, self.rlim[:, 1]), self.rlim[:, 0])
-        self.finger_target = 0.1 * self._denorm(a[:, 6:22].clamp(-1.0, 1.0), self.flim) + 0.9 * finger_before
+        lam = ctl.FINGER_SMOOTHING
+        self.finger_target = lam * self._denorm(a[:, 6:22].clamp(-1.0, 1.0), self.flim) + (1.0 - lam) * finger_before
 
     def _phase_index(self) -> torch.Tensor:
         return torch.bucketize(self.t, self.end, right=True).clamp(max=len(self.phase_names) - 1)
@@ -280,14 +282,15 @@ class SingulateGraspPolicy:
         press_target = cur + torch.maximum(torch.minimum(goal - cur, rate), -rate)
         new = torch.where((self.mode[k] == MOVE)[:, None], move_target, press_target) - self.root
         new = torch.maximum(torch.minimum(new, self.rlim[:, 1]), self.rlim[:, 0])
-        step = 20.0 / 60.0
+        step = ctl.PALM_STEP
         a_palm = ((new - self.palm_target) / step).clamp(-1.0, 1.0)
         self._targets_before = (self.palm_target.clone(), self.finger_target.clone())
         self.palm_target = self.palm_target + a_palm * step
         # fingers: reach the goal as fast as the 0.1 smoothing allows
         want = self.fingers[k]
-        mapped = ((want - 0.9 * self.finger_target) / 0.1).clamp(self.flim[:, 0], self.flim[:, 1])
-        self.finger_target = 0.1 * mapped + 0.9 * self.finger_target
+        lam = ctl.FINGER_SMOOTHING
+        mapped = ((want - (1.0 - lam) * self.finger_target) / lam).clamp(self.flim[:, 0], self.flim[:, 1])
+        self.finger_target = lam * mapped + (1.0 - lam) * self.finger_target
         a_fingers = finger_action(mapped)
         # events: a press that sinks too deep found an empty cell and skips its drag; a drag ends
         # once its block fell
@@ -298,7 +301,7 @@ class SingulateGraspPolicy:
         ):
             empty = (k == self._idx[press]) & (pos[:, 2] - tip_below < p.block_top - p.probe_margin)
             t_next = torch.where(empty, self.start[self._idx[skip_to]], t_next)
-        v = obs[:, OBS_SLICES["joint_vel"]][:, :3] / 0.2
+        v = obs[:, OBS_SLICES["joint_vel"]][:, :3] / ctl.VELOCITY_OBS_SCALE
         arrived = ((goal - pos).abs().amax(-1) < p.arrive_tol) & (v.abs().amax(-1) < p.arrive_speed)
         # a press has arrived once its PD target is at the goal and the palm stopped sinking
         pressed = ((goal - cur).abs().amax(-1) < 1e-4) & (v[:, 2].abs() < p.press_settle_speed)

@@ -8,8 +8,10 @@
   per env once the mean target-neighbour distance exceeds 0.16 m (:class:`MultiStagePolicy`).
 
 Defaults are CPU smoke budgets (a few iterations, a few evaluation episodes); the paper's budgets
-are in each config's help. Evaluation on R-n uses the held-out ``split="test"`` arrangements; the
-R-n tasks are skipped with a notice while the arrangement data file is missing.
+are in each config's help. Evaluation is the one of ``scripts/evaluate.py``
+(:func:`dexsingrasp_ms.eval.runner.evaluate`: seeds from 0, scene rebuilt per episode on the CPU,
+``split="test"`` arrangements on R-n), so a baseline's row is comparable with every other table
+row; the R-n tasks are skipped with a notice while the arrangement data file is missing.
 """
 
 from __future__ import annotations
@@ -18,13 +20,15 @@ import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from dexsingrasp_ms.eval.report import write_reports
+from dexsingrasp_ms.eval.runner import EvalConfig, evaluate
+from dexsingrasp_ms.io_utils import write_json_atomic
 from dexsingrasp_ms.rl.config import PPOConfig
-from dexsingrasp_ms.rl.curriculum import RANDOM_DATA, random_data_available
-from dexsingrasp_ms.rl.evaluation import rollout_metrics
 from dexsingrasp_ms.rl.multi_stage import MultiStagePolicy
 from dexsingrasp_ms.rl.policy import load_policy
+from dexsingrasp_ms.tasks import DENSE_TASKS, RANDOM_TASKS
 
-EVAL_TASKS = ("D4", "D6", "D8", "R4", "R6", "R8")
+EVAL_TASKS = (*DENSE_TASKS, *RANDOM_TASKS)
 SMOKE = dict(iterations=2, eval_every=0, eval_episodes=1, checkpoint_every=50)
 
 
@@ -40,62 +44,23 @@ def merge_env_kwargs(cfg: PPOConfig, **reward_config) -> PPOConfig:
     return replace(cfg, env_kwargs=json.dumps(kwargs))
 
 
-@dataclass
-class EvalConfig:
-    tasks: tuple[str, ...] = EVAL_TASKS
-    """tasks (suffixes) to evaluate on"""
-    episodes: int = 2
-    """episodes per task (the paper: 100)"""
-    seed: int = 0
-    """seed of the first episode (fixed, so methods see the same episodes)"""
-    num_envs: int = 1
-    """parallel eval envs (on physx_cuda e.g. 100)"""
-    sim_backend: str = "physx_cpu"
-    device: str = "cpu"
-    """torch device of the evaluated policies"""
-    max_episode_steps: int | None = None
-    """episode limit override (None: the task's 300; only for quick checks)"""
+def baseline_eval(episodes: int = 2) -> EvalConfig:
+    """The baselines' evaluation: the evaluator of ``scripts/evaluate.py`` (test seeds from 0, test
+    arrangements for R-n), a smoke budget of ``episodes`` per task by default (the paper: 100)."""
+    return EvalConfig(episodes=episodes, progress=False)
 
 
-def evaluate_tasks(policy, cfg: EvalConfig) -> dict[str, dict]:
-    """SR / AS of ``policy`` on each task; R-n tasks are skipped (with a notice) if their data is missing."""
-    results = {}
-    for task in cfg.tasks:
-        kwargs = dict(num_envs=cfg.num_envs, sim_backend=cfg.sim_backend)
-        if cfg.max_episode_steps is not None:
-            kwargs["max_episode_steps"] = cfg.max_episode_steps
-        if task.startswith("R"):
-            if not random_data_available():
-                print(f"[baseline] skipping {task}: random arrangements missing ({RANDOM_DATA})")
-                continue
-            kwargs["split"] = "test"
-        results[task] = rollout_metrics(f"DexSinGrasp-{task}", policy, cfg.episodes, cfg.seed, kwargs)
-        print(f"[baseline] {task}: SR {100 * results[task]['success_rate']:.0f}%  AS {results[task]['avg_steps']:.0f}")
-    return results
-
-
-def format_table(name: str, results: dict[str, dict]) -> str:
-    """A markdown row block: SR (%) and AS per task, plus their averages."""
-    tasks = list(results)
-    if not tasks:
-        return f"{name}: no task evaluated"
-    sr = [100 * results[t]["success_rate"] for t in tasks]
-    avg_steps = [results[t]["avg_steps"] for t in tasks]
-    head = "| method | " + " | ".join(f"SR {t}" for t in tasks) + " | SR avg | " + " | ".join(f"AS {t}" for t in tasks)
-    head += " | AS avg |"
-    row = f"| {name} | " + " | ".join(f"{v:.0f}" for v in sr) + f" | {sum(sr) / len(sr):.0f} | "
-    row += " | ".join(f"{v:.0f}" for v in avg_steps) + f" | {sum(avg_steps) / len(avg_steps):.0f} |"
-    return "\n".join([head, "|" + "---|" * (head.count("|") - 1), row])
-
-
-def _write_results(run_dir: Path, name: str, results: dict, extra: dict) -> Path:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    path = run_dir / "results.json"
-    path.write_text(json.dumps(dict(method=name, results=results, **extra), indent=2))
-    table = format_table(name, results)
-    (run_dir / "results.md").write_text(table + "\n")
-    print(table)
-    return path
+def evaluate_baseline(name: str, policy, tasks: tuple[str, ...], cfg: EvalConfig, run_dir: Path, extra: dict) -> dict:
+    """Evaluate ``policy`` on ``tasks`` with the shared evaluator; writes ``run_dir/eval/<task>.json``,
+    ``run_dir/results.json`` (the evaluator's run record plus ``extra``) and ``run_dir/table.{md,csv,png}``
+    (the paper's layout, the same writer as ``scripts/evaluate.py``). Returns the run record; tasks that
+    cannot run here (missing random arrangements) are listed under ``skipped``."""
+    run = evaluate(policy, tasks, cfg, method=name, out_dir=str(run_dir / "eval"), log=print)
+    run.update(extra)
+    write_json_atomic(run_dir / "results.json", run)
+    paths = write_reports([run], str(run_dir), title=name)
+    print(Path(paths["markdown"]).read_text())
+    return run
 
 
 def _train_or_reuse(cfg: PPOConfig, checkpoint: str | None, train_fn) -> str:
@@ -121,7 +86,9 @@ class GraspRewardOnlyConfig:
     """skip training and evaluate this checkpoint"""
     ppo: PPOConfig = field(default_factory=lambda: smoke_ppo(env_id="DexSinGrasp-SO"))
     """training (env_id and reward_config.singulation are forced: SO, False)"""
-    eval: EvalConfig = field(default_factory=EvalConfig)
+    tasks: tuple[str, ...] = EVAL_TASKS
+    """tasks to evaluate on"""
+    eval: EvalConfig = field(default_factory=baseline_eval)
 
 
 def run_grasp_reward_only(cfg: GraspRewardOnlyConfig, train_fn=None) -> dict:
@@ -130,9 +97,9 @@ def run_grasp_reward_only(cfg: GraspRewardOnlyConfig, train_fn=None) -> dict:
         replace(cfg.ppo, env_id="DexSinGrasp-SO", run_dir=str(run_dir / "train")), singulation=False
     )
     best = _train_or_reuse(ppo_cfg, cfg.checkpoint, train_fn)
-    results = evaluate_tasks(load_policy(best, device=cfg.eval.device), cfg.eval)
-    _write_results(run_dir, "GraspReward-Only", results, dict(checkpoint=best))
-    return dict(checkpoint=best, results=results)
+    policy = load_policy(best, device=cfg.eval.device)
+    run = evaluate_baseline("GraspReward-Only", policy, cfg.tasks, cfg.eval, run_dir, dict(checkpoint=best))
+    return dict(checkpoint=best, results=run["tasks"], skipped=run["skipped"])
 
 
 # ------------------------------------------------------------------------------ Multi-Stage
@@ -161,7 +128,9 @@ class MultiStageConfig:
     """singulation-policy training (reward_config.objective is forced to "singulation")"""
     grasp: PPOConfig = field(default_factory=lambda: smoke_ppo(env_id="DexSinGrasp-SO"))
     """grasp-policy training (env_id and reward_config.singulation are forced: SO, False)"""
-    eval: EvalConfig = field(default_factory=EvalConfig)
+    tasks: tuple[str, ...] = EVAL_TASKS
+    """tasks to evaluate on"""
+    eval: EvalConfig = field(default_factory=baseline_eval)
 
 
 def run_multi_stage(cfg: MultiStageConfig, train_fn=None) -> dict:
@@ -175,7 +144,6 @@ def run_multi_stage(cfg: MultiStageConfig, train_fn=None) -> dict:
     policy = MultiStagePolicy(
         load_policy(sing_best, device=cfg.eval.device), load_policy(grasp_best, device=cfg.eval.device), cfg.threshold
     )
-    results = evaluate_tasks(policy, cfg.eval)
     extra = dict(singulation_checkpoint=sing_best, grasp_checkpoint=grasp_best, threshold=cfg.threshold)
-    _write_results(run_dir, "Multi-Stage", results, extra)
-    return dict(extra, results=results)
+    run = evaluate_baseline("Multi-Stage", policy, cfg.tasks, cfg.eval, run_dir, extra)
+    return dict(extra, results=run["tasks"], skipped=run["skipped"])

@@ -32,25 +32,19 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
-import dexsingrasp_ms
 from dexsingrasp_ms.io_utils import write_json_atomic
 from dexsingrasp_ms.rl.checkpoint import atomic_copy
 from dexsingrasp_ms.rl.config import PPOConfig
 from dexsingrasp_ms.rl.teacher import TeacherConfig
+from dexsingrasp_ms.tasks import CUBOID_TASKS, DENSE_TASKS, RANDOM_TASKS, TASK_SPECS, random_data_available  # noqa: F401
 
 ORDERS: dict[str, tuple[str, ...]] = {
-    "dense-to-random": ("SO", "D4", "D6", "D8", "R4", "R6", "R8"),
-    "random-to-dense": ("SO", "R4", "R6", "R8", "D4", "D6", "D8"),
-    "scratch": ("D4", "D6", "D8", "R4", "R6", "R8"),
+    "dense-to-random": ("SO", *DENSE_TASKS, *RANDOM_TASKS),
+    "random-to-dense": ("SO", *RANDOM_TASKS, *DENSE_TASKS),
+    "scratch": (*DENSE_TASKS, *RANDOM_TASKS),
 }
 TEACHERS = {"D8": "teacher_D8.pt", "R8": "teacher_R8.pt"}
 STATE_FILE = "curriculum_state.json"
-RANDOM_DATA = Path(dexsingrasp_ms.__file__).resolve().parent / "clutter" / "data" / "random_arrangements.npz"
-
-
-def random_data_available() -> bool:
-    """Whether the shipped random arrangements (needed by the R-n tasks) exist."""
-    return RANDOM_DATA.is_file()
 
 
 @dataclass
@@ -81,8 +75,8 @@ class CurriculumConfig:
     def stage_list(self) -> tuple[str, ...]:
         stages = tuple(self.stages) if self.stages else ORDERS[self.order]
         for s in stages:
-            if s not in dexsingrasp_ms.TASKS:
-                raise ValueError(f"unknown stage {s!r}; tasks are {list(dexsingrasp_ms.TASKS)}")
+            if s not in CUBOID_TASKS:
+                raise ValueError(f"unknown stage {s!r}; tasks are {list(CUBOID_TASKS)}")
         unknown = set(self.stage_iterations) - set(stages)
         if unknown:
             raise ValueError(f"--stage-iterations names stages not in the curriculum: {sorted(unknown)}")
@@ -128,10 +122,11 @@ def run_curriculum(
         else:
             from dexsingrasp_ms.rl.trainer import train as train_fn
     stages = cfg.stage_list()
-    if require_random_data and any(s.startswith("R") for s in stages) and not random_data_available():
+    missing = sorted({str(f) for s in stages if (f := TASK_SPECS[s].data_file) is not None and not f.is_file()})
+    if require_random_data and missing:
         raise FileNotFoundError(
-            f"the R-n stages need the random arrangements {RANDOM_DATA} (scripts/generate_random_arrangements.py); "
-            "or pass --stages SO D4 D6 D8"
+            f"the R-n stages need the random arrangements {', '.join(missing)} "
+            "(scripts/generate_random_arrangements.py); or pass --stages SO D4 D6 D8"
         )
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -31,6 +31,7 @@ import torch
 
 import dexsingrasp_ms  # noqa: F401  (registers the tasks)
 from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
+from dexsingrasp_ms.tasks import env_id, normalize_task
 
 STEPS_FORMAT = "dexsingrasp_ms.rl.demos/1"
 
@@ -84,8 +85,6 @@ def load_steps(path: str | os.PathLike) -> tuple[LabelledSteps, dict]:
 
 def make_rollout_env(task: str, env_kwargs: dict | None = None):
     """The raw state-mode CPU env rollouts run on (no rendering, no auto-reset)."""
-    from dexsingrasp_ms.eval.runner import env_id, normalize_task
-
     task = normalize_task(task)
     kwargs = dict(obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none")
     if task.startswith("R") or task == "Irregular":

@@ -27,7 +27,10 @@ SRs from 20% to 100% between rounds on the same data, the average 95% on held-ou
    the current network's, plus noise ``round_noise``; the visited states are labelled by the
    expert (gated, see above); the labelled steps of all rounds are aggregated and the network is
    trained ``bc_round_steps`` more steps.
-3. **DAPG fine-tuning** (``rl_iterations``, 0 to skip): PPO on the task's own reward (one CPU env,
+3. **Refit** (``refit_steps``, 0 to skip): a freshly initialised actor is cloned on the aggregated
+   steps of ``refit_rounds`` (all by default), so that it does not inherit what the first rounds'
+   weights learnt from labels the later rounds contradict; evaluated like a round.
+4. **DAPG fine-tuning** (``rl_iterations``, 0 to skip): PPO on the task's own reward (one CPU env,
    ``rl_horizon`` steps an iteration, time-outs bootstrapped), the actor's loss plus
    ``lambda0 * lambda1^k`` times the BC loss on a minibatch of the aggregated labelled steps; the
    critic is trained alone for the first ``rl_critic_warmup`` iterations; the observation
@@ -85,6 +88,7 @@ from dexsingrasp_ms.rl.trainer import (
     seed_everything,
     start_run,
 )  # fmt: skip
+from dexsingrasp_ms.tasks import normalize_task
 
 ALGO = "dagger+dapg"
 
@@ -142,6 +146,12 @@ class TeacherConfig:
     """the actor kept after a round is the exponential moving average of its weights over that round's
     steps (decay per step; 0: the last weights): closed-loop success of cloned policies varies a lot
     between neighbouring weights, the average is steadier"""
+    refit_steps: int = 0
+    """after the rounds: a freshly initialised actor is fitted on the aggregated steps for this many Adam
+    steps (with ``bc_ema``) and evaluated like a round (kind ``refit``); 0 skips it. Continued rounds
+    inherit the first rounds' weights and whatever their contradicting labels taught; a refit does not"""
+    refit_rounds: tuple[int, ...] = ()
+    """rounds whose steps the refit uses (empty: all rounds 0..``rounds``)"""
 
     # ------------------------------------------------------------------ DAPG fine-tuning
     rl_iterations: int = 0
@@ -193,25 +203,24 @@ class TeacherConfig:
         for name in ("demo_episodes", "bc_batch", "rl_horizon", "rl_epochs", "rl_minibatches", "eval_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations"):
+        for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations", "refit_steps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.beta0 <= 1.0:
             raise ValueError(f"beta0 must be in [0, 1], got {self.beta0}")
+        bad = [r for r in self.refit_rounds if not 0 <= r <= self.rounds]
+        if bad:
+            raise ValueError(f"refit_rounds {bad} outside the rounds 0..{self.rounds}")
         if self.rl_minibatches > self.rl_horizon:
             raise ValueError(f"rl_minibatches ({self.rl_minibatches}) > rl_horizon ({self.rl_horizon})")
         if self.round_episodes >= 10_000 or self.demo_episodes >= 10_000:
             raise ValueError("at most 9999 episodes a round (round seeds are 10000 apart)")
-        from dexsingrasp_ms.eval.runner import normalize_task
-
-        normalize_task(self.env_id.split(":")[-1])
+        normalize_task(self.env_id)
         self.env_kwargs_dict()
 
     @property
     def task(self) -> str:
-        from dexsingrasp_ms.eval.runner import normalize_task
-
-        return normalize_task(self.env_id.split(":")[-1])
+        return normalize_task(self.env_id)
 
     def round_seeds(self, r: int) -> list[int]:
         n = self.demo_episodes if r == 0 else self.round_episodes
@@ -238,7 +247,7 @@ def bc_fit(
 
 def evaluate_policy(model: ActorCritic, cfg: TeacherConfig) -> dict:
     """SR (0..1) / AS of the deterministic policy on the selection seeds (train arrangements)."""
-    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task, selection_metrics
 
     ecfg = EvalConfig(
         episodes=cfg.eval_episodes, seed_offset=cfg.eval_seed, split="train", progress=False,
@@ -246,7 +255,7 @@ def evaluate_policy(model: ActorCritic, cfg: TeacherConfig) -> dict:
     )  # fmt: skip
     res = evaluate_task(cfg.task, PPOPolicy(model, "cpu"), ecfg)
     model.train()
-    return dict(success_rate=res["sr"] / 100.0, avg_steps=res["as"], episodes=res["episodes"])
+    return selection_metrics(res)
 
 
 def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
@@ -272,7 +281,7 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
     actor_opt = make_adam(actor_params, cfg.rl_actor_lr)
     critic_opt = make_adam(model.critic.parameters(), cfg.rl_critic_lr)
     demo_gen = torch.Generator().manual_seed(cfg.seed * 7919 + 17)
-    st = dict(collected=0, trained=0, rl=0, env_steps=0, wall=0.0)
+    st = dict(collected=0, trained=0, refit=0, rl=0, env_steps=0, wall=0.0)
     best_eval, history = None, []
     if resumed is not None:
         model.load_state_dict(resumed["model"])
@@ -281,6 +290,7 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
         critic_opt.load_state_dict(resumed["critic_optimizer"])
         demo_gen.set_state(resumed["demo_generator"])
         st, best_eval, history = dict(resumed["progress"]), resumed.get("best"), list(resumed.get("history", []))
+        st.setdefault("refit", 0)  # (runs from before the refit stage)
         set_rng_state(resumed["rng"])
         log(f"[teacher] resuming {run_dir}: {st}")
     elif warm is not None:
@@ -362,6 +372,25 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
             atomic_save(checkpoint(), latest_path)
     finally:
         env.close()
+
+    # ---------------------------------------------------------------- refit from scratch
+    if cfg.refit_steps > 0 and not st["refit"]:
+        chosen = list(cfg.refit_rounds) or list(range(cfg.rounds + 1))
+        rounds_upto(cfg.rounds + 1)
+        data = LabelledSteps.cat([rounds[r] for r in chosen])
+        with torch.random.fork_rng():
+            torch.manual_seed(cfg.seed * 1000 + 900)
+            fresh = ActorCritic(obs_dim, act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs)
+        model.actor.load_state_dict(fresh.actor.state_dict())  # the observation normaliser stays round 0's
+        bc_opt = make_adam(model.actor.parameters(), cfg.bc_lr)
+        t0 = time.perf_counter()
+        loss = bc_fit(model, data, cfg.refit_steps, bc_opt, cfg, torch.Generator().manual_seed(cfg.seed * 1000 + 901))
+        st["refit"] = 1
+        logger.log({"bc/refit_loss": loss}, cfg.rounds + 1)
+        extra = dict(bc_loss=round(loss, 5), labelled_steps=len(data), rounds_used=chosen,
+                     bc_s=round(time.perf_counter() - t0))  # fmt: skip
+        record("refit", cfg.rounds + 1, extra)
+        atomic_save(checkpoint(), latest_path)
 
     # ---------------------------------------------------------------- DAPG fine-tuning
     if st["rl"] < cfg.rl_iterations:

@@ -32,14 +32,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task, selection_metrics
 from dexsingrasp_ms.rl import ppo
 from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_copy, atomic_save, load_checkpoint, rng_state, set_rng_state
 from dexsingrasp_ms.rl.config import PPOConfig
-from dexsingrasp_ms.rl.evaluation import make_eval_env, rollout_metrics
 from dexsingrasp_ms.rl.logger import Logger
 from dexsingrasp_ms.rl.networks import ActorCritic
 from dexsingrasp_ms.rl.policy import PPOPolicy
 from dexsingrasp_ms.rl.vec_env import make_vec_env
+from dexsingrasp_ms.tasks import normalize_task
 
 
 @dataclass
@@ -141,10 +142,13 @@ def train(cfg: PPOConfig) -> TrainResult:
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     logger = Logger(run_dir / "tb", purge_step=start_iter if resumed is not None else None)
-    eval_env = None
-    eval_env_id = cfg.eval_env_id or cfg.env_id
+    eval_task = normalize_task(cfg.eval_env_id or cfg.env_id)
     eval_n = cfg.eval_num_envs or (1 if cfg.sim_backend in ("physx_cpu", "cpu") else min(cfg.eval_episodes, 256))
-    eval_kwargs = dict(env_kwargs, num_envs=eval_n, sim_backend=cfg.sim_backend)
+    # selection episodes: fixed seeds, train arrangements (the test split is never selected on)
+    eval_cfg = EvalConfig(
+        episodes=max(1, cfg.eval_episodes), seed_offset=cfg.eval_seed, num_envs=eval_n, sim_backend=cfg.sim_backend,
+        device=str(device), split="train", progress=False, env_kwargs=env_kwargs, success_key=cfg.eval_success_key,
+    )  # fmt: skip
 
     batch_size = cfg.horizon * cfg.num_envs
     minibatch_size = batch_size // cfg.num_minibatches
@@ -257,17 +261,7 @@ def train(cfg: PPOConfig) -> TrainResult:
         last = it == cfg.iterations
         eval_metrics = None
         if cfg.eval_episodes > 0 and ((cfg.eval_every > 0 and it % cfg.eval_every == 0) or last):
-            if eval_env is None:
-                eval_env = make_eval_env(eval_env_id, eval_kwargs)
-            eval_metrics = rollout_metrics(
-                eval_env_id,
-                PPOPolicy(model, device),
-                cfg.eval_episodes,
-                cfg.eval_seed,
-                eval_kwargs,
-                env=eval_env,
-                success_key=cfg.eval_success_key,
-            )
+            eval_metrics = selection_metrics(evaluate_task(eval_task, PPOPolicy(model, device), eval_cfg))
             model.train()
             logger.log({f"eval/{k}": v for k, v in eval_metrics.items()}, it)
             if is_better(eval_metrics, best_eval):
@@ -287,6 +281,4 @@ def train(cfg: PPOConfig) -> TrainResult:
         atomic_copy(latest_path, best_path)
     logger.close()
     envs.close()
-    if eval_env is not None:
-        eval_env.close()
     return TrainResult(run_dir, latest_path, best_path, max(start_iter, cfg.iterations), best_eval)
