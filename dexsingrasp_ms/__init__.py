@@ -16,6 +16,7 @@ from dexsingrasp_ms import (
     envs,  # noqa: E402,F401
 )
 from dexsingrasp_ms.envs import OBS_DIM, OBS_GROUPS, OBS_SLICES, TASKS, RewardConfig  # noqa: E402,F401
+from dexsingrasp_ms.tasks import TASK_SPECS  # noqa: E402
 
-ENV_IDS = [f"DexSinGrasp-{k}" for k in TASKS] + ["DexSinGrasp-Irregular"]
+ENV_IDS = [t.env_id for t in TASK_SPECS.values()]
 __version__ = "0.1.0"

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
 import time
 from contextlib import contextmanager
@@ -30,6 +29,7 @@ import gymnasium as gym
 import torch
 
 import dexsingrasp_ms
+from dexsingrasp_ms.io_utils import atomic_output
 from dexsingrasp_ms.policies import TopDownGraspPolicy
 
 
@@ -47,12 +47,16 @@ class Timer:
 
 
 def wrap(obj, name, timer):
+    """Time ``obj.name`` into ``timer`` (once: wrapping a wrapped method is a no-op)."""
     fn = getattr(obj, name)
+    if getattr(fn, "_timed", False):
+        return
 
     def timed(*args, **kwargs):
         with timer():
             return fn(*args, **kwargs)
 
+    timed._timed = True
     setattr(obj, name, timed)
 
 
@@ -61,10 +65,13 @@ def bench(env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "s
     env = gym.make(env_id, obs_mode=obs_mode, num_envs=1, sim_backend="physx_cpu", render_backend=render)
     u = env.unwrapped
     physics, task, control = Timer(), Timer(), Timer()
-    wrap(u.scene, "step", physics)
-    for name in ("evaluate", "_get_obs_agent", "_get_obs_extra"):
+    for name in ("evaluate", "_robot_pieces", "_get_obs_extra"):
         wrap(u, name, task)
-    wrap(u.agent, "set_action", control)
+
+    def wrap_scene():
+        # a seeded reset rebuilds the scene and the agent on the CPU: time the new ones
+        wrap(u.scene, "step", physics)
+        wrap(u.agent, "set_action", control)
     state_env = gym.make(env_id, obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none")
 
     gen = torch.Generator().manual_seed(0)
@@ -73,6 +80,7 @@ def bench(env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "s
         done = 0
         while done < n:
             obs, _ = env.reset(seed=done)
+            wrap_scene()
             if actions == "scripted":
                 sobs, _ = state_env.reset(seed=done)
                 policy = TopDownGraspPolicy(1)
@@ -146,12 +154,10 @@ def main():
             f"{r['overhead']:.0%} | {r['ratio']:.1f}x |"
         )
     if args.out:
-        tmp = args.out + ".tmp"
-        with open(tmp, "w", newline="") as f:
+        with atomic_output(args.out) as tmp, open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows(rows)
-        os.replace(tmp, args.out)
 
 
 if __name__ == "__main__":

@@ -15,8 +15,6 @@ RecordEpisode output (the CPU renderer works).
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -28,6 +26,7 @@ from mani_skill.utils.wrappers.record import RecordEpisode
 import dexsingrasp_ms
 from dexsingrasp_ms.eval.policies import make_policy
 from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+from dexsingrasp_ms.io_utils import atomic_output
 
 DEFAULT_POLICY = "ckpt:" + str(Path(__file__).resolve().parent.parent / "checkpoints" / "teacher_D8.pt")
 
@@ -45,12 +44,9 @@ def save_pointcloud_png(xyz: np.ndarray, rgb: np.ndarray, path: Path, title: str
         ax.set_ylabel("y")
         ax.set_zlabel("z")
         ax.set_title(f"{title} ({'side' if i == 0 else 'top'} view)")
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=100)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
-    os.chmod(tmp, 0o644)  # mkstemp creates 0600
-    os.replace(tmp, path)
 
 
 def main():

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ from dexsingrasp_ms import scene_config  # noqa: E402
 from dexsingrasp_ms.clutter.layout import to_array  # noqa: E402
 from dexsingrasp_ms.clutter.random_layout import GENERATOR_VERSION, RandomLayoutParams, random_layout  # noqa: E402
 from dexsingrasp_ms.clutter.settle import settle_drift  # noqa: E402
+from dexsingrasp_ms.io_utils import atomic_output  # noqa: E402
 
 NS = (4, 6, 8)
 STREAMS = {"train": 0, "test": 1}
@@ -120,10 +120,8 @@ def main(argv=None):
     }
     out = args.out if args.out.is_absolute() else Path.cwd() / args.out
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with open(tmp, "wb") as f:
+    with atomic_output(out) as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
-    os.replace(tmp, out)
     print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB)")
     for key, info in infos.items():
         print(

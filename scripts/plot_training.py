@@ -6,8 +6,6 @@ python scripts/plot_training.py runs/so_cpu_60min --out docs/so_cpu_training.png
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -15,6 +13,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
+
+from dexsingrasp_ms.io_utils import atomic_output  # noqa: E402
 
 PANELS = [
     ("charts/episode_return", "training episode return"),
@@ -74,11 +74,8 @@ def main():
         ax.grid(alpha=0.3)
     fig.suptitle(args.title or str(args.run_dir))
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=out.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=90)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, out)
+    with atomic_output(out) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
     print(f"wrote {out}")
 
 

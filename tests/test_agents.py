@@ -215,3 +215,43 @@ def test_xarm_rest_pose_puts_palm_above_table_and_palm_action_moves_it():
     moved = agent.palm_link.pose.p - p0
     assert moved[0, 2].item() == pytest.approx(0.1, abs=0.01), moved
     env.close()
+
+
+def _max_palm_rotation(env, tip: str, force) -> float:
+    """Largest root rotation (rad) of the still-commanded hand over 1.5 s while ``force`` (N, world)
+    pushes on the fingertip point of ``tip`` (the load a press on a block puts there)."""
+    import numpy as np
+
+    from dexsingrasp_ms.agents.leap_hand import FINGERTIP_POINT_OFFSET
+
+    u = env.unwrapped
+    env.reset(seed=0)
+    comp = u.agent.robot.links_map[tip]._objs[0]
+
+    def push():
+        pose = comp.entity_pose
+        point = pose.p + pose.to_transformation_matrix()[:3, :3] @ FINGERTIP_POINT_OFFSET
+        comp.add_force_at_point(np.asarray(force, float), point)
+
+    u._before_simulation_step = push
+    worst = 0.0
+    for _ in range(90):
+        env.step(torch.zeros(1, 22))
+        worst = max(worst, float(u.agent.robot.get_qpos()[0, 3:6].abs().max()))
+    return worst
+
+
+def test_locked_rotation_holds_the_palm_under_a_10_newton_fingertip_load():
+    """Issue: with rotation disabled the palm tilted ~0.09 rad under 4 N on a tip. Measured here:
+    the root drives alone tilt it by 0.1-0.3 rad under 10 N; ``lock_rotation`` holds it within 0.01."""
+    import gymnasium as gym
+
+    forces = ([0, 0, 10], [0, 0, -10], [10, 0, 0], [-10, 0, 0])
+    loads = [(tip, f) for tip in ("fingertip", "thumb_fingertip") for f in forces]
+    locked = gym.make("DexSinGrasp-SO", obs_mode="state", action_config={"lock_rotation": True})
+    for tip, f in loads:
+        assert _max_palm_rotation(locked, tip, f) < 0.01, (tip, f)
+    obs = locked.unwrapped.get_obs()
+    assert torch.isfinite(obs).all()  # the observation scales by the nominal limits, not the locked [0, 0]
+    compliant = gym.make("DexSinGrasp-SO", obs_mode="state")
+    assert _max_palm_rotation(compliant, "fingertip", [0, 0, 10]) > 0.1  # the default (shipped policies)

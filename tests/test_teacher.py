@@ -298,3 +298,28 @@ def test_bad_inputs_name_the_problem(tmp_path):
     (tmp_path / "c" / "run" / "data" / "round_001.pt").write_bytes(b"truncated")
     with pytest.raises(ValueError, match="round_001.pt"):
         train_teacher(replace(cfg, resume=True, rounds=2), log=lambda *_: None)
+
+
+def test_refit_starts_a_fresh_actor_on_the_chosen_rounds_and_runs_once(tmp_path):
+    cfg = tiny(tmp_path, eval_episodes=0)
+    first = train_teacher(cfg, log=lambda *_: None)
+    before = load_checkpoint(first.latest)
+    refit = replace(cfg, resume=True, refit_steps=15, refit_rounds=(1,))
+    out = train_teacher(refit, log=lambda *_: None)
+    ckpt = load_checkpoint(out.latest)
+    entry = ckpt["history"][-1]
+    round1 = load_steps(tmp_path / "run" / "data" / "round_001.pt")[0]
+    assert entry["kind"] == "refit" and entry["rounds_used"] == [1] and entry["labelled_steps"] == len(round1)
+    assert ckpt["progress"]["refit"] == 1 and ckpt["progress"]["trained"] == 2  # no round redone
+    # the actor changed, the observation normaliser (fitted to round 0) did not
+    changed = [k for k in before["model"] if not torch.equal(before["model"][k], ckpt["model"][k])]
+    assert changed and all(k.startswith("actor.") for k in changed)
+    # the fresh actor is seeded: the same refit elsewhere gives the same weights
+    other = train_teacher(replace(cfg, run_dir=str(tmp_path / "again")), log=lambda *_: None)
+    again = load_checkpoint(train_teacher(replace(refit, run_dir=other.run_dir.as_posix()), log=lambda *_: None).latest)
+    assert all(torch.equal(again["model"][k], ckpt["model"][k]) for k in ckpt["model"])
+    # done once: resuming again changes nothing
+    same = load_checkpoint(train_teacher(refit, log=lambda *_: None).latest)
+    assert all(torch.equal(same["model"][k], ckpt["model"][k]) for k in ckpt["model"])
+    with pytest.raises(ValueError, match="refit_rounds"):
+        train_teacher(replace(refit, refit_rounds=(7,)), log=lambda *_: None)

@@ -112,6 +112,13 @@ class ActionConfig:
     """Use the rotation part of the palm action (the original method keeps it off)."""
     finger_smoothing: float = ctl.FINGER_SMOOTHING
     """lambda of the finger target smoothing."""
+    lock_rotation: bool = False
+    """floating hand with ``enable_rotation`` off: lock the palm's roll, pitch and yaw joints (PhysX
+    limits [0, 0]). Their drives alone let a 10 N fingertip load tilt the palm by up to 0.32 rad
+    (raising their stiffness 10-100x changes nothing; the load passes through the light dummy
+    links); locked, under 0.004 rad, at the same step time. Off by default: the scripted
+    singulation and every shipped policy were made with the compliant palm, and lose with it
+    locked (D-4, 12 test seeds: scripted 67%, teacher_D4 42%; unlocked 95-100% / 95%)."""
 
 
 def _materials(links: list[str]) -> dict:
@@ -164,6 +171,11 @@ class _LeapHandBase(BaseAgent):
             ),
         )
 
+    def _after_loading_articulation(self):
+        # the joints' nominal limits, kept for observations and the scripted policies before any
+        # joint is locked (a locked joint's PhysX limits are [0, 0])
+        self._nominal_qlimits = self.robot.get_qlimits()[0].clone()
+
     def _after_init(self):
         self.palm_link = self.robot.links_map[PALM_LINK]
         self.hand_links = [self.robot.links_map[n] for n in HAND_LINKS]
@@ -183,6 +195,8 @@ class _LeapHandBase(BaseAgent):
         self.obs_joint_indices = torch.tensor(
             [names.index(n) for n in self.palm_joints + HAND_JOINTS], device=self.device
         )
+        #: (22, 2) nominal limits of the observation's joints (its [-1, 1] scaling)
+        self.obs_qlimits = self._nominal_qlimits.to(self.device)[self.obs_joint_indices]
 
     def set_action(self, action):
         """ManiSkill's ``BaseAgent.set_action`` with its NaN check done in torch: ``np.isnan`` on a
@@ -302,8 +316,8 @@ class _LeapHandBase(BaseAgent):
     def joint_state(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """qpos, qvel, qf (B, 22) in observation order, and the (22, 2) limits."""
         idx = self.obs_joint_indices
-        limits = self.robot.get_qlimits()[0, idx]
-        return self.robot.get_qpos()[:, idx], self.robot.get_qvel()[:, idx], self.robot.get_qf()[:, idx], limits
+        robot = self.robot
+        return robot.get_qpos()[:, idx], robot.get_qvel()[:, idx], robot.get_qf()[:, idx], self.obs_qlimits
 
 
 # ------------------------------------------------------------------------------------------- floating
@@ -318,6 +332,15 @@ class FloatingLeapHand(_LeapHandBase):
     urdf_path = str(ASSET_DIR / "floating_leap_hand_right.urdf")
     keyframes = dict(rest=Keyframe(pose=sapien.Pose(p=[0, 0, 0.3]), qpos=np.zeros(22)))
     _palm_pd = (ctl.FLOATING_PALM_STIFFNESS, ctl.FLOATING_PALM_DAMPING, ctl.FLOATING_PALM_FORCE_LIMIT)
+
+    def _after_loading_articulation(self):
+        super()._after_loading_articulation()
+        cfg = self.action_config
+        if cfg.lock_rotation and not cfg.enable_rotation:
+            for joint in self.robot.active_joints:
+                if joint.name in ROOT_JOINTS[3:]:  # roll, pitch, yaw
+                    for obj in joint._objs:  # one per sub-scene
+                        obj.set_limits([[0.0, 0.0]])
 
     def _palm_config(self):
         cfg = self.action_config

@@ -61,6 +61,8 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from .geometry import _cross, point_segment_distance
+
 GENERATOR_VERSION = 1
 NUM_PIECES = 7
 NUM_NEIGHBOURS = NUM_PIECES - 1
@@ -216,10 +218,6 @@ class LayoutRejected(Exception):
 
 
 # --------------------------------------------------------------------------------- 2D helpers
-def _cross(a, b):
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
 def polygon_area(poly: np.ndarray) -> float:
     """Signed area (positive for CCW)."""
     x, y = poly[:, 0], poly[:, 1]
@@ -245,12 +243,9 @@ def points_in_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
 
 
 def points_polygon_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Distance (N,) from points to the boundary of a polygon."""
+    """Distance (N,) from points to the boundary of a (possibly concave) polygon."""
     p = np.asarray(points, dtype=np.float64)[:, None]
-    a, b = poly[None], np.roll(poly, -1, axis=0)[None]
-    d = b - a
-    t = np.clip(((p - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * d), axis=-1).min(-1)
+    return point_segment_distance(p, poly[None], np.roll(poly, -1, axis=0)[None]).min(-1)
 
 
 def signed_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -292,9 +287,7 @@ def segments_min_distance(a0, a1, b0, b1) -> float:
         return 0.0
 
     def pt_seg(p, s0, s1):
-        d = s1 - s0
-        t = np.clip(((p[:, None] - s0[None]) * d[None]).sum(-1) / np.maximum((d * d).sum(-1), 1e-300), 0, 1)
-        return np.linalg.norm(p[:, None] - (s0[None] + t[..., None] * d[None]), axis=-1).min()
+        return point_segment_distance(p[:, None], s0[None], s1[None]).min()
 
     return float(min(pt_seg(a0, b0, b1), pt_seg(b0, a0, a1)))
 
@@ -517,7 +510,22 @@ def _face_walk(nodes: list[np.ndarray], edges: list[tuple[int, int, np.ndarray, 
 
 
 def _try_layout(rng: np.random.Generator, p: IrregularParams) -> Layout2D:
+    """One draw of the seven-piece arrangement, in six stages; any stage may reject the draw
+    (:class:`LayoutRejected`), and the caller draws again from the same generator."""
     a = p.size / 2
+    curves = _draw_curves(rng, p, a)
+    _check_endpoints(curves, p, a)
+    inserts, crossings = _crossings(curves, p)
+    nodes, edges = _arrangement_graph(curves, inserts, crossings, p, a)
+    faces_sorted = _pick_faces(_face_walk(nodes, edges), edges, p)
+    polys = _kerf_polygons(faces_sorted, p)
+    return Layout2D(curves=curves, crossings=crossings, faces=faces_sorted, polygons=polys, attempts=0)
+
+
+def _draw_curves(rng: np.random.Generator, p: IrregularParams, a: float) -> list[np.ndarray]:
+    """Stage 1: three wavy cuts around the centre, roughly 120 degrees apart, clipped to the square
+    of half-size ``a``. The three half-planes ``n.x <= off`` of their base lines make a triangle
+    around the (jittered) centre."""
     base = rng.uniform(0, 2 * np.pi)
     jitter = np.radians(p.angle_jitter_deg)
     shift = rng.uniform(-p.centre_jitter, p.centre_jitter, size=2)
@@ -526,10 +534,12 @@ def _try_layout(rng: np.random.Generator, p: IrregularParams) -> Layout2D:
         ang = base + k * 2 * np.pi / 3 + rng.uniform(-jitter, jitter)
         n = np.array([np.cos(ang), np.sin(ang)])
         off = rng.uniform(*p.line_offset) + float(n @ shift)
-        # the line n.x = off; the three half-planes n.x <= off make a triangle around the centre
         curves.append(_clip_to_square(_curve_points(rng, p, ang, off), a, p))
+    return curves
 
-    # boundary endpoints
+
+def _check_endpoints(curves: list[np.ndarray], p: IrregularParams, a: float) -> None:
+    """Stage 2: the cuts' six ends are spread along the boundary and away from the corners."""
     ends = [c[0] for c in curves] + [c[-1] for c in curves]
     coords = np.array([_boundary_coord(q, a) for q in ends])
     per = 8 * a
@@ -541,10 +551,13 @@ def _try_layout(rng: np.random.Generator, p: IrregularParams) -> Layout2D:
     if corner_d.min() < p.min_corner_gap:
         raise LayoutRejected("curve endpoint too close to a corner")
 
-    # pairwise crossings
+
+def _crossings(curves: list[np.ndarray], p: IrregularParams):
+    """Stage 3: each pair of cuts crosses exactly once, steeply enough, the three crossings apart.
+    Returns, per curve, the (segment, fraction, node) of its crossings, and the crossings (3, 2)
+    (node ids 0..2)."""
     inserts: dict[int, list[tuple[int, float, int]]] = {0: [], 1: [], 2: []}
     crossings = []
-    node_pts: list[np.ndarray] = []
     for i, j in ((0, 1), (0, 2), (1, 2)):
         ci, cj = curves[i], curves[j]
         si, sj, s, t = _segment_intersections(ci[:-1], ci[1:], cj[:-1], cj[1:])
@@ -556,8 +569,7 @@ def _try_layout(rng: np.random.Generator, p: IrregularParams) -> Layout2D:
         cosang = abs(float(di @ dj)) / (np.linalg.norm(di) * np.linalg.norm(dj))
         if np.degrees(np.arccos(min(1.0, cosang))) < p.min_crossing_angle_deg:
             raise LayoutRejected("curves cross at a shallow angle")
-        node = len(node_pts)
-        node_pts.append(q)
+        node = len(crossings)
         crossings.append(q)
         inserts[i].append((int(si[0]), float(s[0]), node))
         inserts[j].append((int(sj[0]), float(t[0]), node))
@@ -565,10 +577,15 @@ def _try_layout(rng: np.random.Generator, p: IrregularParams) -> Layout2D:
     sep = [np.linalg.norm(crossings[i] - crossings[j]) for i, j in ((0, 1), (0, 2), (1, 2))]
     if min(sep) < p.min_crossing_separation:
         raise LayoutRejected("crossings too close together")
+    return inserts, crossings
 
-    # graph: crossing nodes 0..2, then boundary nodes (curve endpoints and corners)
+
+def _arrangement_graph(curves, inserts, crossings: np.ndarray, p: IrregularParams, a: float):
+    """Stage 4: the planar graph of the cuts and the square's boundary. Nodes: the crossings
+    (0..2), then the cuts' ends and the four corners; edges (u, v, polyline, is_boundary): the cuts
+    split at their crossings, then the boundary between consecutive boundary nodes."""
     bnodes = []  # (coord, node id)
-    nodes = list(node_pts)
+    nodes = list(crossings)
     end_node = {}
     for k, c in enumerate(curves):
         for which, q in (("start", c[0]), ("end", c[-1])):
@@ -603,8 +620,13 @@ def _try_layout(rng: np.random.Generator, p: IrregularParams) -> Layout2D:
     bnodes.sort()
     for (_, n0), (_, n1) in zip(bnodes, bnodes[1:] + bnodes[:1], strict=True):
         edges.append((n0, n1, np.stack([nodes[n0], nodes[n1]]), True))
+    return nodes, edges
 
-    faces = _face_walk(nodes, edges)
+
+def _pick_faces(faces, edges, p: IrregularParams) -> list[np.ndarray]:
+    """Stage 5: exactly seven bounded faces, one of them touching no boundary edge and holding the
+    centre (the target, within the area and thickness ranges); neighbours big and thick enough.
+    Returns the target, then the neighbours by angle around the target's centroid."""
     bounded = [f for f in faces if f[2] > 0]
     if len(bounded) != NUM_PIECES or len(faces) != NUM_PIECES + 1:
         raise LayoutRejected(f"arrangement has {len(bounded)} bounded faces")
@@ -628,8 +650,11 @@ def _try_layout(rng: np.random.Generator, p: IrregularParams) -> Layout2D:
             raise LayoutRejected("a neighbour piece is too thin")
     tc = polygon_centroid(target)
     ang = [np.arctan2(*(polygon_centroid(q) - tc)[::-1]) % (2 * np.pi) for q in others]
-    faces_sorted = [target] + [others[i] for i in np.argsort(ang, kind="stable")]
+    return [target] + [others[i] for i in np.argsort(ang, kind="stable")]
 
+
+def _kerf_polygons(faces_sorted: list[np.ndarray], p: IrregularParams) -> list[np.ndarray]:
+    """Stage 6: every face shrunk by half the saw kerf, still simple, all pairs a kerf apart."""
     polys = []
     for f in faces_sorted:
         q = clean_polygon(offset_polygon(f, p.kerf / 2))
@@ -641,7 +666,7 @@ def _try_layout(rng: np.random.Generator, p: IrregularParams) -> Layout2D:
             d = segments_min_distance(*_segments(polys[i]), *_segments(polys[j]))
             if d < 0.999 * p.kerf:
                 raise LayoutRejected("pieces closer than the kerf")
-    return Layout2D(curves=curves, crossings=crossings, faces=faces_sorted, polygons=polys, attempts=0)
+    return polys
 
 
 def _rng(seed: int) -> np.random.Generator:

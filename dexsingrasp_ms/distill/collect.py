@@ -27,7 +27,7 @@ import torch
 
 from dexsingrasp_ms.distill import trajectories as tj
 from dexsingrasp_ms.io_utils import write_json_atomic
-from dexsingrasp_ms.tasks import normalize_task
+from dexsingrasp_ms.tasks import env_id, normalize_task, task_spec, uses_split
 
 #: The paper's mix: D-4 and R-4 10% each, D-6, D-8, R-6, R-8 20% each.
 PAPER_MIX = {"D4": 0.1, "D6": 0.2, "D8": 0.2, "R4": 0.1, "R6": 0.2, "R8": 0.2}
@@ -78,7 +78,7 @@ def teacher_spec(cfg: CollectConfig, task: str) -> str:
     for k, v in cfg.teachers.items():
         if normalize_task(k) == task:
             return v
-    return cfg.dense_teacher if task.startswith("D") else cfg.random_teacher
+    return cfg.random_teacher if task_spec(task).layout == "random" else cfg.dense_teacher
 
 
 def episode_targets(total: int, mix: dict) -> dict[str, int]:
@@ -118,11 +118,11 @@ def make_collection_env(task: str, cfg: CollectConfig):
     )
     if not torch.cuda.is_available():
         kwargs["render_backend"] = "cpu"
-    if task.startswith("R"):
+    if uses_split(task):
         kwargs["split"] = cfg.split
     if cfg.learner is not None:
         kwargs["student_encoder"] = str(cfg.learner)
-    env = gym.make(f"DexSinGrasp-{task}", **kwargs)
+    env = gym.make(env_id(task), **kwargs)
     env_info = dict(
         env_id=f"dexsingrasp_ms:DexSinGrasp-{task}",
         env_kwargs=kwargs,

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -45,7 +44,7 @@ from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset
 from dexsingrasp_ms.distill.networks import build_student
 from dexsingrasp_ms.distill.pretrain import PretrainConfig, load_encoder, pretrain_autoencoder
 from dexsingrasp_ms.envs.observation import STUDENT_DIM
-from dexsingrasp_ms.io_utils import torch_save_atomic, write_json_atomic
+from dexsingrasp_ms.io_utils import copy_atomic, torch_save_atomic, write_json_atomic
 from dexsingrasp_ms.rl import dapg
 
 
@@ -232,6 +231,5 @@ def train_dagger(cfg: DaggerConfig, log=print) -> dict:
                 f"rollout SR {100 * outcome['sr']:.0f}%, BC loss {loss:.4f} -> {path}"
             )
     final = os.path.join(cfg.out_dir, "student.pt")
-    shutil.copyfile(cfg.student_path(cfg.rounds), final + ".tmp")
-    os.replace(final + ".tmp", final)
+    copy_atomic(cfg.student_path(cfg.rounds), final)
     return dict(history=[history[k] for k in sorted(history)], student=final)

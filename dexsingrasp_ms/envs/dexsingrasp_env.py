@@ -98,6 +98,8 @@ class DexSinGraspEnv(BaseEnv):
     SUPPORTED_ROBOTS = list(AGENT_UIDS.values())
     SUPPORTED_REWARD_MODES = ["dense", "normalized_dense", "sparse", "none"]
     SUPPORTED_OBS_MODES = ["state", "state_dict", "pointcloud", "none", "sensor_data", "rgb", "depth", "rgbd"]
+    #: clutter kinds this class builds (``layout=``); a subclass with other clutter names its own
+    LAYOUTS = ("dense", "random")
 
     def __init__(
         self,
@@ -121,8 +123,8 @@ class DexSinGraspEnv(BaseEnv):
         **kwargs,
     ):
         self.rebuild_on_seeded_reset = bool(rebuild_on_seeded_reset)
-        if layout not in ("dense", "random"):
-            raise ValueError(f"layout must be 'dense' or 'random', got {layout!r}")
+        if layout not in self.LAYOUTS:
+            raise ValueError(f"layout must be one of {self.LAYOUTS}, got {layout!r}")
         if not 0 <= num_neighbours <= MAX_NEIGHBOURS:
             raise ValueError(f"num_neighbours must be in [0, {MAX_NEIGHBOURS}], got {num_neighbours}")
         if split not in ("train", "test"):
@@ -173,7 +175,7 @@ class DexSinGraspEnv(BaseEnv):
             raise ValueError(f"pointcloud_sampler must be 'voxel' or 'fps', got {pointcloud_sampler!r}")
         self.pointcloud_sampler = pointcloud_sampler
         self.camera_resolution = tuple(camera_resolution)
-        self.piece_types = [] if num_neighbours == 0 else ([0] if layout == "dense" else [0, 1, 2])
+        self.piece_types = [] if num_neighbours == 0 else ([0, 1, 2] if layout == "random" else [0])
         if layout == "random":
             from dexsingrasp_ms.clutter.arrangements import load_random_arrangements
 
@@ -265,8 +267,18 @@ class DexSinGraspEnv(BaseEnv):
         self.table = self._box("table", [tx / 2, ty / 2, tz / 2], 1000, [0.75, 0.7, 0.62, 1], table_pose, static=True)
 
     def _load_scene(self, options: dict):
-        h = sc.TABLE_HEIGHT
+        """The table, then the task's clutter (:meth:`_load_clutter`), then the per-env buffers every
+        task shares (:meth:`_init_task_buffers`), then this build's physics randomisation."""
         self._load_table()
+        static = self._load_clutter()
+        self._init_task_buffers(static)
+        self._randomize_physics()
+
+    def _load_clutter(self) -> list:
+        """Build the target and neighbour actors and the task's layout tables; returns the static
+        actors besides the table that the point cloud leaves out. Cuboid tasks: the target cube,
+        one actor per (slot, piece type), parked on a shelf below the table while unused."""
+        h = sc.TABLE_HEIGHT
         shelf_pose = sapien.Pose(p=[0, 0, h + PARK_SHELF_TOP - 0.01])
         self.park_shelf = self._box("park_shelf", [0.48, 0.48, 0.01], 1000, [0.3, 0.3, 0.3, 1], shelf_pose, static=True)
         self.target = self._box(
@@ -287,25 +299,26 @@ class DexSinGraspEnv(BaseEnv):
                 )  # fmt: skip
             self.pieces.append(row)
         self._target_surface = torch.as_tensor(box_surface_points([CUBE_HALF] * 3, 1024), device=self.device)
-        self._goal = torch.tensor(sc.GOAL_POS, device=self.device) + torch.tensor([0, 0, h], device=self.device)
         self._park = torch.tensor(
             [[park_position(s, t) for t in self.piece_types] for s in range(len(self.pieces))], device=self.device
         ).reshape(len(self.pieces), len(self.piece_types), 3) + torch.tensor([0, 0, h], device=self.device)
         if self.layout == "random":
             self._arrangements = torch.as_tensor(np.array(self._arrangements_np), device=self.device)
         self._piece_kinds = torch.as_tensor(self.piece_types, device=self.device)  # (T,) type of pieces[s][k]
+        return [self.park_shelf]
+
+    def _init_task_buffers(self, static_actors: list) -> None:
+        """Per-env buffers of every task (goal, episode start, success latch, previous action)."""
+        b, dev = self.num_envs, self.device
+        self._goal = torch.tensor(sc.GOAL_POS, device=dev) + torch.tensor([0, 0, sc.TABLE_HEIGHT], device=dev)
         self._pose_reader = None
-        self._exclude_seg_ids = torch.tensor(
-            [int(self.table.per_scene_id[0]), int(self.park_shelf.per_scene_id[0])], device=self.device
-        )
-        b = self.num_envs
-        self._prev_action = torch.zeros(b, 22, device=self.device)
-        self._slot_type = torch.full((b, MAX_NEIGHBOURS), -1, dtype=torch.long, device=self.device)
-        self._neigh_init = torch.zeros(b, MAX_NEIGHBOURS, 3, device=self.device)
-        self._target_init = torch.zeros(b, 3, device=self.device)
-        self._success = torch.zeros(b, dtype=torch.bool, device=self.device)
-        self._first_success = torch.full((b,), -1, dtype=torch.long, device=self.device)
-        self._randomize_physics()
+        self._exclude_seg_ids = torch.tensor([int(a.per_scene_id[0]) for a in [self.table, *static_actors]], device=dev)
+        self._prev_action = torch.zeros(b, 22, device=dev)
+        self._slot_type = torch.full((b, MAX_NEIGHBOURS), -1, dtype=torch.long, device=dev)
+        self._neigh_init = torch.zeros(b, MAX_NEIGHBOURS, 3, device=dev)
+        self._target_init = torch.zeros(b, 3, device=dev)
+        self._success = torch.zeros(b, dtype=torch.bool, device=dev)
+        self._first_success = torch.full((b,), -1, dtype=torch.long, device=dev)
 
     def _randomize_physics(self) -> None:
         """Draw and apply this build's physics randomisation (:mod:`.domain_randomization`);
@@ -334,7 +347,9 @@ class DexSinGraspEnv(BaseEnv):
 
     # ------------------------------------------------------------------------------ episodes
     def sample_layout(self, n_envs: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """A batch of layouts: neighbour xy (n, 8, 2), yaw (n, 8), piece type (n, 8) with -1 unused."""
+        """A batch of cuboid layouts: neighbour xy (n, 8, 2), yaw (n, 8), piece type (n, 8) with -1 unused."""
+        if self.layout not in ("dense", "random"):
+            raise ValueError(f"sample_layout draws cuboid layouts; this task's layout is {self.layout!r}")
         k, dev = self.num_neighbours, self.device
         xy = torch.zeros(n_envs, MAX_NEIGHBOURS, 2, device=dev)
         yaw = torch.zeros(n_envs, MAX_NEIGHBOURS, device=dev)
@@ -356,6 +371,22 @@ class DexSinGraspEnv(BaseEnv):
         return xy, yaw, types
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        """Place the clutter (:meth:`_place_clutter`), restart the shared per-env buffers, reset the robot."""
+        with torch.device(self.device):
+            n = len(env_idx)
+            target_init, neigh_init, slot_type = self._place_clutter(env_idx)
+            self._slot_type[env_idx] = slot_type
+            self._neigh_init[env_idx] = neigh_init
+            self._target_init[env_idx] = target_init
+            self._prev_action[env_idx] = 0.0
+            self._success[env_idx] = False
+            self._first_success[env_idx] = -1
+            self._reset_robot(n)
+
+    def _place_clutter(self, env_idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Pose the clutter of the envs ``env_idx`` at rest for a new episode; returns the target's
+        initial centre (n, 3), the neighbour slots' initial centres (n, 8, 3) and their piece types
+        (n, 8), -1 for unused slots. Cuboid tasks: a :meth:`sample_layout` draw, unused pieces parked."""
         with torch.device(self.device):
             n = len(env_idx)
             h = sc.TABLE_HEIGHT
@@ -377,14 +408,9 @@ class DexSinGraspEnv(BaseEnv):
             for actor in [self.target]:
                 actor.set_linear_velocity(torch.zeros(n, 3))
                 actor.set_angular_velocity(torch.zeros(n, 3))
-            self._slot_type[env_idx] = types
-            self._neigh_init[env_idx] = torch.cat([xy, torch.full((n, MAX_NEIGHBOURS, 1), h + CUBE_HALF)], dim=-1)
-            self._target_init[env_idx] = torch.tensor([0.0, 0.0, h + CUBE_HALF], device=self.device)
-            self._prev_action[env_idx] = 0.0
-            self._success[env_idx] = False
-            self._first_success[env_idx] = -1
-
-            self._reset_robot(n)
+            neigh_init = torch.cat([xy, torch.full((n, MAX_NEIGHBOURS, 1), h + CUBE_HALF)], dim=-1)
+            target_init = torch.tensor([0.0, 0.0, h + CUBE_HALF], device=self.device).expand(n, 3)
+            return target_init, neigh_init, types
 
     def _reset_robot(self, n: int):
         """Put the robot of the n envs being reset at its rest keyframe (optional hand noise)."""
@@ -468,19 +494,33 @@ class DexSinGraspEnv(BaseEnv):
     def _neighbour_mask(self) -> torch.Tensor:
         return self._slot_type >= 0
 
-    def evaluate(self) -> dict[str, Any]:
+    def read_bodies(self) -> dict[str, torch.Tensor]:
+        """One read of the simulator's body poses, the only place a step reads them: the target's
+        pose ``target_raw`` (B, 7), every piece's pose ``piece_poses``, the palm point ``palm_point``
+        (B, 3), the palm link's orientation ``palm_quat`` (B, 4, wxyz) and the 21 hand points
+        ``hand_points`` (B, 21, 3). :meth:`evaluate` calls it and hands the observation's part on in
+        ``info["_reads"]``; the observation reads it from there (ManiSkill builds observations
+        from ``get_info()``'s result), or reads afresh when given an info without it."""
         traw, piece_poses = self._object_poses()
-        target_pos = traw[:, :3]
-        target_points, target_sq = self._target_points(traw)
         links = self.agent.hand_link_poses()
         palm, hand_points = self.agent.hand_keypoints(links)
+        return dict(
+            target_raw=traw, piece_poses=piece_poses, palm_point=palm, palm_quat=links[:, 0, 3:],
+            hand_points=hand_points,
+        )  # fmt: skip
+
+    def _obs_reads(self, info: dict | None) -> dict[str, torch.Tensor]:
+        reads = (info or {}).get("_reads")
+        return reads if reads is not None else self.read_bodies()
+
+    def evaluate(self) -> dict[str, Any]:
+        reads = self.read_bodies()
+        traw, piece_poses = reads["target_raw"], reads["piece_poses"]
+        palm, hand_points = reads["palm_point"], reads["hand_points"]
+        target_pos = traw[:, :3]
+        target_points, target_sq = self._target_points(traw)
         tips = hand_points[:, -4:]
         d = hand_target_distances(palm, tips, hand_points, target_points, target_sq)
-        # this step's reads, reused by the observation (one pose read per body per step)
-        self._palm_point = palm
-        self._palm_quat = links[:, 0, 3:]
-        self._hand_points = hand_points
-        self._target_raw = traw
         mask = self._neighbour_mask()
         if self.pieces:
             neigh = self.neighbour_positions(piece_poses)
@@ -514,6 +554,7 @@ class DexSinGraspEnv(BaseEnv):
             min_neighbour_displacement=min_s,
             reward_terms={k: v for k, v in terms.items() if k != "reward"},
             _dense_reward=reward,
+            _reads={k: v for k, v in reads.items() if k != "piece_poses"},
         )
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
@@ -523,18 +564,35 @@ class DexSinGraspEnv(BaseEnv):
         return info["_dense_reward"] / self.reward_cfg.max_reward
 
     # -------------------------------------------------------------------------------- observations
+    def _get_obs_state_dict(self, info: dict):
+        return dict(agent=self._robot_pieces(self._obs_reads(info)), extra=self._get_obs_extra(info))
+
+    def _get_obs_with_sensor_data(self, info: dict, apply_texture_transforms: bool = True) -> dict:
+        return dict(
+            agent=self._robot_pieces(self._obs_reads(info)),
+            extra=self._get_obs_extra(info),
+            sensor_param=self.get_sensor_params(),
+            sensor_data=self._get_obs_sensor_data(apply_texture_transforms),
+        )
+
     def _get_obs_agent(self):
+        """The robot pieces of the observation from a fresh :meth:`read_bodies`."""
+        return self._robot_pieces(self.read_bodies())
+
+    def _robot_pieces(self, reads: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The observation's robot pieces (:data:`~dexsingrasp_ms.envs.observation.ROBOT_PIECES`);
+        joint states are read here, body poses come from ``reads`` (:meth:`read_bodies`)."""
         robot, idx = self.agent.robot, self.agent.obs_joint_indices
         qpos, qvel = robot.get_qpos()[:, idx], robot.get_qvel()[:, idx]  # read once, shared with the forces
-        limits = robot.get_qlimits()[0, idx]
-        ppos = self._palm_point.clone()
+        limits = self.agent.obs_qlimits
+        ppos = reads["palm_point"].clone()
         ppos[:, 2] -= sc.TABLE_HEIGHT
         pieces = dict(
             joint_pos=ob.normalize_joint_pos(qpos, limits),
             joint_vel=ctl.VELOCITY_OBS_SCALE * qvel,
             joint_force=10.0 * self.joint_drive_forces(qpos, qvel),
             palm_pos=ppos,
-            palm_euler=quat_to_euler_xyz(self._palm_quat),  # evaluate() read the palm link this step
+            palm_euler=quat_to_euler_xyz(reads["palm_quat"]),
             prev_action=self._prev_action,
         )
         return ob.clip_pieces(pieces)
@@ -587,7 +645,7 @@ class DexSinGraspEnv(BaseEnv):
 
     def _privileged_pieces(self, info: dict, time: torch.Tensor) -> dict[str, torch.Tensor]:
         """The teacher's object, hand-object, time and singulation pieces (simulator state)."""
-        traw = self._target_raw  # read by evaluate() this step
+        traw = self._obs_reads(info)["target_raw"]
         pos = traw[:, :3].clone()
         pos[:, 2] -= sc.TABLE_HEIGHT
         return dict(
@@ -644,7 +702,7 @@ class DexSinGraspEnv(BaseEnv):
             if self.student_obs:
                 xyzw = obs["pointcloud"]["xyzw"]
                 xyz, valid = xyzw[..., :3], xyzw[..., 3] > 0.5
-                hand = self._hand_points  # read by evaluate() this step
+                hand = self._obs_reads(info)["hand_points"]
                 obs["student_state"] = ob.student_state(robot, time, hand, xyz, valid, sc.TABLE_HEIGHT)
                 if self._student_encoder is not None:
                     obs["student"] = torch.cat([obs["student_state"], self.student_feature(xyz)], dim=-1)

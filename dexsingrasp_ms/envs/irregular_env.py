@@ -84,6 +84,8 @@ def target_surface_points(inst: irr.IrregularClutter, n: int = SURFACE_POINTS, s
 class DexSinGraspIrregularEnv(DexSinGraspEnv):
     """DexSinGrasp-Irregular (see the module doc)."""
 
+    LAYOUTS = ("irregular",)
+
     def __init__(
         self,
         *args,
@@ -120,13 +122,12 @@ class DexSinGraspIrregularEnv(DexSinGraspEnv):
         self.instance_index = np.zeros(num_envs, dtype=np.int64)
         super().__init__(
             *args,
-            layout="dense",  # validated by the base class; every layout method is overridden here
+            layout="irregular",
             num_neighbours=NUM_NEIGHBOURS,
             split=split,
             reconfiguration_freq=reconfiguration_freq,
             **kwargs,
         )
-        self.layout = "irregular"
 
     # ----------------------------------------------------------------------------------- loading
     def _piece_builder(self, inst: irr.IrregularClutter, k: int, scene_idx: int, colour):
@@ -145,9 +146,10 @@ class DexSinGraspIrregularEnv(DexSinGraspEnv):
         builder.set_scene_idxs([scene_idx])
         return builder
 
-    def _load_scene(self, options: dict):
+    def _load_clutter(self) -> list:
+        """The 7 pieces of each sub-scene's instance (drawn from the split, or ``instance``), merged
+        across sub-scenes per piece index; no static actors besides the table."""
         h = sc.TABLE_HEIGHT
-        self._load_table()
         b = self.num_envs
         if self.instance is not None:
             self.instance_index = np.full(b, self.instance, dtype=np.int64)
@@ -182,24 +184,12 @@ class DexSinGraspIrregularEnv(DexSinGraspEnv):
         self._piece_home = torch.as_tensor(np.concatenate([centres, z], -1), dtype=torch.float32, device=dev)
         surf = np.stack([target_surface_points(inst) for inst in self.instances])
         self._target_surface = torch.as_tensor(surf, dtype=torch.float32, device=dev)  # (B, 1024, 3)
-        self._goal = torch.tensor(sc.GOAL_POS, device=dev) + torch.tensor([0, 0, h], device=dev)
-        self._pose_reader = None
-        self._exclude_seg_ids = torch.tensor([int(self.table.per_scene_id[0])], device=dev)
-        self._prev_action = torch.zeros(b, 22, device=dev)
-        slot = torch.full((b, MAX_NEIGHBOURS), -1, dtype=torch.long, device=dev)
-        slot[:, :NUM_NEIGHBOURS] = 0
-        self._slot_type = slot
-        self._neigh_init = torch.zeros(b, MAX_NEIGHBOURS, 3, device=dev)
-        self._target_init = torch.zeros(b, 3, device=dev)
-        self._success = torch.zeros(b, dtype=torch.bool, device=dev)
-        self._first_success = torch.full((b,), -1, dtype=torch.long, device=dev)
-        self._randomize_physics()
+        return []
 
     # ------------------------------------------------------------------------------ episodes
-    def sample_layout(self, n_envs: int):
-        raise NotImplementedError(f"{ENV_ID} has no sampled cuboid layouts; see self.instances")
-
-    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+    def _place_clutter(self, env_idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The instance at its home pose (optionally yawed / shifted as a whole by the pose noise);
+        the 6 neighbours fill slots 0..5 (type 0), slots 6 and 7 are unused."""
         with torch.device(self.device):
             n = len(env_idx)
             home = self._piece_home[env_idx]  # (n, 7, 3)
@@ -217,13 +207,11 @@ class DexSinGraspIrregularEnv(DexSinGraspEnv):
                 actor.set_pose(Pose.create_from_pq(pos[:, k], q))
                 actor.set_linear_velocity(torch.zeros(n, 3))
                 actor.set_angular_velocity(torch.zeros(n, 3))
-            self._neigh_init[env_idx] = 0.0
-            self._neigh_init[env_idx, :NUM_NEIGHBOURS] = pos[:, 1:]
-            self._target_init[env_idx] = pos[:, 0]
-            self._prev_action[env_idx] = 0.0
-            self._success[env_idx] = False
-            self._first_success[env_idx] = -1
-            self._reset_robot(n)
+            neigh_init = torch.zeros(n, MAX_NEIGHBOURS, 3)
+            neigh_init[:, :NUM_NEIGHBOURS] = pos[:, 1:]
+            slot_type = torch.full((n, MAX_NEIGHBOURS), -1, dtype=torch.long)
+            slot_type[:, :NUM_NEIGHBOURS] = 0
+            return pos[:, 0], neigh_init, slot_type
 
     # ----------------------------------------------------------------------------------- state
     def _object_poses(self) -> tuple[torch.Tensor, torch.Tensor]:

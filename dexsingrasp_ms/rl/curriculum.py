@@ -141,7 +141,7 @@ def run_curriculum(
         sdir = stage_dir(run_dir, index, stage)
         init = previous_best if (cfg.warm() or index == 0) else None
         common = dict(
-            env_id=f"DexSinGrasp-{stage}", run_dir=str(sdir), init_from=init,
+            env_id=TASK_SPECS[stage].env_id, run_dir=str(sdir), init_from=init,
             resume=(sdir / "checkpoints" / "latest.pt").exists(),
         )  # fmt: skip
         if teacher:

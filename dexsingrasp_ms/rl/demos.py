@@ -31,7 +31,7 @@ import torch
 
 import dexsingrasp_ms  # noqa: F401  (registers the tasks)
 from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
-from dexsingrasp_ms.tasks import env_id, normalize_task
+from dexsingrasp_ms.tasks import env_id, normalize_task, uses_split
 
 STEPS_FORMAT = "dexsingrasp_ms.rl.demos/1"
 
@@ -87,7 +87,7 @@ def make_rollout_env(task: str, env_kwargs: dict | None = None):
     """The raw state-mode CPU env rollouts run on (no rendering, no auto-reset)."""
     task = normalize_task(task)
     kwargs = dict(obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none")
-    if task.startswith("R") or task == "Irregular":
+    if uses_split(task):
         kwargs["split"] = "train"
     kwargs.update(env_kwargs or {})
     return gym.make(env_id(task), **kwargs)

@@ -88,7 +88,7 @@ from dexsingrasp_ms.rl.trainer import (
     seed_everything,
     start_run,
 )  # fmt: skip
-from dexsingrasp_ms.tasks import normalize_task
+from dexsingrasp_ms.tasks import normalize_task, uses_split
 
 ALGO = "dagger+dapg"
 
@@ -407,7 +407,7 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
     from dexsingrasp_ms.rl.vec_env import make_vec_env
 
     env_kwargs = cfg.env_kwargs_dict()
-    if cfg.task.startswith("R") or cfg.task == "Irregular":
+    if uses_split(cfg.task):
         env_kwargs.setdefault("split", "train")
     envs = make_vec_env(cfg.env_id, 1, "physx_cpu", env_kwargs, True, "cpu")
     if st["rl"] == 0:
