@@ -157,3 +157,29 @@ def test_shipped_student_acts_from_its_checkpoint_alone():
             obs, *_ = env.step(a)
     finally:
         env.close()
+
+
+def test_finetune_trains_the_encoder_end_to_end_or_keeps_it_frozen(run, tmp_path):
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.distill.finetune import FinetuneConfig, finetune_student, load_steps
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    out, result = run
+    rounds = (os.path.join(out, "rounds", "round_000"), os.path.join(out, "rounds", "round_001"))
+    state, clouds, labels = load_steps(rounds, stride=5)
+    assert state.shape[1] == 147 and clouds.shape[1:] == (1024, 3) and labels.shape == (len(state), 22)
+    base = load_student_checkpoint(result["student"])
+    arms = {}
+    for e2e in (True, False):
+        cfg = FinetuneConfig(student=result["student"], data=rounds, out=str(tmp_path / f"{e2e}.pt"), end_to_end=e2e,
+                             steps=4, batch=8, stride=5, encoder_lr=3e-4, ema=0.0)  # fmt: skip
+        finetune_student(cfg, log=lambda *_: None)
+        arms[e2e] = load_student_checkpoint(cfg.out)
+        assert arms[e2e]["finetune"]["end_to_end"] is e2e
+        make_policy(f"student:{cfg.out}", 1)  # loads like any student (its embedded encoder)
+    enc_changed = lambda ck: any(not torch.equal(ck["encoder"][k], v) for k, v in base["encoder"].items())  # noqa: E731
+    pol_changed = lambda ck: any(not torch.equal(ck["model"][k], v) for k, v in base["model"].items())  # noqa: E731
+    assert enc_changed(arms[True]) and pol_changed(arms[True])
+    assert not enc_changed(arms[False]) and pol_changed(arms[False])
+    with pytest.raises(ValueError, match="data"):
+        finetune_student(FinetuneConfig(student=result["student"], data=()), log=lambda *_: None)

@@ -75,7 +75,8 @@ def fit_bc(
     generator: torch.Generator,
 ) -> float:
     """``steps`` optimiser steps of :func:`bc_loss` (``predict(obs_batch)`` against ``label``) on
-    minibatches of :func:`sample_demo_batch`, lr on a cosine from ``lr`` to ``lr / 10``; with ``ema``
+    minibatches of :func:`sample_demo_batch`, lr on a cosine from ``lr`` to ``lr / 10`` (times a
+    param group's ``lr_scale``, if it has one); with ``ema``
     > 0 the weights of ``averaged`` end as their exponential moving average (torch's
     ``AveragedModel``, decay ``ema``). Returns the mean loss of the last 10% of steps."""
     from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
@@ -84,7 +85,7 @@ def fit_bc(
     tail: list[float] = []
     for s in range(steps):
         for g in optimizer.param_groups:
-            g["lr"] = lr * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * s / max(1, steps))))
+            g["lr"] = lr * g.get("lr_scale", 1.0) * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * s / max(1, steps))))
         x, y = sample_demo_batch(obs, label, batch_size, generator)
         loss = bc_loss(predict(x), y)
         if not torch.isfinite(loss):
