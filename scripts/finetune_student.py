@@ -2,6 +2,7 @@
 control arm with the same budget); see dexsingrasp_ms/distill/finetune.py.
 
     R=runs/student/rounds
+    # the shipped checkpoints/student.pt: the DAgger run's student (runs/student/student.pt) continued
     python scripts/finetune_student.py --data $R/round_000 $R/round_001 $R/round_002 $R/round_003 $R/round_004 \\
         --out runs/finetune/e2e.pt
     python scripts/finetune_student.py --data ... --no-end-to-end --out runs/finetune/frozen.pt

@@ -146,6 +146,7 @@ def test_shipped_student_acts_from_its_checkpoint_alone():
     path = os.path.join(ROOT, "checkpoints", "student.pt")
     ckpt = load_student_checkpoint(path)
     assert ckpt["dagger"]["round"] == 4 and ckpt["network"] == "mlp"
+    assert ckpt["finetune"]["end_to_end"] and ckpt["finetune"]["steps"] == 1500  # DAgger, then end-to-end
     policy = make_policy(f"student:{path}", 1)
     env = gym.make("DexSinGrasp-D4", num_envs=1, sim_backend="physx_cpu", render_backend="cpu", **policy.env_kwargs)
     try:

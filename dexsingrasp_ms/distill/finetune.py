@@ -33,8 +33,8 @@ from dexsingrasp_ms.rl import dapg
 
 @dataclass
 class FinetuneConfig:
-    student: str = "checkpoints/student.pt"
-    """the student to continue (network, normaliser and encoder)"""
+    student: str = "runs/student/student.pt"
+    """the student to continue (network, normaliser and encoder): by default the DAgger run's"""
     data: tuple[str, ...] = ()
     """teacher-data folders (e.g. the DAgger run's rounds/round_000 ... round_004)"""
     out: str = "runs/student_finetune/student.pt"
@@ -104,6 +104,8 @@ def finetune_student(cfg: FinetuneConfig, log=print) -> dict:
     model.eval()
     encoder.eval().requires_grad_(False)
     extra = dict(finetune=asdict(cfg), bc_loss=loss, steps=int(len(state)), finetuned_from=cfg.student)
+    if "dagger" in ckpt:  # the provenance of the student it continues
+        extra["dagger"] = ckpt["dagger"]
     out = student_checkpoint(model, ckpt["network"], encoder, cfg.student, extra)
     os.makedirs(os.path.dirname(os.path.abspath(cfg.out)), exist_ok=True)
     torch_save_atomic(out, cfg.out)
