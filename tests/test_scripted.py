@@ -88,3 +88,23 @@ def test_no_side_neighbour_skips_tipping_and_params_are_configurable():
     policy(obs)
     assert policy.phase() == ["grasp_approach", "xp_approach"]
     assert int(policy.end[0]) == 7
+
+
+def test_singulate_grasp_on_the_xarm_reads_the_palm_point_and_lifts_a_lone_cube():
+    """On the arm the first joints are the arm's, so the palm comes from the palm point (the floating
+    root joints' reading sent the palm 10 cm off and nothing was lifted)."""
+    import gymnasium as gym
+
+    from dexsingrasp_ms.policies.singulate import SingulateGraspParams, SingulateGraspPolicy
+
+    env = gym.make("DexSinGrasp-SO", obs_mode="state", robot_uids="xarm6_leap_hand")
+    try:
+        obs, _ = env.reset(seed=0)
+        policy = SingulateGraspPolicy(1, SingulateGraspParams.for_arm())
+        for _ in range(150):
+            obs, _, _, _, info = env.step(policy(obs))
+            if bool(info["success"].any()):
+                break
+        assert bool(info["success"].any())
+    finally:
+        env.close()

@@ -141,6 +141,27 @@ class SingulateGraspParams:
     drag_rate: float = 0.1
     lift_rate: float = 0.03
     """PRESS phases walk the raw PD target towards the goal by this many metres a step."""
+    # -- the hand's mount
+    palm_from_joints: bool = True
+    """floating hand: the palm position from the root joints (exact under palm tilt); False (a hand on
+    an arm, whose first joints are the arm's): from the palm point of the observation"""
+    palm_limits: tuple | None = None
+    """((x, y, z) low, (x, y, z) high) clamp of the palm target in the table frame (None: the floating
+    root's joint limits)"""
+
+    @classmethod
+    def for_arm(cls, **overrides) -> SingulateGraspParams:
+        """Parameters for the hand on the xArm6 (``robot_uids="xarm6_leap_hand"``): palm position from
+        the palm point, targets clamped to the arm controller's palm workspace, and shallower presses
+        (the IK-driven arm is stiff, the floating palm a 50/150 N/m spring). Measured: SO 3/3 seeds,
+        D-4 1-2 of 3-6 seeds (the floating hand: 100% / 95%); the press model of the arm is not tuned."""
+        from dexsingrasp_ms.agents.controllers import PalmEEControllerConfig as arm
+
+        base = dict(
+            palm_from_joints=False, palm_limits=(tuple(arm.workspace_lower), tuple(arm.workspace_upper)),
+            xp_press_z=0.205, xm_press_z=0.155,
+        )  # fmt: skip
+        return cls(**dict(base, **overrides))
 
 
 class SingulateGraspPolicy:
@@ -189,7 +210,7 @@ class SingulateGraspPolicy:
         self.arrive = torch.tensor([ph[0] in arrive for ph in phases], device=dev)
         self.palm_y = p.palm_y
         self.flim = _FINGER_LIMITS.to(dev)
-        self.rlim = _ROOT_LIMITS.to(dev)
+        self.rlim = _ROOT_LIMITS.to(dev) if p.palm_limits is None else torch.tensor(p.palm_limits, device=dev).T
         b = num_envs
         self.t = torch.zeros(b, dtype=torch.long, device=dev)
         self.target_xy = torch.zeros(b, 2, device=dev)
@@ -246,7 +267,10 @@ class SingulateGraspPolicy:
         obs = torch.as_tensor(obs).to(self.device, torch.float32)
         p, b = self.p, obs.shape[0]
         jp = obs[:, OBS_SLICES["joint_pos"]]
-        q_palm = self._denorm(jp[:, :3], self.rlim)
+        if p.palm_from_joints:
+            q_palm = self._denorm(jp[:, :3], self.rlim)
+        else:  # the palm's own position is the controlled coordinate (root offset 0)
+            q_palm = obs[:, OBS_SLICES["palm_pos"]] - PALM_POINT_OFFSET.to(self.device)
         first = self.t == 0
         if bool(first.any()):
             # the controllers restart their targets at the current joint positions
