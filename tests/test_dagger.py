@@ -162,12 +162,13 @@ def test_shipped_student_acts_from_its_checkpoint_alone():
 
 def test_finetune_trains_the_encoder_end_to_end_or_keeps_it_frozen(run, tmp_path):
     from dexsingrasp_ms.distill.bc import load_student_checkpoint
-    from dexsingrasp_ms.distill.finetune import FinetuneConfig, finetune_student, load_steps
+    from dexsingrasp_ms.distill.dataset import load_cloud_steps
+    from dexsingrasp_ms.distill.finetune import FinetuneConfig, finetune_student
     from dexsingrasp_ms.eval.policies import make_policy
 
     out, result = run
     rounds = (os.path.join(out, "rounds", "round_000"), os.path.join(out, "rounds", "round_001"))
-    state, clouds, labels = load_steps(rounds, stride=5)
+    state, clouds, labels = load_cloud_steps(list(rounds), stride=5)
     assert state.shape[1] == 147 and clouds.shape[1:] == (1024, 3) and labels.shape == (len(state), 22)
     base = load_student_checkpoint(result["student"])
     arms = {}

@@ -45,6 +45,26 @@ def load_clouds(root, max_clouds: int | None = None, stride: int = 1, seed: int 
     return allc - allc.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT])
 
 
+def load_cloud_steps(root, stride: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Student states (M, 147), raw clouds (M, N, 3; float16, z from the table top) and teacher
+    labels (M, 22) of every ``stride``-th step under ``root``: the training data of a student whose
+    encoder is trained with it (:mod:`dexsingrasp_ms.distill.finetune`)."""
+    states, clouds, labels = [], [], []
+    for task, ep in _episodes(root, obs_keys=("student_state", "pointcloud")):
+        t = ep.length
+        state = ep.obs["student_state"][:t:stride]
+        if state.shape[1] != STUDENT_STATE_DIM:
+            raise tj.DatasetError(
+                f"{root}: episode {ep.episode_id} of {task} has {state.shape[1]}-D student pieces, "
+                f"expected {STUDENT_STATE_DIM}"
+            )
+        states.append(torch.from_numpy(state.astype(np.float32)))
+        c = ep.obs["pointcloud"][:t:stride].astype(np.float32) - np.float32([0.0, 0.0, sc.TABLE_HEIGHT])
+        clouds.append(torch.from_numpy(c.astype(np.float16)))
+        labels.append(torch.from_numpy(ep.teacher_mean_action[::stride].astype(np.float32)))
+    return torch.cat(states), torch.cat(clouds), torch.cat(labels)
+
+
 @dataclass
 class StudentDataset:
     """Per-trajectory tensors: ``obs[i]`` (T_i, 275), ``actions[i]`` (T_i, 22)."""

@@ -19,14 +19,11 @@ from __future__ import annotations
 import os
 from dataclasses import asdict, dataclass
 
-import numpy as np
 import torch
 
-from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.distill.bc import load_student_checkpoint, model_from_checkpoint, student_checkpoint
-from dexsingrasp_ms.distill.dataset import _episodes
+from dexsingrasp_ms.distill.dataset import load_cloud_steps
 from dexsingrasp_ms.distill.encoder import PointNetEncoder
-from dexsingrasp_ms.envs.observation import STUDENT_STATE_DIM
 from dexsingrasp_ms.io_utils import torch_save_atomic
 from dexsingrasp_ms.rl import dapg
 
@@ -59,22 +56,6 @@ class FinetuneConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
-def load_steps(data, stride: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Student states (M, 147), clouds (M, N, 3; float16, z from the table top) and teacher labels
-    (M, 22) of every ``stride``-th step under ``data``."""
-    states, clouds, labels = [], [], []
-    for _, ep in _episodes(list(data), obs_keys=("student_state", "pointcloud")):
-        t = ep.length
-        states.append(torch.from_numpy(ep.obs["student_state"][:t:stride].astype(np.float32)))
-        c = ep.obs["pointcloud"][:t:stride].astype(np.float32) - np.float32([0.0, 0.0, sc.TABLE_HEIGHT])
-        clouds.append(torch.from_numpy(c.astype(np.float16)))
-        labels.append(torch.from_numpy(ep.teacher_mean_action[::stride].astype(np.float32)))
-    state = torch.cat(states)
-    if state.shape[1] != STUDENT_STATE_DIM:
-        raise ValueError(f"{data}: {state.shape[1]}-D student pieces, expected {STUDENT_STATE_DIM}")
-    return state, torch.cat(clouds), torch.cat(labels)
-
-
 def finetune_student(cfg: FinetuneConfig, log=print) -> dict:
     """Run one arm; writes ``cfg.out`` (a student checkpoint) and returns its summary."""
     cfg.validate()
@@ -82,7 +63,7 @@ def finetune_student(cfg: FinetuneConfig, log=print) -> dict:
     model = model_from_checkpoint(ckpt, cfg.student)
     encoder = PointNetEncoder(**ckpt["encoder_config"])
     encoder.load_state_dict(ckpt["encoder"])
-    state, clouds, labels = load_steps(cfg.data, cfg.stride)
+    state, clouds, labels = load_cloud_steps(list(cfg.data), cfg.stride)
     log(f"[finetune] {len(state)} labelled steps from {len(cfg.data)} folders; end_to_end={cfg.end_to_end}")
     encoder.requires_grad_(cfg.end_to_end)
     groups = [dict(params=list(model.parameters()), lr=cfg.lr)]
@@ -113,4 +94,4 @@ def finetune_student(cfg: FinetuneConfig, log=print) -> dict:
     return dict(out=cfg.out, bc_loss=loss, steps=int(len(state)))
 
 
-__all__ = ["FinetuneConfig", "finetune_student", "load_steps"]
+__all__ = ["FinetuneConfig", "finetune_student"]

@@ -348,7 +348,7 @@ class DexSinGraspEnv(BaseEnv):
     # ------------------------------------------------------------------------------ episodes
     def sample_layout(self, n_envs: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """A batch of cuboid layouts: neighbour xy (n, 8, 2), yaw (n, 8), piece type (n, 8) with -1 unused."""
-        if self.layout not in ("dense", "random"):
+        if self.layout not in DexSinGraspEnv.LAYOUTS:
             raise ValueError(f"sample_layout draws cuboid layouts; this task's layout is {self.layout!r}")
         k, dev = self.num_neighbours, self.device
         xy = torch.zeros(n_envs, MAX_NEIGHBOURS, 2, device=dev)
