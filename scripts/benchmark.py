@@ -15,6 +15,14 @@ as CSV.
 
     python scripts/benchmark.py                      # all tasks, state and pointcloud
     python scripts/benchmark.py --ids D8 --modes state --steps 300 --actions random
+    python scripts/benchmark.py --ids D8 --workers 1 2 4 --steps 600   # CPU env worker processes
+
+``--workers N ...`` measures instead the training env of ``--num-envs N`` on ``physx_cpu``: N worker
+processes (gymnasium's AsyncVectorEnv, forkserver, what the trainers use), state mode, seeded
+random actions, with auto-reset; it prints env steps/s over all workers, one env stepped in this
+process for comparison, and the throughput predicted from the cost of one worker: the workers step
+in lockstep, so with a free core for each worker (and one for the learner) N workers give N times
+the 1-worker rate; with C cores at most about C - 1 workers run at once.
 """
 
 from __future__ import annotations
@@ -117,6 +125,58 @@ def bench(env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "s
     )
 
 
+def bench_workers(env_id: str, workers: int, steps: int, warmup: int) -> dict:
+    """Env steps/s of ``workers`` CPU envs in worker processes (``workers`` 0: one env in this process)."""
+    import os
+
+    from dexsingrasp_ms.rl.vec_env import AsyncCPUEnvs, ManiSkillBatchEnv
+
+    if workers == 0:
+        envs = ManiSkillBatchEnv(env_id, 1, "physx_cpu", {}, True, "cpu")
+    else:
+        envs = AsyncCPUEnvs(env_id, workers, {}, True, "cpu")
+    gen = torch.Generator().manual_seed(0)
+    n = max(1, workers)
+    envs.reset(seed=0)
+    for _ in range(warmup):
+        envs.step(torch.rand(n, envs.act_dim, generator=gen) * 2 - 1)
+    t = time.perf_counter()
+    for _ in range(steps):
+        envs.step(torch.rand(n, envs.act_dim, generator=gen) * 2 - 1)
+    total = time.perf_counter() - t
+    envs.close()
+    return dict(task=env_id, workers=workers, env_steps=n * steps, seconds=total, steps_per_s=n * steps / total,
+                cores=os.cpu_count())  # fmt: skip
+
+
+def main_workers(args) -> None:
+    rows = []
+    for suffix in args.ids:
+        env_id = suffix if suffix.startswith("DexSinGrasp-") else f"DexSinGrasp-{suffix}"
+        base = bench_workers(env_id, 0, args.steps, args.warmup)
+        rows.append(dict(base, predicted=float("nan")))
+        one = None
+        for w in sorted(set(args.workers) | {1}):
+            row = bench_workers(env_id, w, args.steps, args.warmup)
+            one = one or row["steps_per_s"]
+            row["predicted"] = min(w, max(1, row["cores"] - 1)) * one
+            rows.append(row)
+            print(f"{env_id} {w} workers: {row['steps_per_s']:.0f} env steps/s", file=sys.stderr, flush=True)
+    print(f"| task | workers | env steps/s | predicted: min(N, {rows[0]['cores']} cores - 1) x 1-worker rate | "
+          "vs in-process |")  # fmt: skip
+    print("|---|---|---|---|---|")
+    for r in rows:
+        base = next(b for b in rows if b["task"] == r["task"] and b["workers"] == 0)
+        label = "in-process" if r["workers"] == 0 else str(r["workers"])
+        print(f"| {r['task']} | {label} | {r['steps_per_s']:.0f} | {r['predicted']:.0f} | "
+              f"{r['steps_per_s'] / base['steps_per_s']:.2f}x |")  # fmt: skip
+    if args.out:
+        with atomic_output(args.out) as tmp, open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ids", nargs="+", default=[k for k in dexsingrasp_ms.TASKS], help="task suffixes, e.g. SO D8")
@@ -126,8 +186,14 @@ def main():
     parser.add_argument("--actions", default="scripted", choices=["scripted", "random"])
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for 1 env)")
     parser.add_argument("--out", default=None, help="also write the table as CSV here")
+    parser.add_argument("--workers", nargs="+", type=int, default=None, metavar="N",
+                        help="benchmark N CPU env worker processes instead (state mode, random actions)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.workers:
+        if any(w < 1 for w in args.workers):
+            parser.error(f"--workers must be >= 1, got {args.workers}")
+        return main_workers(args)
     rows = []
     for suffix in args.ids:
         env_id = suffix if suffix.startswith("DexSinGrasp-") else f"DexSinGrasp-{suffix}"

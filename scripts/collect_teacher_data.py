@@ -6,6 +6,8 @@
     # the scripted controller as a stand-in teacher, D-4 only (what a CPU laptop can do)
     python scripts/collect_teacher_data.py --mix D4=1 --episodes 200 --out outputs/teacher_data_d4
     # interrupted? run the same command again: it resumes without duplicating episodes
+    # on a Ray cluster (one Ray task per chunk; the same files as the local run)
+    python scripts/collect_teacher_data.py --mix D4=1 --episodes 200 --out outputs/teacher_data_d4 --ray auto
 
 Files (ManiSkill's trajectory format, replayable with
 ``python -m mani_skill.trajectory.replay_trajectory --traj-path OUT/D4/D4_000000.h5``):
@@ -64,6 +66,8 @@ def main(argv=None) -> int:
     p.add_argument("--sampler", default="voxel", choices=["voxel", "fps"])
     p.add_argument("--action-noise", type=float, default=0.0, help="std of noise on executed actions (DART)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the chunks as Ray tasks (no ADDRESS: a local instance or $RAY_ADDRESS; auto: the cluster)")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     cfg = CollectConfig(
@@ -74,8 +78,13 @@ def main(argv=None) -> int:
         sampler=a.sampler, action_noise=a.action_noise, progress=not a.no_progress,
     )  # fmt: skip
     try:
-        summary = collect(cfg)
-    except (ValueError, FileNotFoundError) as e:
+        if a.ray is not None:
+            from dexsingrasp_ms.distill.collect import collect_on_ray
+
+            summary = collect_on_ray(cfg, address=None if a.ray == "local" else a.ray)
+        else:
+            summary = collect(cfg)
+    except (ValueError, FileNotFoundError, ImportError) as e:
         print(f"collect_teacher_data.py: {e}", file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=2))

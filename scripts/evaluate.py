@@ -9,6 +9,13 @@ first success, failures counting 300) over seeded episodes, written as the paper
     python scripts/evaluate.py --compare outputs/eval/Scripted/results.json outputs/eval/TopDown/results.json
     python scripts/evaluate.py --policy scripted --tasks D8 --episodes 4096 --num-envs 1024 \\
         --sim-backend physx_cuda --device cuda                         # on a GPU
+    python scripts/evaluate.py --policy scripted --policy ckpt:checkpoints/teacher_D8.pt --ray   # local Ray
+    python scripts/evaluate.py --policy scripted --ray auto --chunk-size 5   # a running Ray cluster
+
+``--ray [ADDRESS]`` runs one Ray task per (policy, task, chunk of ``--chunk-size`` seeds) on a Ray
+cluster (no ADDRESS: a local instance, or ``RAY_ADDRESS``) and merges them into the same files and
+tables as the local run, with the same numbers (``dexsingrasp_ms.eval.sweep``; needs
+``pip install -e '.[distributed]'``).
 
 Policies (``--policy``, repeatable): ``scripted`` (the singulate-and-grasp controller), ``topdown``
 (straight top-down grasp), ``zero`` (still hand), ``ckpt:PATH`` (a PPO checkpoint), ``student:PATH`` (a distilled
@@ -76,6 +83,9 @@ def parse_args(argv=None):
     p.add_argument("--compare", nargs="+", default=[], metavar="RESULTS.json", help="merge earlier results")
     p.add_argument("--out", default=os.path.join("outputs", "eval"), help="output folder")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="sweep on Ray (no ADDRESS: a local instance or $RAY_ADDRESS; auto: the running cluster)")
+    p.add_argument("--chunk-size", type=int, default=10, help="--ray: episodes per Ray task")
     return p.parse_args(argv)
 
 
@@ -107,14 +117,23 @@ def main(argv=None) -> int:
         video_episodes=args.video,
         progress=not args.no_progress,
     )
-    runs = []
-    for i, spec in enumerate(args.policy):
-        method = args.name[i] if args.name else policy_label(spec)
-        out = os.path.join(args.out, _dirname(method))
-        run = evaluate(spec, tasks, cfg, method=method, out_dir=out)
+    methods = [(args.name[i] if args.name else policy_label(spec), spec) for i, spec in enumerate(args.policy)]
+    outs = {method: os.path.join(args.out, _dirname(method)) for method, _ in methods}
+    if args.ray is not None:
+        from dexsingrasp_ms.eval.sweep import evaluate_on_ray
+
+        address = None if args.ray == "local" else args.ray
+        try:
+            runs = evaluate_on_ray(methods, tasks, cfg, address=address, chunk_size=args.chunk_size, out_dirs=outs)
+        except (ImportError, ValueError) as e:
+            print(f"evaluate.py: {e}", file=sys.stderr)
+            return 2
+    else:
+        runs = [evaluate(spec, tasks, cfg, method=method, out_dir=outs[method]) for method, spec in methods]
+    for run in runs:
+        method, out = run["method"], outs[run["method"]]
         paths = write_reports([run], out, title=method)
         print(f"[evaluate] {method}: {out}/results.json, {paths['markdown']}, {paths['csv']}, {paths['plot']}")
-        runs.append(run)
     merged = compared + runs
     if len(merged) > 1 or args.compare:
         paths = write_reports(merged, args.out, title="DexSinGrasp evaluation")

@@ -323,3 +323,33 @@ def test_refit_starts_a_fresh_actor_on_the_chosen_rounds_and_runs_once(tmp_path)
     assert all(torch.equal(same["model"][k], ckpt["model"][k]) for k in ckpt["model"])
     with pytest.raises(ValueError, match="refit_rounds"):
         train_teacher(replace(refit, refit_rounds=(7,)), log=lambda *_: None)
+
+
+def test_worker_processes_give_the_same_rounds_and_selections_for_any_count(tmp_path):
+    """workers=1 and workers=2 collect identical rounds (one RNG stream per episode), select identically,
+    and a pool's evaluation equals the in-process one; the DAPG phase steps rl_num_envs worker envs."""
+    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+    from dexsingrasp_ms.rl.policy import PPOPolicy
+    from dexsingrasp_ms.rl.rollout_workers import RolloutWorkers
+
+    runs = {n: train_teacher(tiny(tmp_path / f"w{n}", workers=n), log=lambda *_: None) for n in (1, 2)}
+    for r in (0, 1):
+        a, b = (load_steps(tmp_path / f"w{n}" / "run" / "data" / f"round_{r:03d}.pt")[0] for n in (1, 2))
+        assert len(a) > 0 and torch.equal(a.obs, b.obs) and torch.equal(a.label, b.label)
+        assert torch.equal(a.episode_seed, b.episode_seed) and torch.equal(a.episode_success, b.episode_success)
+    h1, h2 = (load_checkpoint(runs[n].latest)["history"] for n in (1, 2))
+    assert [(h["sr"], h["avg_steps"]) for h in h1] == [(h["sr"], h["avg_steps"]) for h in h2]
+
+    model = load_policy(runs[2].best).model
+    ecfg = EvalConfig(episodes=3, seed_offset=900_000, split="train", progress=False)
+    here = evaluate_task("SO", PPOPolicy(model), ecfg)
+    with RolloutWorkers("SO", {}, "scripted", 2) as pool:
+        there = pool.evaluate(model, ecfg)
+    for k in ("seeds", "first_success_step", "sr", "as", "episodes"):
+        assert here[k] == there[k], k
+
+    rl = train_teacher(tiny(tmp_path / "rl", rounds=0, rl_iterations=1, rl_num_envs=2, eval_episodes=0),
+                       log=lambda *_: None)  # fmt: skip
+    ck = load_checkpoint(rl.latest)["progress"]
+    demo_steps = len(load_steps(tmp_path / "rl" / "run" / "data" / "round_000.pt")[0])
+    assert ck["rl"] == 1 and ck["env_steps"] == demo_steps + 2 * 32

@@ -280,25 +280,115 @@ def collect(cfg: CollectConfig, log=print) -> dict:
                     attempt += 1
                     attempts_run += 1
                     successes += int(ep.info["success"])
-                    if ep.info["success"] or cfg.keep_failures:
+                    if is_kept(ep, cfg):
                         episodes.append(ep)
                         if bar is not None:
                             bar.update(1)
                     if bar is not None:
                         bar.set_postfix(task=task, teacher_sr=f"{100.0 * successes / attempts_run:.0f}%")
-                meta = dict(task=task, teacher=spec, attempts=[first, attempt], seed_offset=cfg.seed_offset)
-                meta.update(keep_failures=cfg.keep_failures, num_points=cfg.num_points, sampler=cfg.sampler)
-                meta.update(action_noise=cfg.action_noise, learner=cfg.learner, beta=cfg.beta)
-                tj.write_chunk(task_dir, tj.chunk_name(task, first), episodes, env_info, meta)
+                write_task_chunk(task_dir, task, spec, first, attempt, episodes, env_info, cfg)
                 kept += len(episodes)
             if env is not None:
                 env.close()
-            if kept < target:
-                log(f"[collect] {task}: gave up after {attempt} attempts with {kept}/{target} episodes kept")
-            summary[task] = dict(target=target, kept=kept, attempts=attempt, attempts_this_run=attempts_run,
-                                 teacher_success_this_run=successes)  # fmt: skip
+            summary[task] = task_summary(task, target, kept, attempt, attempts_run, successes, log)
     finally:
         if bar is not None:
             bar.close()
     summary["_wall_time_s"] = round(time.time() - t0, 1)
     return summary
+
+
+def is_kept(ep: tj.Episode, cfg: CollectConfig) -> bool:
+    """Whether an episode goes into the data (successful ones, or all with ``keep_failures``)."""
+    return bool(ep.info["success"]) or cfg.keep_failures
+
+
+def write_task_chunk(task_dir, task, spec, first, end, episodes, env_info, cfg: CollectConfig) -> None:
+    """The chunk file of attempts ``[first, end)`` of ``task`` holding the kept ``episodes``."""
+    meta = dict(task=task, teacher=spec, attempts=[first, end], seed_offset=cfg.seed_offset)
+    meta.update(keep_failures=cfg.keep_failures, num_points=cfg.num_points, sampler=cfg.sampler)
+    meta.update(action_noise=cfg.action_noise, learner=cfg.learner, beta=cfg.beta)
+    tj.write_chunk(task_dir, tj.chunk_name(task, first), episodes, env_info, meta)
+
+
+def task_summary(task, target, kept, attempts, attempts_run, successes, log=print) -> dict:
+    if kept < target and log:
+        log(f"[collect] {task}: gave up after {attempts} attempts with {kept}/{target} episodes kept")
+    return dict(target=target, kept=kept, attempts=attempts, attempts_this_run=attempts_run,
+                teacher_success_this_run=successes)  # fmt: skip
+
+
+def _collect_attempts(job: tuple[str, list[int]], cfg: CollectConfig, cwd: str):
+    """Run the attempts ``job = (task, attempts)`` here (what each Ray task of :func:`collect_on_ray`
+    runs): ``(env_info, [(attempt, success, Episode if kept else None), ...])``."""
+    task, attempts = job
+    from dexsingrasp_ms.cluster import enter_driver_cwd
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    enter_driver_cwd(cwd)
+    spec = teacher_spec(cfg, task)
+    teacher = make_policy(spec, 1)
+    learner = None
+    if cfg.learner is not None:
+        from dexsingrasp_ms.distill.policy import StudentPolicy
+
+        learner = StudentPolicy(cfg.learner)
+    env, env_info = make_collection_env(task, cfg)
+    out = []
+    try:
+        for a in attempts:
+            ep = run_episode(env, teacher, cfg.seed_offset + a, a, spec, cfg.action_noise, learner, cfg.beta)
+            out.append((a, bool(ep.info["success"]), ep if is_kept(ep, cfg) else None))
+    finally:
+        env.close()
+    return env_info, out
+
+
+def collect_on_ray(cfg: CollectConfig, address: str | None = None, max_retries: int = 3, log=print) -> dict:
+    """:func:`collect` with the chunks of attempts run as Ray tasks (one per chunk, several in
+    flight). Chunks are taken in attempt order and the one that reaches a task's target is cut at
+    that attempt, so the files are the ones :func:`collect` writes; the collection resumes from the
+    same chunk files either way. A chunk whose worker dies is re-run by Ray."""
+    from dexsingrasp_ms.cluster import init_ray, run_jobs
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    targets = episode_targets(cfg.episodes, cfg.mix)
+    if cfg.chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {cfg.chunk_size}")
+    for t in targets:  # bad specs fail before anything is written or sent
+        make_policy(teacher_spec(cfg, t), 1)
+    if cfg.learner is not None and not 0.0 <= cfg.beta <= 1.0:
+        raise ValueError(f"beta must be in [0, 1], got {cfg.beta}")
+    os.makedirs(cfg.out_dir, exist_ok=True)
+    _check_settings(cfg)
+    ray = init_ray(address)
+    remote = ray.remote(num_cpus=1, max_retries=max_retries)(_collect_attempts)
+    summary, t0 = {}, time.time()
+    for task, target in targets.items():
+        summary[task] = _collect_task_on_ray(remote, run_jobs, task, target, cfg, t0, log)
+    summary["_wall_time_s"] = round(time.time() - t0, 1)
+    return summary
+
+
+def _collect_task_on_ray(remote, run_jobs, task: str, target: int, cfg: CollectConfig, t0: float, log) -> dict:
+    task_dir = os.path.join(cfg.out_dir, task)
+    attempt, kept, _ = task_progress(task_dir, task)
+    max_attempts = math.ceil(cfg.max_attempts_factor * target)
+    jobs = [list(range(a, min(a + cfg.chunk_size, max_attempts))) for a in range(attempt, max_attempts, cfg.chunk_size)]
+    spec = teacher_spec(cfg, task)
+    run = successes = 0
+    if kept < target:
+        results = run_jobs(remote, [(task, j) for j in jobs], (cfg, os.getcwd()), cancel=lambda: kept >= target)
+        for i, (env_info, chunk) in results:
+            first, episodes = jobs[i][0], []
+            for a, success, ep in chunk:
+                attempt, run, successes = a + 1, run + 1, successes + int(success)
+                if ep is not None:
+                    episodes.append(ep)
+                if kept + len(episodes) >= target:
+                    break
+            write_task_chunk(task_dir, task, spec, first, attempt, episodes, env_info, cfg)
+            kept += len(episodes)
+            if log:
+                log(f"[collect] {task}: {kept}/{target} kept after {attempt} attempts ({time.time() - t0:.0f} s)")
+    return task_summary(task, target, kept, attempt, run, successes, log)

@@ -211,7 +211,13 @@ def _evaluate_task(task: str, policy, cfg: EvalConfig | None, method: str | None
             bar.close()
         if env is not None:
             env.close()
-    first = torch.cat(firsts)
+    return task_result(task, torch.cat(firsts), max_steps, cfg, method, spec, time.time() - t0)
+
+
+def task_result(task: str, first: torch.Tensor, max_steps: int, cfg: EvalConfig, method, spec, wall_s: float) -> dict:
+    """The per-task result dict from the first success step of each episode (-1: failed), episode
+    ``i`` having seed ``cfg.seed_offset + i`` (the one place SR and AS are computed)."""
+    first = torch.as_tensor(first, dtype=torch.long).reshape(-1)
     ok = first >= 0
     steps = torch.where(ok, first, torch.full_like(first, max_steps))
     return dict(
@@ -228,10 +234,10 @@ def _evaluate_task(task: str, policy, cfg: EvalConfig | None, method: str | None
         success=[bool(x) for x in ok.tolist()],
         first_success_step=[int(x) for x in first.tolist()],
         split=cfg.split if uses_split(task) else None,
-        num_envs=n,
+        num_envs=cfg.num_envs,
         sim_backend=cfg.sim_backend,
-        reconfigure=reconfigure,
-        wall_time_s=round(time.time() - t0, 2),
+        reconfigure=cfg.resolved_reconfigure(),
+        wall_time_s=round(wall_s, 2),
         success_key=cfg.success_key,
     )
 
@@ -255,30 +261,45 @@ def evaluate(
     method = method or (policy_label(spec) if spec else type(policy).__name__)
     if spec is not None:  # fail on a bad spec before any env is built
         policy = make_policy(spec, cfg.num_envs, device=cfg.device)
+    run, runnable = new_run(method, spec, tasks, cfg, log)
+    for task in runnable:
+        task_cfg = cfg
+        if cfg.video_episodes and cfg.video_dir is None and out_dir is not None:
+            task_cfg = EvalConfig(**{**asdict(cfg), "video_dir": os.path.join(out_dir, "videos")})
+        add_task_result(run, evaluate_task(task, policy, task_cfg, method=method), out_dir, log)
+    if out_dir is not None:
+        write_json(os.path.join(out_dir, "results.json"), run)
+    return run
+
+
+def new_run(method: str, spec: str | None, tasks, cfg: EvalConfig, log=print) -> tuple[dict, list[str]]:
+    """An empty run record of one policy, and the tasks of ``tasks`` that can run here (the others
+    are listed under ``run["skipped"]`` with the reason)."""
     run = dict(method=method, policy=spec, created=time.strftime("%Y-%m-%dT%H:%M:%S"), config=_cfg_dict(cfg))
     run["tasks"], run["skipped"] = {}, {}
+    runnable = []
     for task in [normalize_task(t) for t in tasks]:
         why = task_unavailable(task)
         if why:
             run["skipped"][task] = why
             if log:
                 log(f"[evaluate] skipping {task}: {why}")
-            continue
-        task_cfg = cfg
-        if cfg.video_episodes and cfg.video_dir is None and out_dir is not None:
-            task_cfg = EvalConfig(**{**asdict(cfg), "video_dir": os.path.join(out_dir, "videos")})
-        res = evaluate_task(task, policy, task_cfg, method=method)
-        res["policy"] = spec
-        run["tasks"][task] = res
-        if log:
-            log(f"[evaluate] {method} {PRETTY.get(task, task)}: SR {res['sr']:.1f}%  AS {res['as']:.1f}  "
-                f"({res['successes']}/{res['episodes']}, {res['wall_time_s']:.0f} s)")  # fmt: skip
-        if out_dir is not None:
-            write_json(os.path.join(out_dir, f"{task}.json"), res)
-            write_json(os.path.join(out_dir, "results.json"), run)
+        else:
+            runnable.append(task)
+    return run, runnable
+
+
+def add_task_result(run: dict, res: dict, out_dir: str | None = None, log=print) -> None:
+    """Put one task's result into ``run`` (and, with ``out_dir``, write ``<task>.json`` and the
+    run's ``results.json`` so far, atomically)."""
+    res["policy"] = run["policy"]
+    run["tasks"][res["task"]] = res
+    if log:
+        log(f"[evaluate] {run['method']} {PRETTY.get(res['task'], res['task'])}: SR {res['sr']:.1f}%  "
+            f"AS {res['as']:.1f}  ({res['successes']}/{res['episodes']}, {res['wall_time_s']:.0f} s)")  # fmt: skip
     if out_dir is not None:
+        write_json(os.path.join(out_dir, f"{res['task']}.json"), res)
         write_json(os.path.join(out_dir, "results.json"), run)
-    return run
 
 
 def _cfg_dict(cfg: EvalConfig) -> dict:

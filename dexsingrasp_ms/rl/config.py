@@ -41,6 +41,8 @@ class PPOConfig:
     device: str = "auto"
     """torch device of the networks: "auto" = cuda with physx_cuda, else cpu"""
     seed: int = 0
+    dist_backend: str = "auto"
+    """under torchrun: the torch.distributed backend ("auto": nccl on CUDA, else gloo)"""
 
     # ------------------------------------------------------------------ run
     iterations: int = 10_000
@@ -111,11 +113,24 @@ class PPOConfig:
     def env_kwargs_dict(self) -> dict:
         return parse_env_kwargs(self.env_kwargs)
 
-    def torch_device(self) -> torch.device:
+    def torch_device(self, local_rank: int | None = None) -> torch.device:
+        """The networks' device; under torchrun (``local_rank``) a CUDA device is the rank's own GPU."""
         if self.device == "auto":
-            use_cuda = self.sim_backend in ("physx_cuda", "gpu", "cuda") and torch.cuda.is_available()
-            return torch.device("cuda" if use_cuda else "cpu")
-        return torch.device(self.device)
+            use_cuda = self.sim_backend.split(":")[0] in ("physx_cuda", "gpu", "cuda") and torch.cuda.is_available()
+            dev = torch.device("cuda" if use_cuda else "cpu")
+        else:
+            dev = torch.device(self.device)
+        if dev.type == "cuda" and local_rank is not None:
+            return torch.device("cuda", local_rank)
+        return dev
+
+    def rank_sim_backend(self, local_rank: int | None = None) -> str:
+        """The simulator backend of a rank: ``physx_cuda`` on the rank's own GPU (``physx_cuda:N``,
+        ManiSkill's device syntax) under torchrun, else ``sim_backend`` as given."""
+        name = self.sim_backend.split(":")[0]
+        if local_rank is not None and name in ("physx_cuda", "gpu", "cuda") and ":" not in self.sim_backend:
+            return f"physx_cuda:{local_rank}"
+        return self.sim_backend
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -83,6 +83,11 @@ def load_steps(path: str | os.PathLike) -> tuple[LabelledSteps, dict]:
     return steps, d.get("meta", {})
 
 
+def episode_stream_seed(base: int, episode_seed: int) -> int:
+    """The seed of one episode's own RNG stream (coin and noise) in :func:`labelled_rollouts`."""
+    return (int(base) * 1_000_003 + int(episode_seed)) % (2**63)
+
+
 def make_rollout_env(task: str, env_kwargs: dict | None = None):
     """The raw state-mode CPU env rollouts run on (no rendering, no auto-reset)."""
     task = normalize_task(task)
@@ -106,14 +111,19 @@ def labelled_rollouts(
     noisy_every: int = 1,
     progress=None,
     gate_labels: bool = False,
+    episode_rng_seed: int | None = None,
+    index_offset: int = 0,
 ) -> LabelledSteps:
     """Run one episode per seed (one env; ``env.reset(seed=s)``) and label every visited state.
 
     ``beta``: probability that a step executes the expert's action (1 without a learner).
     ``action_noise``: std of the Gaussian noise added to the executed action (then clipped), on
     the episodes whose index is a multiple of ``noisy_every`` (``noisy_every=2``: every other
-    episode is clean). ``generator`` drives the beta coin and the noise. ``gate_labels``: see the
-    module docstring (needs ``expert.state_determined``)."""
+    episode is clean). ``generator`` drives the beta coin and the noise, one stream through all the
+    episodes; with ``episode_rng_seed`` instead each episode has its own stream, seeded by
+    ``episode_rng_seed`` and its reset seed, so that any split of ``seeds`` over processes gives the
+    same steps (``index_offset``: the index of ``seeds[0]`` in the whole list, for ``noisy_every``).
+    ``gate_labels``: see the module docstring (needs ``expert.state_determined``)."""
     if not 0.0 <= beta <= 1.0:
         raise ValueError(f"beta must be in [0, 1], got {beta}")
     if learner is None and beta < 1.0:
@@ -128,7 +138,9 @@ def labelled_rollouts(
     max_steps = int(find_max_episode_steps_value(env))
     obs_all, label_all, ep_all = [], [], []
     success, first_success = [], []
-    for i, seed in enumerate(seeds):
+    for i, seed in enumerate(seeds, start=index_offset):
+        if episode_rng_seed is not None:
+            gen = torch.Generator().manual_seed(episode_stream_seed(episode_rng_seed, int(seed)))
         obs, _ = env.reset(seed=int(seed))
         obs = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
         expert.reset()
@@ -167,7 +179,7 @@ def labelled_rollouts(
         success.append(first >= 0)
         first_success.append(first)
         if progress is not None:
-            progress(i + 1, len(seeds), sum(success))
+            progress(i + 1 - index_offset, len(seeds), sum(success))
     empty = (torch.zeros(0, env.unwrapped.single_observation_space.shape[-1]),
              torch.zeros(0, env.unwrapped.single_action_space.shape[-1]))
     return LabelledSteps(

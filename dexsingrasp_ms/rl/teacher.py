@@ -113,6 +113,12 @@ class TeacherConfig:
     """policy spec of the expert that labels states (must follow executed actions for DAgger)"""
     seed_offset: int = 1_000_000
     """round r's episode i resets with seed seed_offset + 10000 r + i; RL from seed_offset + 500000"""
+    workers: int = 0
+    """CPU worker processes for the rounds' rollouts and the selection evaluations. 0: all in this
+    process, one RNG stream (coin, noise) per round, as the shipped teachers were made; N >= 1: N
+    processes (dexsingrasp_ms.rl.rollout_workers), one RNG stream per episode, the same data for any N"""
+    rl_num_envs: int = 1
+    """envs of the DAPG phase (> 1: that many CPU env worker processes, gymnasium's AsyncVectorEnv)"""
 
     # ------------------------------------------------------------------ demonstrations, DAgger
     demo_episodes: int = 200
@@ -200,7 +206,10 @@ class TeacherConfig:
         return d
 
     def validate(self) -> None:
-        for name in ("demo_episodes", "bc_batch", "rl_horizon", "rl_epochs", "rl_minibatches", "eval_every"):
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 0, got {self.workers}")
+        for name in ("demo_episodes", "bc_batch", "rl_horizon", "rl_epochs", "rl_minibatches", "eval_every",
+                     "rl_num_envs"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations", "refit_steps"):
@@ -245,21 +254,38 @@ def bc_fit(
     )  # fmt: skip
 
 
-def evaluate_policy(model: ActorCritic, cfg: TeacherConfig) -> dict:
-    """SR (0..1) / AS of the deterministic policy on the selection seeds (train arrangements)."""
+def evaluate_policy(model: ActorCritic, cfg: TeacherConfig, workers=None) -> dict:
+    """SR (0..1) / AS of the deterministic policy on the selection seeds (train arrangements), in
+    this process or on ``workers`` (:class:`~dexsingrasp_ms.rl.rollout_workers.RolloutWorkers`)."""
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task, selection_metrics
 
     ecfg = EvalConfig(
         episodes=cfg.eval_episodes, seed_offset=cfg.eval_seed, split="train", progress=False,
         env_kwargs=cfg.env_kwargs_dict(),
     )  # fmt: skip
-    res = evaluate_task(cfg.task, PPOPolicy(model, "cpu"), ecfg)
+    if workers is not None:
+        res = workers.evaluate(model, ecfg)
+    else:
+        res = evaluate_task(cfg.task, PPOPolicy(model, "cpu"), ecfg)
     model.train()
     return selection_metrics(res)
 
 
 def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
     cfg.validate()
+    workers = None
+    if cfg.workers > 0:
+        from dexsingrasp_ms.rl.rollout_workers import RolloutWorkers
+
+        workers = RolloutWorkers(cfg.task, cfg.env_kwargs_dict(), cfg.expert, cfg.workers)
+    try:
+        return _train_teacher(cfg, workers, log)
+    finally:
+        if workers is not None:
+            workers.close()
+
+
+def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
     torch.set_num_threads(1)  # physx_cpu shares the cores; more threads only contend
     run_dir = Path(cfg.run_dir)
     ckpt_dir, data_dir = run_dir / "checkpoints", run_dir / "data"
@@ -313,7 +339,7 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
     def record(kind: str, index: int, extra: dict) -> None:
         nonlocal best_eval
         st["wall"] = time.perf_counter() - t_launch
-        metrics = evaluate_policy(model, cfg) if cfg.eval_episodes > 0 else None
+        metrics = evaluate_policy(model, cfg, workers) if cfg.eval_episodes > 0 else None
         entry = dict(kind=kind, index=index, env_steps=st["env_steps"], wall_s=round(st["wall"], 1), **extra)
         if metrics is not None:
             entry.update(sr=metrics["success_rate"], avg_steps=metrics["avg_steps"])
@@ -342,14 +368,20 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
                 learner = PPOPolicy(model, "cpu") if r > 0 else None
                 seeds = cfg.round_seeds(r)
                 t0 = time.perf_counter()
-                steps = labelled_rollouts(
-                    env, expert, seeds, learner=learner, beta=beta,
-                    action_noise=cfg.demo_noise if r == 0 else cfg.round_noise,
-                    post_success_steps=cfg.post_success_steps,
-                    generator=torch.Generator().manual_seed(cfg.seed * 1000 + r),
-                    noisy_every=cfg.demo_noisy_every if r == 0 else 1, gate_labels=cfg.gate_labels and beta < 1.0,
-                    progress=_progress_printer(log, f"{cfg.task} round {r} (beta {beta:.2f})", cfg.progress),
+                opts = dict(
+                    beta=beta, action_noise=cfg.demo_noise if r == 0 else cfg.round_noise,
+                    post_success_steps=cfg.post_success_steps, noisy_every=cfg.demo_noisy_every if r == 0 else 1,
+                    gate_labels=cfg.gate_labels and beta < 1.0,
                 )  # fmt: skip
+                if workers is not None:  # one RNG stream per episode (the same steps for any worker count)
+                    steps = workers.labelled(seeds, model if r > 0 else None, cfg.seed * 1000 + r, **opts)
+                else:
+                    steps = labelled_rollouts(
+                        env, expert, seeds, learner=learner,
+                        generator=torch.Generator().manual_seed(cfg.seed * 1000 + r),
+                        progress=_progress_printer(log, f"{cfg.task} round {r} (beta {beta:.2f})", cfg.progress),
+                        **opts,
+                    )  # fmt: skip
                 model.train()
                 save_steps(path, steps, dict(round=r, beta=beta, seeds=[seeds[0], seeds[-1]], task=cfg.task))
                 st["collected"], st["env_steps"] = r + 1, st["env_steps"] + len(steps)
@@ -409,12 +441,15 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
     env_kwargs = cfg.env_kwargs_dict()
     if uses_split(cfg.task):
         env_kwargs.setdefault("split", "train")
-    envs = make_vec_env(cfg.env_id, 1, "physx_cpu", env_kwargs, True, "cpu")
+    envs = make_vec_env(cfg.env_id, cfg.rl_num_envs, "physx_cpu", env_kwargs, True, "cpu")
     if st["rl"] == 0:
         with torch.no_grad():
             model.log_std.fill_(math.log(cfg.rl_init_std))
-    horizon, mb = cfg.rl_horizon, cfg.rl_horizon // cfg.rl_minibatches
-    rollout = ppo.Rollout.empty(horizon, 1, envs.obs_dim, envs.act_dim, "cpu")
+    horizon = cfg.rl_horizon
+    n_envs = envs.num_envs
+    batch = horizon * n_envs
+    mb = batch // cfg.rl_minibatches
+    rollout = ppo.Rollout.empty(horizon, n_envs, envs.obs_dim, envs.act_dim, "cpu")
     obs = envs.reset(seed=cfg.seed_offset + 500_000 + st["rl"])
     returns_seen, succ_seen = [], []
     try:
@@ -441,7 +476,7 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
                     returns_seen += step.episodes["return"].tolist()
                     succ_seen += step.episodes["success"].float().tolist()
                 obs = step.obs
-            st["env_steps"] += horizon
+            st["env_steps"] += batch
             with torch.no_grad():
                 next_value = model.value(obs)
             adv, ret = ppo.compute_gae(
@@ -452,7 +487,7 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
             stats: dict[str, list] = dict(policy=[], value=[], demo=[], kl=[])
             actor_on = k >= cfg.rl_critic_warmup
             for _ in range(cfg.rl_epochs):
-                perm = torch.randperm(horizon)
+                perm = torch.randperm(batch)
                 stop = False
                 for s in range(0, mb * cfg.rl_minibatches, mb):
                     idx = perm[s : s + mb]
@@ -487,7 +522,7 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
             st["rl"] = k + 1
             scalars = {f"rl/{n}": float(np.mean(v)) for n, v in stats.items() if v}
             scalars.update({"rl/demo_weight": lam, "rl/step_reward": rollout.rewards.mean().item(),
-                            "rl/fps": horizon / (time.perf_counter() - t0),
+                            "rl/fps": batch / (time.perf_counter() - t0),
                             "rl/action_std": model.log_std.exp().mean().item()})  # fmt: skip
             if returns_seen:
                 scalars["rl/episode_return"] = float(np.mean(returns_seen[-20:]))

@@ -119,6 +119,7 @@ def _make_cpu_env(env_id: str, env_kwargs: dict, ignore_terminations: bool):
     imports this module, which registers the tasks in the worker)."""
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
 
+    torch.set_num_threads(1)  # one env per process: more torch threads only contend for the cores
     kwargs = dict(DEFAULT_ENV_KWARGS, **env_kwargs)
     env = gym.make(env_id, num_envs=1, sim_backend="physx_cpu", **kwargs)
     return CPUGymWrapper(env, ignore_terminations=ignore_terminations, record_metrics=True)
