@@ -21,8 +21,8 @@ as CSV.
 processes (gymnasium's AsyncVectorEnv, forkserver, what the trainers use), state mode, seeded
 random actions, with auto-reset; it prints env steps/s over all workers, one env stepped in this
 process for comparison, and the throughput predicted from the cost of one worker: the workers step
-in lockstep, so with a free core for each worker (and one for the learner) N workers give N times
-the 1-worker rate; with C cores at most about C - 1 workers run at once.
+in lockstep while the learner waits, so with a free core for each worker N workers give N times
+the 1-worker rate; with C cores at most C workers run at once.
 """
 
 from __future__ import annotations
@@ -159,10 +159,10 @@ def main_workers(args) -> None:
         for w in sorted(set(args.workers) | {1}):
             row = bench_workers(env_id, w, args.steps, args.warmup)
             one = one or row["steps_per_s"]
-            row["predicted"] = min(w, max(1, row["cores"] - 1)) * one
+            row["predicted"] = min(w, row["cores"]) * one
             rows.append(row)
             print(f"{env_id} {w} workers: {row['steps_per_s']:.0f} env steps/s", file=sys.stderr, flush=True)
-    print(f"| task | workers | env steps/s | predicted: min(N, {rows[0]['cores']} cores - 1) x 1-worker rate | "
+    print(f"| task | workers | env steps/s | predicted: min(N, {rows[0]['cores']} cores) x 1-worker rate | "
           "vs in-process |")  # fmt: skip
     print("|---|---|---|---|---|")
     for r in rows:

@@ -23,6 +23,9 @@
 #   APT_DRY_RUN=1        print what apt would do (apt-get -s), change nothing
 #   MESA_MIN_VERSION     lowest acceptable mesa-vulkan-drivers version (default 24.3)
 #   VERBOSE=1            show pip's full output
+#   PHYSX_GPU=fetch|ZIP  also install SAPIEN's PhysX GPU library (physx_cuda): download it now, or
+#                        from a linux-so.zip copied from a machine with internet (offline GPU nodes);
+#                        see scripts/physx_gpu.py --where
 set -euo pipefail
 
 REPO_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -350,12 +353,25 @@ check_render() {
     die "SAPIEN found no working render device (exit code $rc). $hint"
 }
 
+# ------------------------------------------------------ 6. PhysX GPU library
+ensure_physx_gpu() {
+    local want="${PHYSX_GPU:-}"
+    [[ -z "$want" ]] && return
+    if [[ "$want" == fetch ]]; then
+        "$VPY" scripts/physx_gpu.py --fetch | sed 's/^/setup: /' || die "could not download the PhysX GPU library"
+    else
+        "$VPY" scripts/physx_gpu.py --zip "$want" | sed 's/^/setup: /' ||
+            die "could not install the PhysX GPU library from PHYSX_GPU=$want"
+    fi
+}
+
 # ------------------------------------------------------------------- main
 ensure_vulkan_driver
 ensure_venv
 ensure_torch
 ensure_package
 check_render
+ensure_physx_gpu
 
 if ((changed)); then
     log "done in ${SECONDS}s"
