@@ -9,6 +9,8 @@ Examples::
         --init-from runs/teacher_so/checkpoints/best.pt
     # continue a killed run where it stopped
     python scripts/train_teacher.py --env-id DexSinGrasp-D4 --run-dir runs/teacher_d4 --resume
+    # 15 worker processes for the rollouts and evaluations (a 16-core workstation)
+    python scripts/train_teacher.py --env-id DexSinGrasp-D4 --workers 15 --run-dir runs/teacher_d4_w15
     # with 100 iterations of DAPG fine-tuning on the task's reward
     python scripts/train_teacher.py --env-id DexSinGrasp-D4 --rl-iterations 100 --run-dir runs/teacher_d4_rl
 
