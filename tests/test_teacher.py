@@ -353,3 +353,50 @@ def test_worker_processes_give_the_same_rounds_and_selections_for_any_count(tmp_
     ck = load_checkpoint(rl.latest)["progress"]
     demo_steps = len(load_steps(tmp_path / "rl" / "run" / "data" / "round_000.pt")[0])
     assert ck["rl"] == 1 and ck["env_steps"] == demo_steps + 2 * 32
+
+
+def _steps(seeds_firsts: list[tuple[int, int]], length: int = 3, offset: float = 0.0) -> LabelledSteps:
+    from dexsingrasp_ms.rl.demos import LabelledSteps
+
+    n = len(seeds_firsts)
+    ep = torch.tensor([s for s, _ in seeds_firsts for _ in range(length)])
+    return LabelledSteps(
+        obs=torch.arange(n * length, dtype=torch.float32)[:, None].repeat(1, 168) + offset,
+        label=torch.full((n * length, 22), offset), episode=ep,
+        episode_seed=torch.tensor([s for s, _ in seeds_firsts]),
+        episode_success=torch.tensor([f >= 0 for _, f in seeds_firsts]),
+        episode_first_success=torch.tensor([f for _, f in seeds_firsts]), episode_beta=torch.ones(n),
+    )  # fmt: skip
+
+
+def test_self_imitation_keeps_per_seed_the_fastest_noisy_success_that_beats_the_clean_run():
+    from dexsingrasp_ms.rl.teacher import mixture_sampler, sil_select
+
+    clean = _steps([(1, 100), (2, -1), (3, 50), (4, 80)])
+    noisy = [_steps([(1, 90), (2, 200), (3, 60), (4, -1)], offset=1000.0),
+             _steps([(1, 95), (2, 150), (3, 55), (4, 81)], offset=2000.0)]  # fmt: skip
+    kept, info = sil_select(clean, noisy)
+    # seed 1: sample 0 (90 < 95 < 100); seed 2: sample 1 (150, the clean run failed); seeds 3, 4: none beats it
+    assert kept.episode_seed.tolist() == [1, 2] and kept.episode_first_success.tolist() == [90, 150]
+    assert kept.episode.tolist() == [1, 1, 1, 2, 2, 2]
+    assert kept.label[:3].eq(1000.0).all() and kept.label[3:].eq(2000.0).all()
+    assert info == dict(kept_episodes=2, clean_sr=0.75, steps_saved=10.0)
+    none, info = sil_select(clean, [_steps([(1, -1), (2, -1), (3, 70), (4, 90)])])
+    assert len(none) == 0 and none.episode_seed.numel() == 0 and info["kept_episodes"] == 0
+    # the mixture: a fixed share of each minibatch from the second set
+    sample = mixture_sampler(clean, noisy[0], 0.25)
+    x, y = sample(8, torch.Generator().manual_seed(0))
+    assert x.shape == (8, 168) and (y[:, 0] == 1000.0).sum() == 2
+
+
+def test_self_imitation_stage_runs_once_and_is_recorded(tmp_path):
+    cfg = tiny(tmp_path, rounds=0, sil_rounds=1, sil_episodes=2, sil_samples=1, sil_steps=20, sil_noise=0.3)
+    result = train_teacher(cfg, log=lambda *_: None)
+    ck = load_checkpoint(result.latest)
+    assert ck["progress"]["sil"] == 1 and ck["history"][-1]["kind"] == "sil"
+    kept = load_steps(tmp_path / "run" / "data" / "sil_000.pt")[0]
+    assert set(kept.episode_seed.tolist()) <= set(cfg.sil_seeds(0)) and min(cfg.sil_seeds(0)) >= 1_700_000
+    again = train_teacher(replace(cfg, resume=True), log=lambda *_: None)
+    assert load_checkpoint(again.latest)["history"] == ck["history"]  # nothing redone
+    with pytest.raises(ValueError, match="sil_fraction"):
+        train_teacher(tiny(tmp_path / "bad", sil_fraction=1.0), log=lambda *_: None)

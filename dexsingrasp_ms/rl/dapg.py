@@ -73,20 +73,27 @@ def fit_bc(
     lr: float,
     ema: float,
     generator: torch.Generator,
+    sample: Callable[[int, torch.Generator], tuple[torch.Tensor, torch.Tensor]] | None = None,
 ) -> float:
     """``steps`` optimiser steps of :func:`bc_loss` (``predict(obs_batch)`` against ``label``) on
     minibatches of :func:`sample_demo_batch`, lr on a cosine from ``lr`` to ``lr / 10`` (times a
     param group's ``lr_scale``, if it has one); with ``ema``
     > 0 the weights of ``averaged`` end as their exponential moving average (torch's
-    ``AveragedModel``, decay ``ema``). Returns the mean loss of the last 10% of steps."""
+    ``AveragedModel``, decay ``ema``). ``sample(batch_size, generator) -> (obs, label)`` replaces the
+    uniform minibatches of ``obs`` / ``label`` (e.g. a fixed mixture of two datasets). Returns the
+    mean loss of the last 10% of steps."""
     from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
     avg = AveragedModel(averaged, multi_avg_fn=get_ema_multi_avg_fn(ema)) if ema > 0 else None
+
+    def default(n, gen):
+        return sample_demo_batch(obs, label, n, gen)
+
     tail: list[float] = []
     for s in range(steps):
         for g in optimizer.param_groups:
             g["lr"] = lr * g.get("lr_scale", 1.0) * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * s / max(1, steps))))
-        x, y = sample_demo_batch(obs, label, batch_size, generator)
+        x, y = (sample or default)(batch_size, generator)
         loss = bc_loss(predict(x), y)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"behaviour-cloning loss is {float(loss)} at step {s}")

@@ -61,6 +61,14 @@ def _labelled_chunk(seeds: list[int], index_offset: int, arch, state, kwargs: di
     return labelled_rollouts(env, expert, seeds, learner=_model(arch, state), index_offset=index_offset, **kwargs)
 
 
+def _own_chunk(seeds: list[int], index_offset: int, arch, state, kwargs: dict) -> LabelledSteps:
+    from dexsingrasp_ms.rl.demos import labelled_rollouts
+
+    env, _ = _worker_env_and_expert()
+    own = _model(arch, state)
+    return labelled_rollouts(env, own, seeds, index_offset=index_offset, label_executed=True, **kwargs)
+
+
 def _eval_chunk(task: str, arch, state, cfg):
     from dexsingrasp_ms.eval.runner import evaluate_task
 
@@ -105,6 +113,17 @@ class RolloutWorkers:
         kwargs = dict(kwargs, episode_rng_seed=episode_rng_seed)
         futures = [
             self.pool.submit(_labelled_chunk, chunk, start, arch, state, kwargs)
+            for start, chunk in split(list(seeds), 4 * self.workers)
+        ]
+        return LabelledSteps.cat([f.result() for f in futures])
+
+    def own_rollouts(self, seeds: list[int], model: ActorCritic, episode_rng_seed: int, **kwargs) -> LabelledSteps:
+        """The deterministic ``model`` driving its own episodes (plus ``action_noise``), each step
+        labelled with the action it executed (self-imitation data; per-episode RNG streams)."""
+        arch, state = model_arch(model), {k: v.detach().cpu() for k, v in model.state_dict().items()}
+        kwargs = dict(kwargs, episode_rng_seed=episode_rng_seed)
+        futures = [
+            self.pool.submit(_own_chunk, chunk, start, arch, state, kwargs)
             for start, chunk in split(list(seeds), 4 * self.workers)
         ]
         return LabelledSteps.cat([f.result() for f in futures])

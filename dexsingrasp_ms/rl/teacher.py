@@ -53,6 +53,8 @@ Run layout (``run_dir``)::
     checkpoints/latest.pt       newest checkpoint (``--resume``): after each collection, each BC round
                                 and every ``checkpoint_every`` RL iterations
     checkpoints/best.pt         the best evaluated policy (loads with ``load_policy`` / ``ckpt:PATH``)
+    checkpoints/sil_NNN.pt      the network after self-imitation round NNN
+    data/sil_NNN.pt             the episodes self-imitation round NNN kept
     history.json                per round / RL evaluation: SR, AS, env steps, wall seconds
     tb/                         TensorBoard scalars
 
@@ -159,6 +161,23 @@ class TeacherConfig:
     refit_rounds: tuple[int, ...] = ()
     """rounds whose steps the refit uses (empty: all rounds 0..``rounds``)"""
 
+    # ------------------------------------------------------------------ self-imitation of faster episodes
+    sil_rounds: int = 0
+    """after the rounds and the refit: rounds of self-imitation on the task's success time (0: none).
+    Each round runs the network on ``sil_episodes`` new training seeds once without noise and
+    ``sil_samples`` times with action noise ``sil_noise``; of each seed the fastest successful noisy
+    episode that reaches success sooner than the clean one (or succeeds where it failed) is kept, its
+    executed actions as labels; the actor then trains ``sil_steps`` more steps on minibatches whose
+    ``sil_fraction`` share comes from all kept episodes so far and the rest from the labelled steps of
+    the rounds (the expert's). Evaluated like a round (kind ``sil``)"""
+    sil_episodes: int = 100
+    sil_samples: int = 2
+    sil_noise: float = 0.1
+    sil_steps: int = 5000
+    sil_fraction: float = 0.5
+    sil_lr: float = 3e-4
+    """Adam learning rate of the self-imitation steps (cosine to a tenth, like bc_lr)"""
+
     # ------------------------------------------------------------------ DAPG fine-tuning
     rl_iterations: int = 0
     rl_horizon: int = 300
@@ -212,7 +231,10 @@ class TeacherConfig:
                      "rl_num_envs"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations", "refit_steps"):
+        if not 0.0 < self.sil_fraction < 1.0:
+            raise ValueError(f"sil_fraction must be in (0, 1), got {self.sil_fraction}")
+        for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations", "refit_steps",
+                     "sil_rounds", "sil_episodes", "sil_samples", "sil_steps"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.beta0 <= 1.0:
@@ -230,6 +252,10 @@ class TeacherConfig:
     @property
     def task(self) -> str:
         return normalize_task(self.env_id)
+
+    def sil_seeds(self, k: int) -> list[int]:
+        """Training seeds of self-imitation round k (disjoint from the rounds', RL's and selection's)."""
+        return [self.seed_offset + 700_000 + 10_000 * k + i for i in range(self.sil_episodes)]
 
     def round_seeds(self, r: int) -> list[int]:
         n = self.demo_episodes if r == 0 else self.round_episodes
@@ -307,7 +333,7 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
     actor_opt = make_adam(actor_params, cfg.rl_actor_lr)
     critic_opt = make_adam(model.critic.parameters(), cfg.rl_critic_lr)
     demo_gen = torch.Generator().manual_seed(cfg.seed * 7919 + 17)
-    st = dict(collected=0, trained=0, refit=0, rl=0, env_steps=0, wall=0.0)
+    st = dict(collected=0, trained=0, refit=0, sil=0, rl=0, env_steps=0, wall=0.0)
     best_eval, history = None, []
     if resumed is not None:
         model.load_state_dict(resumed["model"])
@@ -317,6 +343,7 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
         demo_gen.set_state(resumed["demo_generator"])
         st, best_eval, history = dict(resumed["progress"]), resumed.get("best"), list(resumed.get("history", []))
         st.setdefault("refit", 0)  # (runs from before the refit stage)
+        st.setdefault("sil", 0)
         set_rng_state(resumed["rng"])
         log(f"[teacher] resuming {run_dir}: {st}")
     elif warm is not None:
@@ -423,6 +450,28 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
                      bc_s=round(time.perf_counter() - t0))  # fmt: skip
         record("refit", cfg.rounds + 1, extra)
         atomic_save(checkpoint(), latest_path)
+
+    # ---------------------------------------------------------------- self-imitation of faster episodes
+    while st["sil"] < cfg.sil_rounds:
+        k = st["sil"]
+        t0 = time.perf_counter()
+        kept, info = sil_collect(model, cfg, k, workers)
+        save_steps(data_dir / f"sil_{k:03d}.pt", kept, dict(sil_round=k, **info))
+        st["env_steps"] += info["rollout_steps"]
+        elite = LabelledSteps.cat([load_steps(data_dir / f"sil_{j:03d}.pt")[0] for j in range(k + 1)])
+        expert = rounds_upto(cfg.rounds + 1)
+        sil_opt = make_adam(model.actor.parameters(), cfg.sil_lr)
+        gen = torch.Generator().manual_seed(cfg.seed * 1000 + 950 + k)
+        loss = dapg.fit_bc(
+            model.actor, model.mean_action, expert.obs, expert.label, cfg.sil_steps, sil_opt, cfg.bc_batch,
+            cfg.sil_lr, cfg.bc_ema, gen, sample=mixture_sampler(expert, elite, cfg.sil_fraction),
+        ) if len(elite) else None  # fmt: skip
+        st["sil"] = k + 1
+        extra = dict(bc_loss=None if loss is None else round(loss, 5), elite_steps=len(elite), **info,
+                     sil_s=round(time.perf_counter() - t0))  # fmt: skip
+        record("sil", k, extra)
+        atomic_save(checkpoint(), latest_path)
+        atomic_copy(latest_path, ckpt_dir / f"sil_{k:03d}.pt")  # each round's network, for a later choice
 
     # ---------------------------------------------------------------- DAPG fine-tuning
     if st["rl"] < cfg.rl_iterations:
@@ -537,6 +586,69 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
                 atomic_save(checkpoint(), latest_path)
     finally:
         envs.close()
+
+
+def mixture_sampler(a: LabelledSteps, b: LabelledSteps, fraction_b: float):
+    """Minibatches with ``round(fraction_b * n)`` uniform samples of ``b`` and the rest of ``a``."""
+
+    def sample(n: int, gen: torch.Generator):
+        nb = min(n, max(1, round(fraction_b * n)))
+        ia = torch.randint(len(a), (n - nb,), generator=gen)
+        ib = torch.randint(len(b), (nb,), generator=gen)
+        return torch.cat([a.obs[ia], b.obs[ib]]), torch.cat([a.label[ia], b.label[ib]])
+
+    return sample
+
+
+def sil_select(clean: LabelledSteps, noisy: list[LabelledSteps]) -> tuple[LabelledSteps, dict]:
+    """Of each seed, the steps of the fastest successful noisy episode that beats the clean one (a
+    success where the clean one failed, or an earlier first success). Returns them and counts."""
+    best: dict[int, tuple[int, int]] = {}  # seed -> (first success, sample index)
+    base = dict(zip(clean.episode_seed.tolist(), clean.episode_first_success.tolist(), strict=True))
+    for j, part in enumerate(noisy):
+        for seed, first in zip(part.episode_seed.tolist(), part.episode_first_success.tolist(), strict=True):
+            ref = base[seed]
+            if first >= 0 and (ref < 0 or first < ref) and (seed not in best or first < best[seed][0]):
+                best[seed] = (first, j)
+    parts = [episode_subset(noisy[j], seed) for seed, (_first, j) in sorted(best.items())]
+    gain = [base[s] - f for s, (f, _) in best.items() if base[s] >= 0]
+    info = dict(kept_episodes=len(parts), clean_sr=clean.success_rate,
+                steps_saved=round(float(np.mean(gain)), 2) if gain else 0.0)  # fmt: skip
+    return (LabelledSteps.cat(parts) if parts else episode_subset(clean, None)), info
+
+
+def episode_subset(steps: LabelledSteps, seed: int | None) -> LabelledSteps:
+    """The steps and episode record of the episode with reset seed ``seed`` (None: an empty set)."""
+    m = steps.episode == (seed if seed is not None else -(2**62))
+    e = steps.episode_seed == (seed if seed is not None else -(2**62))
+    return LabelledSteps(steps.obs[m], steps.label[m], steps.episode[m], steps.episode_seed[e],
+                         steps.episode_success[e], steps.episode_first_success[e], steps.episode_beta[e])  # fmt: skip
+
+
+def sil_collect(model: ActorCritic, cfg: TeacherConfig, k: int, workers=None) -> tuple[LabelledSteps, dict]:
+    """Self-imitation round ``k``'s rollouts (one clean and ``sil_samples`` noisy passes over its
+    seeds, per-episode RNG streams) and the kept episodes (:func:`sil_select`)."""
+    seeds = cfg.sil_seeds(k)
+    opts = dict(post_success_steps=cfg.post_success_steps)
+    passes = []
+    for j in range(cfg.sil_samples + 1):
+        noise = 0.0 if j == 0 else cfg.sil_noise
+        rng = cfg.seed * 1000 + 700 + 37 * k + j
+        if workers is not None:
+            passes.append(workers.own_rollouts(seeds, model, rng, action_noise=noise, **opts))
+        else:
+            from dexsingrasp_ms.rl.demos import make_rollout_env
+
+            env = make_rollout_env(cfg.task, cfg.env_kwargs_dict())
+            try:
+                passes.append(labelled_rollouts(env, PPOPolicy(model, "cpu"), seeds, action_noise=noise,
+                                                episode_rng_seed=rng, label_executed=True, **opts))  # fmt: skip
+            finally:
+                env.close()
+    model.train()
+    kept, info = sil_select(passes[0], passes[1:])
+    info["rollout_steps"] = int(sum(len(p) for p in passes))
+    return kept, info
 
 
 def _make_expert(spec: str):
