@@ -393,7 +393,7 @@ def test_self_imitation_stage_runs_once_and_is_recorded(tmp_path):
     cfg = tiny(tmp_path, rounds=0, sil_rounds=1, sil_episodes=2, sil_samples=1, sil_steps=20, sil_noise=0.3)
     result = train_teacher(cfg, log=lambda *_: None)
     ck = load_checkpoint(result.latest)
-    assert ck["progress"]["sil"] == 1 and ck["history"][-1]["kind"] == "sil"
+    assert ck["progress"]["sil"] == 1 and [h["kind"] for h in ck["history"]][-2:] == ["sil_start", "sil"]
     kept = load_steps(tmp_path / "run" / "data" / "sil_000.pt")[0]
     assert set(kept.episode_seed.tolist()) <= set(cfg.sil_seeds(0)) and min(cfg.sil_seeds(0)) >= 1_700_000
     again = train_teacher(replace(cfg, resume=True), log=lambda *_: None)

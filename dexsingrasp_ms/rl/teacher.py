@@ -30,7 +30,14 @@ SRs from 20% to 100% between rounds on the same data, the average 95% on held-ou
 3. **Refit** (``refit_steps``, 0 to skip): a freshly initialised actor is cloned on the aggregated
    steps of ``refit_rounds`` (all by default), so that it does not inherit what the first rounds'
    weights learnt from labels the later rounds contradict; evaluated like a round.
-4. **DAPG fine-tuning** (``rl_iterations``, 0 to skip): PPO on the task's own reward (one CPU env,
+4. **Self-imitation** (``sil_rounds``, 0 to skip): the network drives its own episodes on new
+   training seeds, once clean and ``sil_samples`` times with small action noise; per seed the
+   fastest noisy success that beats the clean episode is kept with its executed actions as labels,
+   and the actor trains on minibatches mixing a ``sil_fraction`` of those with the expert's steps.
+   A success-time signal from the task itself, without the reward terms that make DAPG unlearn the
+   tipping (below); evaluated like a round (kind ``sil``, after a ``sil_start`` evaluation of the
+   starting network on the same selection seeds).
+5. **DAPG fine-tuning** (``rl_iterations``, 0 to skip): PPO on the task's own reward (one CPU env,
    ``rl_horizon`` steps an iteration, time-outs bootstrapped), the actor's loss plus
    ``lambda0 * lambda1^k`` times the BC loss on a minibatch of the aggregated labelled steps; the
    critic is trained alone for the first ``rl_critic_warmup`` iterations; the observation
@@ -452,6 +459,9 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
         atomic_save(checkpoint(), latest_path)
 
     # ---------------------------------------------------------------- self-imitation of faster episodes
+    if cfg.sil_rounds > 0 and st["sil"] == 0 and not any(h["kind"] == "sil_start" for h in history):
+        record("sil_start", 0, {})  # the starting network on this run's selection seeds, for comparison
+        atomic_save(checkpoint(), latest_path)
     while st["sil"] < cfg.sil_rounds:
         k = st["sil"]
         t0 = time.perf_counter()
