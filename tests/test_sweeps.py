@@ -75,14 +75,31 @@ def test_ray_evaluation_sweep_equals_the_local_run(local_ray, tmp_path):
         assert a == b, name
 
 
+def _parent(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[1])
+
+
+def _is_ours(pid: int) -> bool:
+    """Whether ``pid`` descends from this test process (our local Ray started its workers), so that
+    a sweep of another Ray session on the same machine is never touched."""
+    me = os.getpid()
+    while pid > 1:
+        if pid == me:
+            return True
+        pid = _parent(pid)
+    return False
+
+
 def _eval_chunk_pids() -> list[int]:
+    """Our Ray's worker processes that are running an evaluation chunk now."""
     pids = []
     for path in glob.glob("/proc/[0-9]*/cmdline"):
         try:
             with open(path, "rb") as f:
-                if f.read().startswith(b"ray::_eval_chunk"):
+                if f.read().startswith(b"ray::_eval_chunk") and _is_ours(int(path.split("/")[2])):
                     pids.append(int(path.split("/")[2]))
-        except OSError:
+        except (OSError, ValueError, IndexError):
             continue
     return pids
 

@@ -7,10 +7,14 @@ spec                               policy
                                    +x / -x neighbours over, then grasp; no training)
 ``topdown``                        :class:`~dexsingrasp_ms.policies.TopDownGraspPolicy` (straight
                                    top-down grasp, no singulation)
+``scripted-singulation``           the tipping stages of ``scripted`` only, then the palm hovers
+                                   (the Multi-Stage baseline's singulation expert)
 ``zero``                           all-zero actions (the hand holds still; never succeeds)
 ``ckpt:PATH``                      a PPO checkpoint through ``dexsingrasp_ms.rl.load_policy``
 ``multistage:SING.pt,GRASP.pt``    ``dexsingrasp_ms.rl.MultiStagePolicy`` of two checkpoints
-                                   (``multistage:SING.pt,GRASP.pt,0.16`` sets the switch distance)
+                                   (``multistage:SING.pt,GRASP.pt,0.16`` sets the switch distance);
+                                   a stage may also be another spec, e.g.
+                                   ``multistage:scripted-singulation,GRASP.pt``
 ``student:PATH``                   a distilled point-cloud student
                                    (:class:`dexsingrasp_ms.distill.policy.StudentPolicy`)
 =================================  =============================================================
@@ -28,8 +32,11 @@ import re
 
 import torch
 
-BASELINE_SPECS = ("scripted", "topdown", "zero")
-SPEC_HELP = "scripted | topdown | zero | ckpt:PATH | multistage:SING.pt,GRASP.pt[,THRESHOLD] | student:PATH"
+BASELINE_SPECS = ("scripted", "scripted-singulation", "topdown", "zero")
+SPEC_HELP = (
+    "scripted | scripted-singulation | topdown | zero | ckpt:PATH | multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
+    "student:PATH"
+)
 
 
 class PolicySpecError(ValueError):
@@ -73,10 +80,19 @@ def _checkpoint(spec: str, path: str, device):
         raise PolicySpecError(f"policy spec {spec!r}: cannot load checkpoint {path!r}: {e}") from e
 
 
+def _stage_policy(spec: str, part: str, num_envs: int, device):
+    """A Multi-Stage stage: a checkpoint path, or any other policy spec (``scripted-singulation``,
+    ``ckpt:PATH``, ...)."""
+    if part in BASELINE_SPECS or ":" in part:
+        return make_policy(part, num_envs, device=device)
+    return _checkpoint(spec, part, device)
+
+
 def policy_label(spec: str) -> str:
     """A short method name for tables: ``scripted``, ``topdown``, the checkpoint's file stem..."""
     if spec in BASELINE_SPECS:
-        return {"scripted": "Scripted", "topdown": "TopDown", "zero": "Zero"}[spec]
+        return {"scripted": "Scripted", "scripted-singulation": "ScriptedSingulation", "topdown": "TopDown",
+                "zero": "Zero"}[spec]  # fmt: skip
     kind, _, rest = spec.partition(":")
     if kind == "ckpt":
         p = os.path.normpath(rest)
@@ -102,6 +118,11 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
         from dexsingrasp_ms.policies import SingulateGraspPolicy
 
         return SingulateGraspPolicy(num_envs, device=device)
+    if spec == "scripted-singulation":
+        from dexsingrasp_ms.policies import SingulateGraspPolicy
+        from dexsingrasp_ms.policies.singulate import SingulateGraspParams
+
+        return SingulateGraspPolicy(num_envs, SingulateGraspParams(singulation_only=True), device=device)
     if spec == "topdown":
         from dexsingrasp_ms.policies import TopDownGraspPolicy
 
@@ -132,8 +153,7 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
                 threshold = float(parts[2])
             except ValueError as e:
                 raise PolicySpecError(f"policy spec {spec!r}: switch threshold {parts[2]!r} is not a number") from e
-        sing = _checkpoint(spec, parts[0], device)
-        grasp = _checkpoint(spec, parts[1], device)
+        sing, grasp = (_stage_policy(spec, part, num_envs, device) for part in parts[:2])
         rl = _import_rl(spec)
         return rl.MultiStagePolicy(sing, grasp, threshold=threshold)
     raise PolicySpecError(f"unknown policy spec {spec!r}; expected {SPEC_HELP}")

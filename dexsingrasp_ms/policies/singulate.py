@@ -74,6 +74,9 @@ def _q(**joints: float) -> list[float]:
 class SingulateGraspParams:
     palm_y: float = 0.015
     """palm_lower origin minus target centre, y, in every phase (index and middle over the target)."""
+    singulation_only: bool = False
+    """stop after the tipping stages: hold in ``grasp_raise`` (palm raised, fingers open) instead of
+    grasping (the Multi-Stage baseline's singulation expert, policy spec ``scripted-singulation``)."""
     side_radius: float = 0.12
     """a neighbour centre closer than this to the target centre is a side neighbour (D-n: 0.10)."""
     block_top: float = 0.09
@@ -282,7 +285,8 @@ class SingulateGraspPolicy:
             # no side neighbour: nothing to tip, go straight to the grasp
             d = obs[:, OBS_SLICES["singulation_dist"]]
             no_side = ~((d > 0) & (d < p.side_radius)).any(-1)
-            self.t = torch.where(first & no_side, self.start[self._idx["grasp_approach"]], self.t)
+            skip_to = "grasp_raise" if p.singulation_only else "grasp_approach"
+            self.t = torch.where(first & no_side, self.start[self._idx[skip_to]], self.t)
         pos = q_palm + self.root  # palm_lower origin, table frame
         target = obs[:, OBS_SLICES["object_pos"]]
         k = self._phase_index()
@@ -336,5 +340,7 @@ class SingulateGraspPolicy:
         dragging_target = (target - self.phase_target).norm(dim=-1) > p.target_moved
         done = ~torch.isnan(exit_z) & (((pos[:, 2] < exit_z) & travelled) | dragging_target)
         t_next = torch.where(done, self.end[k], t_next)
+        if p.singulation_only:  # hover in grasp_raise: never start the grasp
+            t_next = torch.minimum(t_next, self.end[self._idx["grasp_raise"]] - 1)
         self.t = t_next
         return torch.cat([a_palm, torch.zeros(b, 3, device=self.device), a_fingers], dim=1)

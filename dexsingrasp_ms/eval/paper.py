@@ -1,0 +1,173 @@
+"""The paper's published tables (numbers as printed) and our rows beside them.
+
+Each :class:`PaperTable` lists the paper's tasks and rows; :data:`ROWS` says, per table, how each of
+our rows is produced (a policy spec per task) or why it is not yet (a training the table needs).
+:func:`side_by_side` renders ``ours (paper)`` cells from evaluator results
+(:func:`dexsingrasp_ms.eval.runner.evaluate_task` dicts); ``scripts/paper_tables.py`` runs the
+evaluations (cached) and writes the files.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class PaperTable:
+    name: str
+    caption: str
+    tasks: tuple[str, ...]
+    sr: dict[str, tuple[int, ...]]
+    """paper row -> SR (%) per task"""
+    steps: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    """paper row -> AS per task (empty: the paper gives SR only)"""
+
+
+DENSE, RANDOM = ("D4", "D6", "D8"), ("R4", "R6", "R8")
+TABLES = {
+    "dense": PaperTable(
+        "dense", "Evaluation on dense arrangements", DENSE,
+        sr={"GraspReward-Only": (66, 40, 10), "Multi-Stage": (77, 76, 64), "Ours (Teacher)": (98, 99, 97),
+            "Ours (Student)": (90, 92, 84)},
+        steps={"GraspReward-Only": (202, 252, 292), "Multi-Stage": (199, 210, 235), "Ours (Teacher)": (100, 115, 138),
+               "Ours (Student)": (122, 123, 159)},
+    ),
+    "random": PaperTable(
+        "random", "Evaluation on random arrangements", RANDOM,
+        sr={"GraspReward-Only": (73, 61, 33), "Multi-Stage": (88, 72, 78), "Ours (Teacher)": (97, 96, 94),
+            "Ours (Student)": (91, 86, 88)},
+        steps={"GraspReward-Only": (179, 207, 261), "Multi-Stage": (156, 170, 178), "Ours (Teacher)": (94, 95, 103),
+               "Ours (Student)": (101, 113, 114)},
+    ),
+    "curriculum": PaperTable(
+        "curriculum", "Evaluation on different curriculums (SR only)", DENSE + RANDOM,
+        sr={"Training from scratch": (90, 75, 97, 74, 26, 0), "Random-to-dense": (96, 87, 81, 97, 92, 97),
+            "Dense-to-random (Ours)": (98, 92, 97, 96, 96, 94)},
+    ),
+    "irregular": PaperTable(
+        "irregular", "Evaluation on irregular clutters (50 test instances)", ("Irregular",),
+        sr={"GraspReward-Only": (26,), "Multi-Stage": (53,), "Ours (Teacher, D-8 Finetuned)": (81,),
+            "Ours (Student, D-8 Finetuned)": (60,)},
+        steps={"GraspReward-Only": (271,), "Multi-Stage": (245,), "Ours (Teacher, D-8 Finetuned)": (211,),
+               "Ours (Student, D-8 Finetuned)": (231,)},
+    ),
+    "dexterity": PaperTable(
+        "dexterity", "Teacher policy with varying hand dexterity", DENSE + ("Irregular",),
+        sr={"Low-DoF LEAP Hand": (82, 70, 71, 24), "Mid-DoF LEAP Hand": (91, 90, 87, 47),
+            "Full-DoF LEAP Hand (Ours)": (98, 99, 97, 81)},
+        steps={"Low-DoF LEAP Hand": (119, 153, 166, 272), "Mid-DoF LEAP Hand": (113, 135, 165, 245),
+               "Full-DoF LEAP Hand (Ours)": (100, 115, 138, 211)},
+    ),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Row:
+    """One of our rows: ``paper`` is the paper row it stands beside (None: ours only); ``specs``
+    the policy spec per task (a task missing: not available, see ``missing``)."""
+
+    name: str
+    paper: str | None
+    specs: dict[str, str]
+    note: str = ""
+    missing: str = ""
+    """what producing the row's missing cells needs"""
+
+
+GRO = "ckpt:checkpoints/teacher_SO.pt"
+MS = "multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.16"
+STUDENT = "student:checkpoints/student.pt"
+_TEACHER_NOTE = "per-task teachers checkpoints/teacher_<TASK>.pt (demonstrations + DAgger, RL off)"
+ROWS: dict[str, list[Row]] = {
+    "dense": [
+        Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in DENSE},
+            "the SO stage of our trainer: SO grasp demonstrations only, no singulation, RL off"),
+        Row("Multi-Stage", "Multi-Stage", {t: MS for t in DENSE},
+            "the scripted singulation stages themselves (the upper bound of their clone), then the SO grasp, "
+            "switched at a mean neighbour distance of 0.16 m"),
+        Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE}, _TEACHER_NOTE),
+        Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in DENSE}, "checkpoints/student.pt (point clouds)"),
+        Row("Scripted controller (ours)", None, {t: "scripted" for t in DENSE}, "no training; the demonstrator"),
+    ],
+    "random": [
+        Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in RANDOM}, "as in the dense table"),
+        Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
+        Row("Ours (Teacher)", "Ours (Teacher)", {}, missing="R-n teachers (none trained: issue 10)"),
+        Row("Ours (Student)", "Ours (Student)", {"R4": STUDENT}, "checkpoints/student.pt (distilled on D-n only)",
+            missing="R-6 / R-8 student evaluations (point-cloud episodes, ~5 s each) and an R-n teacher"),
+        Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training; the demonstrator"),
+    ],
+    "curriculum": [
+        Row("Dense-to-random (Ours)", "Dense-to-random (Ours)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE},
+            "the shipped curriculum stages", missing="R-n stages"),
+        Row("Training from scratch", "Training from scratch", {},
+            missing="each task trained from scratch with the same per-stage budget"),
+        Row("Random-to-dense", "Random-to-dense", {}, missing="the curriculum SO -> R-4 -> ... -> D-8"),
+    ],
+    "irregular": [
+        Row("GraspReward-Only", "GraspReward-Only", {"Irregular": GRO}, "as in the dense table"),
+        Row("Multi-Stage", "Multi-Stage", {"Irregular": MS}, "as in the dense table"),
+        Row("Ours (Teacher, D-8, zero-shot)", "Ours (Teacher, D-8 Finetuned)",
+            {"Irregular": "ckpt:checkpoints/teacher_D8.pt"}, "not fine-tuned on the 200 train instances",
+            missing="the fine-tuning on the 200 train instances"),
+        Row("Scripted controller (ours)", None, {"Irregular": "scripted"}, "no training"),
+    ],
+    "dexterity": [
+        Row("Full-DoF LEAP Hand (Ours)", "Full-DoF LEAP Hand (Ours)",
+            {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE}, _TEACHER_NOTE, missing="Irregular fine-tune"),
+        Row("Mid-DoF LEAP Hand", "Mid-DoF LEAP Hand", {},
+            missing="the curriculum with the mid-DoF hand (19-D actions)"),
+        Row("Low-DoF LEAP Hand", "Low-DoF LEAP Hand", {},
+            missing="the curriculum with the low-DoF hand (12-D actions)"),
+    ],
+}  # fmt: skip
+
+
+def _cell(ours: dict | None, paper: int | None, key: str) -> str:
+    mine = "—" if ours is None else f"{ours[key]:.0f}"
+    return f"{mine} ({paper})" if paper is not None else mine
+
+
+def side_by_side(table: str, results: dict[tuple[str, str], dict]) -> list[dict]:
+    """Rows of ``table`` with ``ours (paper)`` SR and AS cells per task; ``results[(row name, task)]``
+    is an evaluator result dict (missing: "—")."""
+    t = TABLES[table]
+    out = []
+    for row in ROWS[table]:
+        sr = t.sr.get(row.paper) if row.paper else None
+        st = t.steps.get(row.paper) if row.paper else None
+        cells = {"method": row.name}
+        for i, task in enumerate(t.tasks):
+            res = results.get((row.name, task))
+            cells[f"{task} SR"] = _cell(res, sr[i] if sr else None, "sr")
+            if t.steps:
+                cells[f"{task} AS"] = _cell(res, st[i] if st else None, "as")
+        out.append(cells)
+    for name in t.sr:  # paper rows we have no row for
+        if not any(r.paper == name for r in ROWS[table]):
+            out.append({"method": f"{name} (paper only)", **{k: "" for k in out[0] if k != "method"}})
+    return out
+
+
+def markdown(table: str, results: dict[tuple[str, str], dict]) -> str:
+    t = TABLES[table]
+    rows = side_by_side(table, results)
+    cols = list(rows[0])
+    lines = [f"### {t.caption}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
+    lines += ["", "Cells: ours (paper). SR in %, AS in steps (a failure counts 300). Rows:", ""]
+    for row in ROWS[table]:
+        text = row.note + (f"; missing: {row.missing}" if row.missing else "")
+        lines.append(f"* **{row.name}**: {text}")
+    return "\n".join(lines) + "\n"
+
+
+def csv_text(table: str, results: dict[tuple[str, str], dict]) -> str:
+    rows = side_by_side(table, results)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
