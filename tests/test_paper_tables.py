@@ -90,3 +90,13 @@ def test_the_singulation_only_expert_tips_then_hovers_and_never_grasps():
     env.close()
     ms = make_policy("multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.2", 1)
     assert ms.threshold == 0.2 and ms.sing.p.singulation_only and torch.is_tensor(ms(torch.zeros(1, 168)))
+
+
+def test_a_baseline_row_is_placed_beside_the_papers():
+    from dexsingrasp_ms.eval.paper import paper_numbers
+
+    ours = {"D4": dict(sr=25.0, **{"as": 240.0}), "R4": dict(sr=0.0, **{"as": 300.0})}
+    lines = paper_numbers("GraspReward-Only", ours)
+    assert lines == ["Evaluation on dense arrangements: D4 SR 25 (66) AS 240 (202)",
+                     "Evaluation on random arrangements: R4 SR 0 (73) AS 300 (179)"]  # fmt: skip
+    assert paper_numbers("Nobody", {"D4": dict(sr=1.0, **{"as": 1.0})}) == []

@@ -125,6 +125,24 @@ ROWS: dict[str, list[Row]] = {
 }  # fmt: skip
 
 
+def paper_numbers(method: str, results: dict[str, dict]) -> list[str]:
+    """For a method the paper reports (e.g. "GraspReward-Only"), one line per table: each task of
+    ``results`` (task -> evaluator result) as ``ours (paper)`` SR / AS, where the paper has the task."""
+    lines = []
+    for t in TABLES.values():
+        if method not in t.sr:
+            continue
+        cells = []
+        for i, task in enumerate(t.tasks):
+            if task in results:
+                r = results[task]
+                paper_as = f" ({t.steps[method][i]})" if method in t.steps else ""
+                cells.append(f"{task} SR {r['sr']:.0f} ({t.sr[method][i]}) AS {r['as']:.0f}{paper_as}")
+        if cells:
+            lines.append(f"{t.caption}: " + ", ".join(cells))
+    return lines
+
+
 def _cell(ours: dict | None, paper: int | None, key: str) -> str:
     mine = "—" if ours is None else f"{ours[key]:.0f}"
     return f"{mine} ({paper})" if paper is not None else mine

@@ -60,6 +60,10 @@ def evaluate_baseline(name: str, policy, tasks: tuple[str, ...], cfg: EvalConfig
     write_json_atomic(run_dir / "results.json", run)
     paths = write_reports([run], str(run_dir), title=name)
     print(Path(paths["markdown"]).read_text())
+    from dexsingrasp_ms.eval.paper import paper_numbers
+
+    for line in paper_numbers(name, run["tasks"]):  # where this row lands beside the paper's
+        print(f"[{name}] ours (paper), {line}")
     return run
 
 
