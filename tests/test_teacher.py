@@ -400,3 +400,31 @@ def test_self_imitation_stage_runs_once_and_is_recorded(tmp_path):
     assert load_checkpoint(again.latest)["history"] == ck["history"]  # nothing redone
     with pytest.raises(ValueError, match="sil_fraction"):
         train_teacher(tiny(tmp_path / "bad", sil_fraction=1.0), log=lambda *_: None)
+
+
+def test_worker_processes_end_when_the_trainer_is_killed(tmp_path):
+    """A trainer killed without closing its pool leaves no worker behind (they poll for it)."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "die.py"
+    script.write_text(
+        "import os, time\n"
+        "from dexsingrasp_ms.rl.rollout_workers import RolloutWorkers\n"
+        "if __name__ == '__main__':\n"
+        "    w = RolloutWorkers('SO', {}, 'scripted', 1)\n"
+        "    w.pool.submit(time.sleep, 0.1).result()\n"
+        "    open(os.environ['PID_FILE'], 'w').write(str(list(w.pool._processes)[0]))\n"
+        "    os._exit(0)\n"
+    )
+    pid_file = tmp_path / "pid"
+    env = dict(os.environ, PID_FILE=str(pid_file))
+    subprocess.run([sys.executable, str(script)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                   timeout=120, check=True)  # fmt: skip
+    pid = int(pid_file.read_text())
+    deadline = time.time() + 15
+    while time.time() < deadline and os.path.exists(f"/proc/{pid}"):
+        time.sleep(0.25)
+    assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"

@@ -95,8 +95,8 @@ ROWS: dict[str, list[Row]] = {
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in RANDOM}, "as in the dense table"),
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {}, missing="R-n teachers (none trained: issue 10)"),
-        Row("Ours (Student)", "Ours (Student)", {"R4": STUDENT}, "checkpoints/student.pt (distilled on D-n only)",
-            missing="R-6 / R-8 student evaluations (point-cloud episodes, ~5 s each) and an R-n teacher"),
+        Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
+            "checkpoints/student.pt (distilled from the D-n teachers only)", missing="an R-n teacher to distil"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training; the demonstrator"),
     ],
     "curriculum": [
@@ -177,7 +177,7 @@ def markdown(table: str, results: dict[tuple[str, str], dict]) -> str:
     lines += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
     lines += ["", "Cells: ours (paper). SR in %, AS in steps (a failure counts 300). Rows:", ""]
     for row in ROWS[table]:
-        text = row.note + (f"; missing: {row.missing}" if row.missing else "")
+        text = "; ".join(x for x in (row.note, f"missing: {row.missing}" if row.missing else "") if x)
         lines.append(f"* **{row.name}**: {text}")
     return "\n".join(lines) + "\n"
 

@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 
 import torch
@@ -29,9 +32,30 @@ from dexsingrasp_ms.rl.networks import ActorCritic
 _WORKER: dict = {}  # per worker process: the env and the expert
 
 
-def _init_worker(task: str, env_kwargs: dict, expert_spec: str) -> None:
+def _init_worker(task: str, env_kwargs: dict, expert_spec: str, trainer_pid: int) -> None:
     torch.set_num_threads(1)
     _WORKER.update(task=task, env_kwargs=env_kwargs, expert_spec=expert_spec)
+    threading.Thread(target=_exit_with, args=(trainer_pid,), daemon=True).start()
+
+
+def _exit_with(pid: int, period_s: float = 2.0) -> None:
+    """End this worker once the trainer process is gone (killed without closing its pool: the
+    forkserver's workers would otherwise live on, polling)."""
+    while True:
+        time.sleep(period_s)
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                gone = f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")  # exited, not yet reaped
+        except FileNotFoundError:
+            gone = True
+        except OSError:  # no /proc (not Linux): fall back to a signal probe
+            try:
+                os.kill(pid, 0)
+                gone = False
+            except ProcessLookupError:
+                gone = True
+        if gone:
+            os._exit(1)
 
 
 def _worker_env_and_expert():
@@ -100,7 +124,7 @@ class RolloutWorkers:
         self.workers = workers
         self.pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=multiprocessing.get_context("forkserver"), initializer=_init_worker,
-            initargs=(task, dict(env_kwargs), expert_spec),
+            initargs=(task, dict(env_kwargs), expert_spec, os.getpid()),
         )  # fmt: skip
         self.task = task
 
