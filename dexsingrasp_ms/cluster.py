@@ -30,8 +30,9 @@ def import_ray():
 
 
 def init_ray(address: str | None = None, num_cpus: int | None = None):
-    """Ray, connected: reuses an initialised session; ``address`` None starts a local instance
-    (or joins ``RAY_ADDRESS``), else joins that cluster."""
+    """Ray, connected: reuses an initialised session; ``address`` None (or "local", what the
+    scripts' bare ``--ray`` gives) starts a local instance (or joins ``RAY_ADDRESS``), else joins
+    that cluster."""
     ray = import_ray()
     if not ray.is_initialized():
         kwargs = dict(include_dashboard=False, log_to_driver=True)

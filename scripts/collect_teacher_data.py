@@ -81,7 +81,7 @@ def main(argv=None) -> int:
         if a.ray is not None:
             from dexsingrasp_ms.distill.collect import collect_on_ray
 
-            summary = collect_on_ray(cfg, address=None if a.ray == "local" else a.ray)
+            summary = collect_on_ray(cfg, address=a.ray)
         else:
             summary = collect(cfg)
     except (ValueError, FileNotFoundError, ImportError) as e:

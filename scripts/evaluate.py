@@ -124,9 +124,8 @@ def main(argv=None) -> int:
     if args.ray is not None:
         from dexsingrasp_ms.eval.sweep import evaluate_on_ray
 
-        address = None if args.ray == "local" else args.ray
         try:
-            runs = evaluate_on_ray(methods, tasks, cfg, address=address, chunk_size=args.chunk_size, out_dirs=outs)
+            runs = evaluate_on_ray(methods, tasks, cfg, address=args.ray, chunk_size=args.chunk_size, out_dirs=outs)
         except (ImportError, ValueError) as e:
             print(f"evaluate.py: {e}", file=sys.stderr)
             return 2

@@ -139,7 +139,7 @@ def main(argv=None) -> int:
         if a.ray is not None:
             from dexsingrasp_ms.eval.sweep import evaluate_on_ray
 
-            run = evaluate_on_ray([(spec, spec)], tasks, cfg, address=None if a.ray == "local" else a.ray, log=None)[0]
+            run = evaluate_on_ray([(spec, spec)], tasks, cfg, address=a.ray, log=None)[0]
             done = run["tasks"]
         else:
             done = {t: evaluate_task(t, spec, cfg, method=spec) for t in tasks}

@@ -349,7 +349,7 @@ def collect_on_ray(cfg: CollectConfig, address: str | None = None, max_retries: 
     flight). Chunks are taken in attempt order and the one that reaches a task's target is cut at
     that attempt, so the files are the ones :func:`collect` writes; the collection resumes from the
     same chunk files either way. A chunk whose worker dies is re-run by Ray."""
-    from dexsingrasp_ms.cluster import init_ray, run_jobs
+    from dexsingrasp_ms.cluster import init_ray
     from dexsingrasp_ms.eval.policies import make_policy
 
     targets = episode_targets(cfg.episodes, cfg.mix)
@@ -365,12 +365,14 @@ def collect_on_ray(cfg: CollectConfig, address: str | None = None, max_retries: 
     remote = ray.remote(num_cpus=1, max_retries=max_retries)(_collect_attempts)
     summary, t0 = {}, time.time()
     for task, target in targets.items():
-        summary[task] = _collect_task_on_ray(remote, run_jobs, task, target, cfg, t0, log)
+        summary[task] = _collect_task_on_ray(remote, task, target, cfg, t0, log)
     summary["_wall_time_s"] = round(time.time() - t0, 1)
     return summary
 
 
-def _collect_task_on_ray(remote, run_jobs, task: str, target: int, cfg: CollectConfig, t0: float, log) -> dict:
+def _collect_task_on_ray(remote, task: str, target: int, cfg: CollectConfig, t0: float, log) -> dict:
+    from dexsingrasp_ms.cluster import run_jobs
+
     task_dir = os.path.join(cfg.out_dir, task)
     attempt, kept, _ = task_progress(task_dir, task)
     max_attempts = math.ceil(cfg.max_attempts_factor * target)

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from dexsingrasp_ms.eval.report import write_json
 from dexsingrasp_ms.eval.runner import EvalConfig, add_task_result, evaluate_task, new_run, task_result
 
 DEFAULT_CHUNK = 10
@@ -131,7 +132,5 @@ def evaluate_on_ray(
         raise RuntimeError(f"sweep ended with incomplete tasks: {sorted(parts)}")
     for method, run in runs.items():
         if method in out_dirs:
-            from dexsingrasp_ms.eval.report import write_json
-
             write_json(os.path.join(out_dirs[method], "results.json"), run)
     return [runs[m] for m, _ in policies]

@@ -113,10 +113,13 @@ class PPOConfig:
     def env_kwargs_dict(self) -> dict:
         return parse_env_kwargs(self.env_kwargs)
 
+    def _gpu_sim(self) -> bool:
+        return self.sim_backend.split(":")[0] in ("physx_cuda", "gpu", "cuda")
+
     def torch_device(self, local_rank: int | None = None) -> torch.device:
         """The networks' device; under torchrun (``local_rank``) a CUDA device is the rank's own GPU."""
         if self.device == "auto":
-            use_cuda = self.sim_backend.split(":")[0] in ("physx_cuda", "gpu", "cuda") and torch.cuda.is_available()
+            use_cuda = self._gpu_sim() and torch.cuda.is_available()
             dev = torch.device("cuda" if use_cuda else "cpu")
         else:
             dev = torch.device(self.device)
@@ -127,8 +130,7 @@ class PPOConfig:
     def rank_sim_backend(self, local_rank: int | None = None) -> str:
         """The simulator backend of a rank: ``physx_cuda`` on the rank's own GPU (``physx_cuda:N``,
         ManiSkill's device syntax) under torchrun, else ``sim_backend`` as given."""
-        name = self.sim_backend.split(":")[0]
-        if local_rank is not None and name in ("physx_cuda", "gpu", "cuda") and ":" not in self.sim_backend:
+        if local_rank is not None and self._gpu_sim() and ":" not in self.sim_backend:
             return f"physx_cuda:{local_rank}"
         return self.sim_backend
 

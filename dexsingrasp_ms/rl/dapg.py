@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 
@@ -85,15 +86,12 @@ def fit_bc(
     from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
     avg = AveragedModel(averaged, multi_avg_fn=get_ema_multi_avg_fn(ema)) if ema > 0 else None
-
-    def default(n, gen):
-        return sample_demo_batch(obs, label, n, gen)
-
+    sample = sample or functools.partial(sample_demo_batch, obs, label)
     tail: list[float] = []
     for s in range(steps):
         for g in optimizer.param_groups:
             g["lr"] = lr * g.get("lr_scale", 1.0) * (0.1 + 0.9 * 0.5 * (1.0 + math.cos(math.pi * s / max(1, steps))))
-        x, y = (sample or default)(batch_size, generator)
+        x, y = sample(batch_size, generator)
         loss = bc_loss(predict(x), y)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"behaviour-cloning loss is {float(loss)} at step {s}")

@@ -78,19 +78,16 @@ def _model(arch: dict | None, state: dict | None):
     return PPOPolicy(model, "cpu")
 
 
-def _labelled_chunk(seeds: list[int], index_offset: int, arch, state, kwargs: dict) -> LabelledSteps:
+def _rollout_chunk(seeds: list[int], index_offset: int, arch, state, own: bool, kwargs: dict) -> LabelledSteps:
+    """Labelled rollouts here: the expert labels with the network as learner, or (``own``) the
+    network drives alone and its executed actions are the labels."""
     from dexsingrasp_ms.rl.demos import labelled_rollouts
 
     env, expert = _worker_env_and_expert()
-    return labelled_rollouts(env, expert, seeds, learner=_model(arch, state), index_offset=index_offset, **kwargs)
-
-
-def _own_chunk(seeds: list[int], index_offset: int, arch, state, kwargs: dict) -> LabelledSteps:
-    from dexsingrasp_ms.rl.demos import labelled_rollouts
-
-    env, _ = _worker_env_and_expert()
-    own = _model(arch, state)
-    return labelled_rollouts(env, own, seeds, index_offset=index_offset, label_executed=True, **kwargs)
+    net = _model(arch, state)
+    if own:
+        return labelled_rollouts(env, net, seeds, index_offset=index_offset, label_executed=True, **kwargs)
+    return labelled_rollouts(env, expert, seeds, learner=net, index_offset=index_offset, **kwargs)
 
 
 def _eval_chunk(task: str, arch, state, cfg):
@@ -107,6 +104,10 @@ def model_arch(model: ActorCritic) -> dict:
         critic_hidden=[m.out_features for m in model.critic if isinstance(m, torch.nn.Linear)][:-1],
         normalize_obs=model.normalize_obs, obs_norm_clip=model.obs_rms.clip,
     )  # fmt: skip
+
+
+def _cpu_state(model: ActorCritic) -> dict:
+    return {k: v.detach().cpu() for k, v in model.state_dict().items()}
 
 
 def split(items: list, parts: int) -> list[tuple[int, list]]:
@@ -132,22 +133,17 @@ class RolloutWorkers:
         """:func:`dexsingrasp_ms.rl.demos.labelled_rollouts` of ``seeds`` over the workers (per-episode
         RNG streams from ``episode_rng_seed``; ``kwargs``: its other options except ``generator``,
         ``progress``, ``index_offset``)."""
-        arch = model_arch(learner) if learner is not None else None
-        state = {k: v.detach().cpu() for k, v in learner.state_dict().items()} if learner is not None else None
-        kwargs = dict(kwargs, episode_rng_seed=episode_rng_seed)
-        futures = [
-            self.pool.submit(_labelled_chunk, chunk, start, arch, state, kwargs)
-            for start, chunk in split(list(seeds), 4 * self.workers)
-        ]
-        return LabelledSteps.cat([f.result() for f in futures])
+        return self._rollouts(seeds, learner, False, dict(kwargs, episode_rng_seed=episode_rng_seed))
 
     def own_rollouts(self, seeds: list[int], model: ActorCritic, episode_rng_seed: int, **kwargs) -> LabelledSteps:
         """The deterministic ``model`` driving its own episodes (plus ``action_noise``), each step
         labelled with the action it executed (self-imitation data; per-episode RNG streams)."""
-        arch, state = model_arch(model), {k: v.detach().cpu() for k, v in model.state_dict().items()}
-        kwargs = dict(kwargs, episode_rng_seed=episode_rng_seed)
+        return self._rollouts(seeds, model, True, dict(kwargs, episode_rng_seed=episode_rng_seed))
+
+    def _rollouts(self, seeds: list[int], model: ActorCritic | None, own: bool, kwargs: dict) -> LabelledSteps:
+        arch, state = (model_arch(model), _cpu_state(model)) if model is not None else (None, None)
         futures = [
-            self.pool.submit(_own_chunk, chunk, start, arch, state, kwargs)
+            self.pool.submit(_rollout_chunk, chunk, start, arch, state, own, kwargs)
             for start, chunk in split(list(seeds), 4 * self.workers)
         ]
         return LabelledSteps.cat([f.result() for f in futures])
@@ -157,8 +153,7 @@ class RolloutWorkers:
         ``cfg.episodes`` seeds, in chunks over the workers; the same result as in one process."""
         from dexsingrasp_ms.eval.sweep import Chunk, chunk_config, merge_chunks
 
-        arch = model_arch(model)
-        state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+        arch, state = model_arch(model), _cpu_state(model)
         chunks = [Chunk("", "", self.task, start, len(part))
                   for start, part in split(list(range(cfg.episodes)), self.workers)]  # fmt: skip
         futures = [self.pool.submit(_eval_chunk, self.task, arch, state, chunk_config(cfg, c)) for c in chunks]

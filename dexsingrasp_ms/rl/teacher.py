@@ -462,13 +462,17 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
     if cfg.sil_rounds > 0 and st["sil"] == 0 and not any(h["kind"] == "sil_start" for h in history):
         record("sil_start", 0, {})  # the starting network on this run's selection seeds, for comparison
         atomic_save(checkpoint(), latest_path)
+    sil_kept: list[LabelledSteps] = []
     while st["sil"] < cfg.sil_rounds:
         k = st["sil"]
         t0 = time.perf_counter()
         kept, info = sil_collect(model, cfg, k, workers)
         save_steps(data_dir / f"sil_{k:03d}.pt", kept, dict(sil_round=k, **info))
         st["env_steps"] += info["rollout_steps"]
-        elite = LabelledSteps.cat([load_steps(data_dir / f"sil_{j:03d}.pt")[0] for j in range(k + 1)])
+        while len(sil_kept) < k:  # (after a resume: the earlier rounds' kept episodes, read once)
+            sil_kept.append(load_steps(data_dir / f"sil_{len(sil_kept):03d}.pt")[0])
+        sil_kept.append(kept)
+        elite = LabelledSteps.cat(sil_kept)
         expert = rounds_upto(cfg.rounds + 1)
         sil_opt = make_adam(model.actor.parameters(), cfg.sil_lr)
         gen = torch.Generator().manual_seed(cfg.seed * 1000 + 950 + k)
@@ -620,17 +624,17 @@ def sil_select(clean: LabelledSteps, noisy: list[LabelledSteps]) -> tuple[Labell
             ref = base[seed]
             if first >= 0 and (ref < 0 or first < ref) and (seed not in best or first < best[seed][0]):
                 best[seed] = (first, j)
-    parts = [episode_subset(noisy[j], seed) for seed, (_first, j) in sorted(best.items())]
+    parts = [select_episodes(noisy[j], [seed]) for seed, (_first, j) in sorted(best.items())]
     gain = [base[s] - f for s, (f, _) in best.items() if base[s] >= 0]
     info = dict(kept_episodes=len(parts), clean_sr=clean.success_rate,
                 steps_saved=round(float(np.mean(gain)), 2) if gain else 0.0)  # fmt: skip
-    return (LabelledSteps.cat(parts) if parts else episode_subset(clean, None)), info
+    return (LabelledSteps.cat(parts) if parts else select_episodes(clean, [])), info
 
 
-def episode_subset(steps: LabelledSteps, seed: int | None) -> LabelledSteps:
-    """The steps and episode record of the episode with reset seed ``seed`` (None: an empty set)."""
-    m = steps.episode == (seed if seed is not None else -(2**62))
-    e = steps.episode_seed == (seed if seed is not None else -(2**62))
+def select_episodes(steps: LabelledSteps, seeds: list[int]) -> LabelledSteps:
+    """The steps and episode records of the episodes whose reset seed is in ``seeds``."""
+    wanted = torch.as_tensor(seeds, dtype=torch.long)
+    m, e = torch.isin(steps.episode, wanted), torch.isin(steps.episode_seed, wanted)
     return LabelledSteps(steps.obs[m], steps.label[m], steps.episode[m], steps.episode_seed[e],
                          steps.episode_success[e], steps.episode_first_success[e], steps.episode_beta[e])  # fmt: skip
 
@@ -640,21 +644,20 @@ def sil_collect(model: ActorCritic, cfg: TeacherConfig, k: int, workers=None) ->
     seeds, per-episode RNG streams) and the kept episodes (:func:`sil_select`)."""
     seeds = cfg.sil_seeds(k)
     opts = dict(post_success_steps=cfg.post_success_steps)
+    env = make_rollout_env(cfg.task, cfg.env_kwargs_dict()) if workers is None else None
     passes = []
-    for j in range(cfg.sil_samples + 1):
-        noise = 0.0 if j == 0 else cfg.sil_noise
-        rng = cfg.seed * 1000 + 700 + 37 * k + j
-        if workers is not None:
-            passes.append(workers.own_rollouts(seeds, model, rng, action_noise=noise, **opts))
-        else:
-            from dexsingrasp_ms.rl.demos import make_rollout_env
-
-            env = make_rollout_env(cfg.task, cfg.env_kwargs_dict())
-            try:
+    try:
+        for j in range(cfg.sil_samples + 1):
+            noise = 0.0 if j == 0 else cfg.sil_noise
+            rng = cfg.seed * 1000 + 700 + 37 * k + j
+            if workers is not None:
+                passes.append(workers.own_rollouts(seeds, model, rng, action_noise=noise, **opts))
+            else:
                 passes.append(labelled_rollouts(env, PPOPolicy(model, "cpu"), seeds, action_noise=noise,
                                                 episode_rng_seed=rng, label_executed=True, **opts))  # fmt: skip
-            finally:
-                env.close()
+    finally:
+        if env is not None:
+            env.close()
     model.train()
     kept, info = sil_select(passes[0], passes[1:])
     info["rollout_steps"] = int(sum(len(p) for p in passes))

@@ -231,15 +231,15 @@ def _train(cfg: PPOConfig, dist: Dist, update_hook) -> TrainResult:
         b = rollout.flat(advantages, returns)
 
         # ------------------------------------------------------------- PPO update
+        it = iteration + 1
         if update_hook is not None:
-            update_hook("before", it_next := iteration + 1, model, b)
+            update_hook("before", it, model, b)
         lr, stats = ppo_update(model, optimizer, b, cfg, lr, dist)
         if update_hook is not None:
-            update_hook("after", it_next, model, b)
+            update_hook("after", it, model, b)
         t_iter = time.perf_counter() - t_start
 
         # ------------------------------------------------------------- log
-        it = iteration + 1
         scalars = {f"losses/{k}": float(np.mean(v)) for k, v in stats.items()}
         scalars.update({f"reward_terms/{k}": (v / cfg.horizon).item() for k, v in term_sums.items()})
         scalars.update({
