@@ -22,13 +22,36 @@ def yaw_to_quat(yaw: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.cos(half), zeros, zeros, torch.sin(half)], dim=-1)
 
 
+def _euler_terms() -> tuple[torch.Tensor, torch.Tensor]:
+    """(16, 5) map from the products q_i q_j (flat index 4 i + j, wxyz) to roll num, yaw num, roll den,
+    yaw den, pitch: w x + y z, w z + x y, x x + y y, y y + z z, w y - z x; and the output order
+    (roll, pitch, yaw) of ``cat([atan2 of roll and yaw, pitch])``."""
+    m = torch.zeros(16, 5)
+    for col, (a, b, sign) in enumerate([(1, 11, 1), (3, 6, 1), (5, 10, 1), (10, 15, 1), (2, 13, -1)]):
+        m[a, col], m[b, col] = 1.0, float(sign)
+    return m, torch.tensor([0, 2, 1])
+
+
+_EULER = {}
+
+
 def quat_to_euler_xyz(q: torch.Tensor) -> torch.Tensor:
-    """Roll, pitch, yaw (..., 3) of wxyz quaternions (extrinsic x-y-z, as Isaac Gym's get_euler_xyz)."""
-    w, x, y, z = q.unbind(-1)
-    roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = torch.asin((2 * (w * y - z * x)).clamp(-1.0, 1.0))
-    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return torch.stack([roll, pitch, yaw], dim=-1)
+    """Roll, pitch, yaw (..., 3) of wxyz quaternions (extrinsic x-y-z, as Isaac Gym's get_euler_xyz):
+    roll = atan2(2 (w x + y z), 1 - 2 (x^2 + y^2)), pitch = asin(2 (w y - z x)),
+    yaw = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2)).
+
+    Batched as one outer product of ``q`` and one product with a fixed +-1 matrix (ten tensor ops
+    instead of thirty): each sum a + b or a - b is the same float operation as written out, since
+    products with 1 and 0 are exact."""
+    key = (q.device, q.dtype)
+    if key not in _EULER:
+        m, order = _euler_terms()
+        _EULER[key] = (m.to(q.device, q.dtype), order.to(q.device))
+    m, order = _EULER[key]
+    prods = (q[..., :, None] * q[..., None, :]).flatten(-2)  # (..., 16): q_i q_j
+    t = 2 * (prods @ m)  # (..., 5)
+    ang = torch.atan2(t[..., :2], 1 - t[..., 2:4])  # roll, yaw
+    return torch.cat([ang, torch.asin(t[..., 4:].clamp(-1.0, 1.0))], dim=-1)[..., order]
 
 
 def farthest_point_sample(points: torch.Tensor, k: int, valid: torch.Tensor | None = None) -> torch.Tensor:

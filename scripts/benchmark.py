@@ -68,9 +68,13 @@ def wrap(obj, name, timer):
     setattr(obj, name, timed)
 
 
-def bench(env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "scripted") -> dict:
+def bench(
+    env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "scripted", reward_mode: str = "dense"
+) -> dict:
     render = "none" if obs_mode == "state" else "cpu"
-    env = gym.make(env_id, obs_mode=obs_mode, num_envs=1, sim_backend="physx_cpu", render_backend=render)
+    env = gym.make(
+        env_id, obs_mode=obs_mode, num_envs=1, sim_backend="physx_cpu", render_backend=render, reward_mode=reward_mode
+    )
     u = env.unwrapped
     physics, task, control = Timer(), Timer(), Timer()
     for name in ("evaluate", "_robot_pieces", "_get_obs_extra"):
@@ -114,6 +118,7 @@ def bench(env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "s
         task=env_id,
         obs_mode=obs_mode,
         actions=actions,
+        reward_mode=reward_mode,
         steps_per_s=steps / total,
         step_ms=1e3 * total / steps,
         physics_ms=1e3 * physics.total / steps,
@@ -184,6 +189,9 @@ def main():
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--warmup", type=int, default=30)
     parser.add_argument("--actions", default="scripted", choices=["scripted", "random"])
+    parser.add_argument("--reward-mode", default="dense", choices=["dense", "normalized_dense", "sparse", "none"],
+                        help="sparse / none: no reward terms are computed (what the imitation trainers and the "
+                        "evaluator use)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for 1 env)")
     parser.add_argument("--out", default=None, help="also write the table as CSV here")
     parser.add_argument("--workers", nargs="+", type=int, default=None, metavar="N",
@@ -198,7 +206,7 @@ def main():
     for suffix in args.ids:
         env_id = suffix if suffix.startswith("DexSinGrasp-") else f"DexSinGrasp-{suffix}"
         for mode in args.modes:
-            row = bench(env_id, mode, args.steps, args.warmup, args.actions)
+            row = bench(env_id, mode, args.steps, args.warmup, args.actions, args.reward_mode)
             rows.append(row)
             print(
                 f"{row['task']:<16} {mode:<10} {row['steps_per_s']:7.1f} steps/s  physics {row['physics_ms']:.2f} ms"
@@ -208,14 +216,15 @@ def main():
                 flush=True,
             )
     header = (
-        "| task | obs mode | actions | steps/s | step ms | physics ms | task ms | control ms | rest ms "
+        "| task | obs mode | actions | reward | steps/s | step ms | physics ms | task ms | control ms | rest ms "
         "| overhead | step/physics |"
     )
     print(header)
-    print("|" + "---|" * 11)
+    print("|" + "---|" * 12)
     for r in rows:
         print(
-            f"| {r['task']} | {r['obs_mode']} | {r['actions']} | {r['steps_per_s']:.1f} | {r['step_ms']:.2f} | "
+            f"| {r['task']} | {r['obs_mode']} | {r['actions']} | {r['reward_mode']} | {r['steps_per_s']:.1f} | "
+            f"{r['step_ms']:.2f} | "
             f"{r['physics_ms']:.2f} | {r['task_ms']:.2f} | {r['control_ms']:.2f} | {r['rest_ms']:.2f} | "
             f"{r['overhead']:.0%} | {r['ratio']:.1f}x |"
         )

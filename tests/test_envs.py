@@ -253,6 +253,31 @@ def test_reward_modes(mode):
         assert -1.5 < rew.item() < 0.0
 
 
+@pytest.mark.parametrize("env_id", ["DexSinGrasp-R4", "DexSinGrasp-SO"])
+def test_sparse_reward_mode_skips_the_reward_terms_and_keeps_every_other_number(env_id):
+    """The imitation trainers and the evaluator run reward_mode="sparse": the env computes no reward
+    terms then, and its observations, success and singulation numbers equal the dense env's."""
+    from dexsingrasp_ms.policies import SingulateGraspPolicy
+
+    runs = {}
+    for mode in ("dense", "sparse"):
+        env = get_env(env_id, reward_mode=mode)
+        policy = SingulateGraspPolicy(1)
+        obs, _ = env.reset(seed=3)
+        rows = []
+        for _ in range(40):
+            obs, rew, _, _, info = env.step(policy(obs))
+            rows.append((obs.clone(), info["success"].clone(), info["singulation_success"].clone(),
+                         info["min_neighbour_displacement"].clone(), info["singulation_dist"].clone(), rew))
+        runs[mode] = (rows, info)
+    (dense, dense_info), (sparse, sparse_info) = runs["dense"], runs["sparse"]
+    assert "reward_terms" in dense_info and "reward_terms" not in sparse_info
+    for d, s in zip(dense, sparse, strict=True):
+        for a, b in zip(d[:5], s[:5], strict=True):
+            assert torch.equal(a, b)
+        assert s[5].item() == float(s[1].item())  # sparse reward: success (the tasks never fail)
+
+
 def test_singulation_reward_can_be_switched_off():
     on = get_env("DexSinGrasp-D8")
     off = get_env("DexSinGrasp-D8", reward_config=dict(singulation=False))

@@ -7,7 +7,13 @@ import torch
 
 from dexsingrasp_ms.envs import observation as ob
 from dexsingrasp_ms.envs.reward import RewardConfig, hand_target_distances, singulation_term, unified_reward
-from dexsingrasp_ms.geometry import box_surface_points, farthest_point_sample, min_distances, quat_apply
+from dexsingrasp_ms.geometry import (
+    box_surface_points,
+    farthest_point_sample,
+    min_distances,
+    quat_apply,
+    quat_to_euler_xyz,
+)
 
 B = 64
 
@@ -148,6 +154,26 @@ def test_farthest_point_sample_masks_and_covers():
 def test_quat_apply_rotates():
     q = torch.tensor([[math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)]])  # 90 deg about z
     assert torch.allclose(quat_apply(q, torch.tensor([[1.0, 0, 0]])), torch.tensor([[0.0, 1, 0]]), atol=1e-6)
+
+
+def test_quat_to_euler_xyz_hand_computed_and_written_out():
+    # a rotation about one axis gives that angle alone
+    for axis in range(3):
+        for ang in (-1.2, 0.3, 1.0):
+            q = torch.zeros(1, 4)
+            q[0, 0], q[0, 1 + axis] = math.cos(ang / 2), math.sin(ang / 2)
+            want = torch.zeros(1, 3)
+            want[0, axis] = ang
+            assert torch.allclose(quat_to_euler_xyz(q), want, atol=1e-6)
+    # batched (64, 3, 4) against the written-out formula
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(64, 3, 4, generator=g)
+    q = q / q.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = torch.asin((2 * (w * y - z * x)).clamp(-1.0, 1.0))
+    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    assert torch.allclose(quat_to_euler_xyz(q), torch.stack([roll, pitch, yaw], -1), atol=1e-6)
 
 
 def test_time_encoding_values():

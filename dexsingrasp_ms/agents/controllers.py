@@ -36,15 +36,16 @@ from mani_skill.utils.structs import Pose
 from dexsingrasp_ms import control as ctl
 
 
-def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str) -> torch.Tensor:
-    """Validate a batched action: shape ``(num_envs, dim)`` and finite. Raises ValueError naming it."""
+def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str, finite: bool = True) -> torch.Tensor:
+    """Validate a batched action: shape ``(num_envs, dim)`` and (``finite``) no NaN/inf. Raises
+    ValueError naming it."""
     if not isinstance(action, torch.Tensor):
         action = torch.as_tensor(np.asarray(action, dtype=np.float32))
     if action.ndim == 1:
         action = action[None]
     if tuple(action.shape) != (num_envs, dim):
         raise ValueError(f"{name}: expected an action of shape ({num_envs}, {dim}), got {tuple(action.shape)}")
-    if not torch.isfinite(action).all():
+    if finite and not torch.isfinite(action).all():
         bad = (~torch.isfinite(action)).nonzero()[:, -1].unique().tolist()
         raise ValueError(f"{name}: action has NaN/inf entries at dimensions {bad}: {action}")
     return action
@@ -91,7 +92,9 @@ class _TargetJointController(PDJointPosController):
         self.set_drive_targets(self._target_qpos)
 
     def _preprocess_action(self, action):
-        return check_action(action, self.scene.num_envs, self.single_action_space.shape[0], type(self).__name__)
+        # (finiteness: the agent checks the whole action once per step, _LeapHandBase.set_action)
+        n, dim = self.scene.num_envs, self.single_action_space.shape[0]
+        return check_action(action, n, dim, type(self).__name__, finite=False)
 
     def before_simulation_step(self):
         self._step += 1  # targets are set once per control step (no interpolation)
@@ -175,7 +178,7 @@ class PalmEEController(PDEEPosController):
         set_drive_targets_fast(self, targets)
 
     def _preprocess_action(self, action):
-        return check_action(action, self.scene.num_envs, 6, type(self).__name__)
+        return check_action(action, self.scene.num_envs, 6, type(self).__name__, finite=False)
 
     def set_action(self, action):
         action = self._preprocess_action(action).to(self.device).clamp(-1, 1)

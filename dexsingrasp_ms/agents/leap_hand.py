@@ -199,11 +199,15 @@ class _LeapHandBase(BaseAgent):
         self.obs_qlimits = self._nominal_qlimits.to(self.device)[self.obs_joint_indices]
 
     def set_action(self, action):
-        """ManiSkill's ``BaseAgent.set_action`` with its NaN check done in torch: ``np.isnan`` on a
-        tensor converts it to NumPy first, a large share of the control cost of one CPU env."""
+        """ManiSkill's ``BaseAgent.set_action`` with its NaN check done in torch (``np.isnan`` on a tensor
+        converts it to NumPy first, a large share of the control cost of one CPU env), extended to inf:
+        the one finiteness check of a step (the controllers skip theirs)."""
         if not self.scene.gpu_sim_enabled and isinstance(action, torch.Tensor):
-            if torch.isnan(action).any():
-                raise ValueError("Action cannot be NaN. Environment received:", action)
+            if not torch.isfinite(action).all():
+                bad = (~torch.isfinite(action.reshape(action.shape[0] if action.ndim > 1 else 1, -1)))
+                raise ValueError(
+                    f"action contains NaN or inf at dimensions {bad.nonzero()[:, -1].unique().tolist()}: {action}"
+                )
             self.controller.set_action(action)
         else:
             super().set_action(action)

@@ -304,13 +304,15 @@ class DexSinGraspEnv(BaseEnv):
         ).reshape(len(self.pieces), len(self.piece_types), 3) + torch.tensor([0, 0, h], device=self.device)
         if self.layout == "random":
             self._arrangements = torch.as_tensor(np.array(self._arrangements_np), device=self.device)
-        self._piece_kinds = torch.as_tensor(self.piece_types, device=self.device)  # (T,) type of pieces[s][k]
+        if self.piece_types != list(range(len(self.piece_types))):
+            raise RuntimeError(f"piece types must be 0..T-1 in order (neighbour_positions), got {self.piece_types}")
         return [self.park_shelf]
 
     def _init_task_buffers(self, static_actors: list) -> None:
         """Per-env buffers of every task (goal, episode start, success latch, previous action)."""
         b, dev = self.num_envs, self.device
-        self._goal = torch.tensor(sc.GOAL_POS, device=dev) + torch.tensor([0, 0, sc.TABLE_HEIGHT], device=dev)
+        self._table_offset = torch.tensor([0, 0, sc.TABLE_HEIGHT], device=dev)  # table frame = world - this
+        self._goal = torch.tensor(sc.GOAL_POS, device=dev) + self._table_offset
         self._pose_reader = None
         self._exclude_seg_ids = torch.tensor([int(a.per_scene_id[0]) for a in [self.table, *static_actors]], device=dev)
         self._prev_action = torch.zeros(b, 22, device=dev)
@@ -428,10 +430,7 @@ class DexSinGraspEnv(BaseEnv):
 
     # ----------------------------------------------------------------------------------- stepping
     def _step_action(self, action):
-        if action is not None and not isinstance(action, dict):
-            a = torch.as_tensor(action, device=self.device) if not isinstance(action, torch.Tensor) else action
-            if not torch.isfinite(a).all():
-                raise ValueError(f"action contains NaN or inf: {action}")
+        # (NaN / inf actions: the agent's set_action raises, naming the dimensions)
         action = super()._step_action(action)
         if isinstance(action, torch.Tensor) and self.agent.control_mode == "dexsingrasp":
             a = action.reshape(self.num_envs, -1).to(self.device, torch.float32)
@@ -452,9 +451,10 @@ class DexSinGraspEnv(BaseEnv):
             return torch.zeros(self.num_envs, 0, 3, device=self.device)
         if piece_poses is None:
             piece_poses = self._object_poses()[1]
-        pos = piece_poses[..., :3]  # (B, 8, T, 3)
-        sel = (self._slot_type[..., None] == self._piece_kinds).float()  # (B, 8, T)
-        return (pos * sel[..., None]).sum(2) + pos[:, :, 0] * (1 - sel.sum(-1, keepdim=True))
+        # pieces[s][k] has type piece_types[k] == k (asserted at load), so a slot's active piece is
+        # its type's index; an unused slot (-1) reads its first (parked) piece
+        kind = self._slot_type.clamp(min=0)[..., None, None].expand(-1, -1, 1, 3)  # (B, 8, 1, 3)
+        return torch.gather(piece_poses[..., :3], 2, kind).squeeze(2)
 
     def layout_arrays(self) -> torch.Tensor:
         """(B, 9, 4) current clutter as [x, y, yaw, type] rows (target first; type -1 for unused slots),
@@ -527,18 +527,24 @@ class DexSinGraspEnv(BaseEnv):
         else:
             neigh = torch.zeros(self.num_envs, MAX_NEIGHBOURS, 3, device=self.device)
         min_s = min_neighbour_displacement(neigh, self._neigh_init, mask)
-        r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask, min_s)
-        action_up = self._prev_action[:, 2]
-        terms = unified_reward(
-            self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal[None],
-            action_up, r_sing,
-        )  # fmt: skip
-        if self.reward_cfg.objective == "unified":
-            reward = terms["reward"]
-            sing_success = singulation_stage_success(self.reward_cfg, d["palm"], min_s)  # the stage's reward unused
-        else:
-            reward, sing_success = singulation_stage_reward(self.reward_cfg, d["palm"], d["hand"], min_s)
-        at_goal = terms["d_goal"] <= sc.SUCCESS_RADIUS
+        extra = {}
+        if self._reward_mode in ("dense", "normalized_dense"):
+            r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask, min_s)
+            action_up = self._prev_action[:, 2]
+            terms = unified_reward(
+                self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal[None],
+                action_up, r_sing,
+            )  # fmt: skip
+            if self.reward_cfg.objective == "unified":
+                reward = terms["reward"]
+            else:
+                reward = singulation_stage_reward(self.reward_cfg, d["palm"], d["hand"], min_s)[0]
+            d_goal = terms["d_goal"]
+            extra = dict(reward_terms={k: v for k, v in terms.items() if k != "reward"}, _dense_reward=reward)
+        else:  # sparse / none: no reward terms are read, so none are computed
+            d_goal = (self._goal[None] - target_pos).norm(dim=-1)
+        sing_success = singulation_stage_success(self.reward_cfg, d["palm"], min_s)
+        at_goal = d_goal <= sc.SUCCESS_RADIUS
         newly = at_goal & ~self._success
         self._first_success = torch.where(newly, self._elapsed_steps.to(torch.long), self._first_success)
         self._success = self._success | at_goal
@@ -552,8 +558,7 @@ class DexSinGraspEnv(BaseEnv):
             singulation_dist=sing,
             singulation_success=sing_success,
             min_neighbour_displacement=min_s,
-            reward_terms={k: v for k, v in terms.items() if k != "reward"},
-            _dense_reward=reward,
+            **extra,
             _reads={k: v for k, v in reads.items() if k != "piece_poses"},
         )
 
@@ -585,17 +590,15 @@ class DexSinGraspEnv(BaseEnv):
         robot, idx = self.agent.robot, self.agent.obs_joint_indices
         qpos, qvel = robot.get_qpos()[:, idx], robot.get_qvel()[:, idx]  # read once, shared with the forces
         limits = self.agent.obs_qlimits
-        ppos = reads["palm_point"].clone()
-        ppos[:, 2] -= sc.TABLE_HEIGHT
         pieces = dict(
             joint_pos=ob.normalize_joint_pos(qpos, limits),
             joint_vel=ctl.VELOCITY_OBS_SCALE * qvel,
             joint_force=10.0 * self.joint_drive_forces(qpos, qvel),
-            palm_pos=ppos,
+            palm_pos=reads["palm_point"] - self._table_offset,
             palm_euler=quat_to_euler_xyz(reads["palm_quat"]),
             prev_action=self._prev_action,
         )
-        return ob.clip_pieces(pieces)
+        return pieces if self._clip_at_flatten() else ob.clip_pieces(pieces)
 
     def joint_drive_forces(self, qpos: torch.Tensor | None = None, qvel: torch.Tensor | None = None) -> torch.Tensor:
         """(B, 22) PD drive force of each joint in observation order, clamped to its force limit.
@@ -630,26 +633,30 @@ class DexSinGraspEnv(BaseEnv):
                 cache[step] = enc
         return enc
 
+    def _clip_at_flatten(self) -> bool:
+        """State mode clips the flat vector once (one ``clamp``, the same numbers) instead of each piece."""
+        return self._obs_mode == "state"
+
     def _flatten_raw_obs(self, obs: Any):
         """State mode: the flat vector as ManiSkill's ``flatten_state_dict`` builds it (every piece is
-        a (B, n) float tensor, agent pieces then extra pieces), in one ``cat`` instead of its recursion."""
+        a (B, n) float tensor, agent pieces then extra pieces), in one ``cat`` instead of its recursion,
+        clipped to +-``OBS_CLIP`` (the pieces were left unclipped, :meth:`_clip_at_flatten`)."""
         if self._obs_mode == "state" and isinstance(obs, dict) and obs.keys() == {"agent", "extra"}:
-            return torch.cat([*obs["agent"].values(), *obs["extra"].values()], dim=-1)
+            flat = torch.cat([*obs["agent"].values(), *obs["extra"].values()], dim=-1)
+            return flat.clamp(-ob.OBS_CLIP, ob.OBS_CLIP)
         return super()._flatten_raw_obs(obs)
 
     def _get_obs_extra(self, info: dict):
         extra = dict(time=self._time_encoding())
         if self.obs_mode_struct.use_state:
             extra = self._privileged_pieces(info, extra["time"])
-        return ob.clip_pieces(extra)
+        return extra if self._clip_at_flatten() else ob.clip_pieces(extra)
 
     def _privileged_pieces(self, info: dict, time: torch.Tensor) -> dict[str, torch.Tensor]:
         """The teacher's object, hand-object, time and singulation pieces (simulator state)."""
         traw = self._obs_reads(info)["target_raw"]
-        pos = traw[:, :3].clone()
-        pos[:, 2] -= sc.TABLE_HEIGHT
         return dict(
-            object_pos=pos,
+            object_pos=traw[:, :3] - self._table_offset,
             object_quat=traw[:, 3:],
             object_linvel=self.target.linear_velocity,
             object_angvel=ctl.VELOCITY_OBS_SCALE * self.target.angular_velocity,

@@ -101,8 +101,7 @@ def min_neighbour_displacement(
     (0 where a scene has no neighbours)."""
     value = (neighbour_pos[..., :2] - neighbour_init_pos[..., :2]).norm(dim=-1)
     value = torch.where(neighbour_mask, value, float("inf"))  # (scalar fills: no constant tensors per step)
-    m = value.min(dim=1).values
-    return torch.where(torch.isfinite(m), m, 0.0)
+    return value.amin(dim=1).nan_to_num(posinf=0.0)
 
 
 def singulation_stage_reward(

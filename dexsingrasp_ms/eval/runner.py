@@ -80,7 +80,8 @@ def make_env(task: str, cfg: EvalConfig, render: bool = False, policy_env_kwargs
 
     ``policy_env_kwargs``: env options the policy needs (e.g. the student's point clouds)."""
     task = normalize_task(task)
-    kwargs = dict(obs_mode="state", num_envs=cfg.num_envs, sim_backend=cfg.sim_backend)
+    # sparse: an evaluation reads success only, so the env computes no reward terms
+    kwargs = dict(obs_mode="state", num_envs=cfg.num_envs, sim_backend=cfg.sim_backend, reward_mode="sparse")
     kwargs.update(policy_env_kwargs or {})
     needs_cameras = kwargs["obs_mode"] not in ("state", "state_dict", "none")
     if render:

@@ -89,9 +89,10 @@ def episode_stream_seed(base: int, episode_seed: int) -> int:
 
 
 def make_rollout_env(task: str, env_kwargs: dict | None = None):
-    """The raw state-mode CPU env rollouts run on (no rendering, no auto-reset)."""
+    """The raw state-mode CPU env rollouts run on (no rendering, no auto-reset; ``reward_mode="sparse"``:
+    the rollouts read observations and success, so the env computes no reward terms)."""
     task = normalize_task(task)
-    kwargs = dict(obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none")
+    kwargs = dict(obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none", reward_mode="sparse")
     if uses_split(task):
         kwargs["split"] = "train"
     kwargs.update(env_kwargs or {})
