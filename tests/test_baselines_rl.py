@@ -110,7 +110,7 @@ QUICK_EVAL = EvalConfig(episodes=1, progress=False, env_kwargs={"max_episode_ste
 
 def test_grasp_reward_only_trains_on_so_without_singulation_then_evaluates(tmp_path):
     cfg = GraspRewardOnlyConfig(
-        run_dir=str(tmp_path), ppo=replace(TINY, env_id="DexSinGrasp-D8"), tasks=("D4",), eval=QUICK_EVAL
+        run_dir=str(tmp_path), algo="ppo", ppo=replace(TINY, env_id="DexSinGrasp-D8"), tasks=("D4",), eval=QUICK_EVAL
     )
     out = run_grasp_reward_only(cfg)
     train_cfg = json.loads((tmp_path / "train" / "config.json").read_text())
@@ -123,11 +123,37 @@ def test_grasp_reward_only_trains_on_so_without_singulation_then_evaluates(tmp_p
     assert "D-4 SR (%)" in (tmp_path / "table.md").read_text()  # the paper's table, the shared writer
 
 
+def test_grasp_reward_only_default_trainer_is_the_teacher_trainer_on_so(tmp_path):
+    from dexsingrasp_ms.rl.teacher import TeacherConfig
+
+    teacher = TeacherConfig(
+        env_id="DexSinGrasp-D8", demo_episodes=2, rounds=0, bc_steps=5, bc_batch=32, eval_episodes=1,
+        progress=False, actor_hidden=(16,), critic_hidden=(16,),
+    )  # fmt: skip
+    cfg = GraspRewardOnlyConfig(run_dir=str(tmp_path), teacher=teacher, tasks=("D4",), eval=QUICK_EVAL)
+    assert GraspRewardOnlyConfig().algo == "teacher"
+    out = run_grasp_reward_only(cfg)
+    ckpt = torch.load(out["checkpoint"], map_location="cpu", weights_only=True)
+    assert ckpt["config"]["env_id"] == "DexSinGrasp-SO"  # forced: grasp demonstrations from SO only
+    assert json.loads(ckpt["config"]["env_kwargs"])["reward_config"] == {"singulation": False}
+    assert out["results"]["D4"]["episodes"] == 1
+
+
+def test_multi_stage_default_is_the_scripted_singulation_then_the_shipped_so_teacher(tmp_path):
+    cfg = MultiStageConfig()
+    assert (cfg.sing_spec, cfg.grasp_checkpoint) == ("scripted-singulation", "checkpoints/teacher_SO.pt")
+    out = run_multi_stage(replace(cfg, run_dir=str(tmp_path), tasks=("D4",), eval=QUICK_EVAL))
+    assert out["singulation_checkpoint"] == "scripted-singulation" and not (tmp_path / "singulation").exists()
+    assert out["results"]["D4"]["episodes"] == 1
+
+
 def test_multi_stage_trains_both_policies_then_evaluates(tmp_path):
     cfg = MultiStageConfig(
         run_dir=str(tmp_path),
         sing=replace(TINY, env_id="DexSinGrasp-D4", eval_success_key="singulation_success"),
         grasp=TINY,
+        sing_spec=None,
+        grasp_checkpoint=None,
         tasks=("D4",),
         eval=QUICK_EVAL,
     )

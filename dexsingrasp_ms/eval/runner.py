@@ -32,6 +32,7 @@ import torch
 
 import dexsingrasp_ms  # noqa: F401  (registers the tasks)
 from dexsingrasp_ms.eval.report import write_json
+from dexsingrasp_ms.policies.dexterity import adapt_to_env
 from dexsingrasp_ms.tasks import (  # noqa: F401  (re-exported: the eval layer's task vocabulary)
     ALL_TASKS,
     DEFAULT_TASKS,
@@ -188,6 +189,7 @@ def _evaluate_task(task: str, policy, cfg: EvalConfig | None, method: str | None
                 if env is not None:
                     env.close()
                 env = make_env(task, cfg, render=recording, policy_env_kwargs=getattr(policy, "env_kwargs", None))
+                policy = adapt_to_env(policy, env)  # a 22-D policy on a lower-dexterity hand
                 if recording:
                     from mani_skill.utils.wrappers.record import RecordEpisode
 

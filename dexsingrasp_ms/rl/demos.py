@@ -138,6 +138,9 @@ def labelled_rollouts(
         raise ValueError(f"gate_labels needs an expert with .state_determined(); {type(expert).__name__} has none")
     from mani_skill.utils.gym_utils import find_max_episode_steps_value
 
+    from dexsingrasp_ms.policies.dexterity import adapt_to_env
+
+    expert = adapt_to_env(expert, env)  # the full-hand expert on a lower-dexterity hand
     gen = generator if generator is not None else torch.Generator().manual_seed(0)
     max_steps = int(find_max_episode_steps_value(env))
     obs_all, label_all, ep_all = [], [], []

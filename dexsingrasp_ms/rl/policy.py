@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 import torch
@@ -41,6 +42,8 @@ class PPOPolicy:
         self.deterministic = deterministic
         self.obs_dim = model.obs_dim
         self.act_dim = model.act_dim
+        #: env options the evaluator applies (:func:`load_policy`: the checkpoint's hand, if not the default)
+        self.env_kwargs: dict = {}
 
     def reset(self, env_idx=None) -> None:
         pass
@@ -64,4 +67,14 @@ def load_policy(path: str | os.PathLike, device="cpu", deterministic: bool = Tru
     """The policy stored in a checkpoint written by the trainer (``latest.pt``, ``best.pt``, a
     teacher). Missing file: FileNotFoundError; corrupted file: ValueError (both name it)."""
     ckpt = load_checkpoint(path, map_location="cpu")
-    return PPOPolicy(model_from_checkpoint(ckpt, path), device=device, deterministic=deterministic)
+    policy = PPOPolicy(model_from_checkpoint(ckpt, path), device=device, deterministic=deterministic)
+    policy.env_kwargs = hand_env_kwargs(ckpt)
+    return policy
+
+
+def hand_env_kwargs(ckpt: dict) -> dict:
+    """The env options a checkpoint's network needs: its hand (``robot_uids``) when it was trained on
+    another than the tasks' default one (the dexterity table's mid / low hands), else none."""
+    raw = ckpt.get("config", {}).get("env_kwargs") or {}
+    kwargs = json.loads(raw) if isinstance(raw, str) else dict(raw)
+    return {"robot_uids": kwargs["robot_uids"]} if "robot_uids" in kwargs else {}
