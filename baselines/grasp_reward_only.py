@@ -3,7 +3,7 @@ singulation reward term off), then evaluated SR / AS on D-4/6/8 and R-4/6/8, pri
 paper's numbers (its row of the dense and random tables).
 
 The default is a meaningful CPU row: the CPU teacher trainer with the curriculum's SO-stage budget
-(200 demonstrations, 3 DAgger rounds; ~15 min on 2 cores), then 20 episodes per task (~5 min).
+(200 demonstrations, 3 DAgger rounds, 2 rollout workers; ~12 min on 2 cores), then 20 episodes per task (~5 min).
 The shipped SO teacher was made by the same trainer and budget; evaluate it alone with::
 
     python baselines/grasp_reward_only.py --checkpoint checkpoints/teacher_SO.pt --eval.episodes 100

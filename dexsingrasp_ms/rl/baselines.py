@@ -11,7 +11,7 @@
   stage may be a policy spec instead of a training (``--sing-spec scripted-singulation``: the
   scripted controller's tipping stages; ``--grasp-checkpoint checkpoints/teacher_SO.pt``).
 
-Defaults: GraspReward-Only trains and evaluates a meaningful CPU row (~15 min of training and
+Defaults: GraspReward-Only trains and evaluates a meaningful CPU row (~12 min of training and
 ~5 min of evaluation on 2 cores, 20 episodes per task); Multi-Stage's default evaluates the
 scripted singulation stages with the shipped SO teacher (no training, ~5 min); the PPO paths
 default to smoke budgets, and the paper's budgets are in each config's help. Evaluation is the
@@ -89,7 +89,7 @@ def _train_or_reuse(cfg: PPOConfig, checkpoint: str | None, train_fn) -> str:
 class GraspRewardOnlyConfig:
     """GraspReward-Only baseline: a policy trained on DexSinGrasp-SO only with the singulation reward off,
     evaluated on D-n and R-n. Default: the CPU teacher trainer with the curriculum's SO-stage budget
-    (~15 min on 2 cores; its expert demonstrates grasps only: SO has no neighbours), then 20 episodes
+    (~12 min on 2 cores; its expert demonstrates grasps only: SO has no neighbours), then 20 episodes
     per task. --algo ppo trains our PPO instead (a smoke budget by default; the paper's: 10k
     iterations x 1000+ envs, 100 evaluation episodes per task, e.g.
     --ppo.iterations 10000 --ppo.num-envs 4096 --ppo.sim-backend physx_cuda --ppo.eval-every 100
@@ -101,8 +101,9 @@ class GraspRewardOnlyConfig:
     """skip training and evaluate this checkpoint (e.g. checkpoints/teacher_SO.pt, made by the same trainer)"""
     algo: Literal["teacher", "ppo"] = "teacher"
     """trainer: the CPU teacher trainer (--teacher.*) or our PPO (--ppo.*)"""
-    teacher: TeacherConfig = field(default_factory=lambda: TeacherConfig(env_id="DexSinGrasp-SO"))
-    """teacher training (env_id and reward_config.singulation are forced: SO, False)"""
+    teacher: TeacherConfig = field(default_factory=lambda: TeacherConfig(env_id="DexSinGrasp-SO", workers=2))
+    """teacher training (env_id and reward_config.singulation are forced: SO, False; 2 rollout worker
+    processes, as on a 2-core machine)"""
     ppo: PPOConfig = field(default_factory=lambda: smoke_ppo(env_id="DexSinGrasp-SO"))
     """PPO training (env_id and reward_config.singulation are forced: SO, False)"""
     tasks: tuple[str, ...] = EVAL_TASKS

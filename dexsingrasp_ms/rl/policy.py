@@ -72,9 +72,13 @@ def load_policy(path: str | os.PathLike, device="cpu", deterministic: bool = Tru
     return policy
 
 
+#: the env options that choose the hand (and with it the action size)
+HAND_KWARGS = ("robot_uids", "dexterity")
+
+
 def hand_env_kwargs(ckpt: dict) -> dict:
-    """The env options a checkpoint's network needs: its hand (``robot_uids``) when it was trained on
+    """The env options a checkpoint's network needs: its hand (``robot_uids`` / ``dexterity``) when it was trained on
     another than the tasks' default one (the dexterity table's mid / low hands), else none."""
     raw = ckpt.get("config", {}).get("env_kwargs") or {}
     kwargs = json.loads(raw) if isinstance(raw, str) else dict(raw)
-    return {"robot_uids": kwargs["robot_uids"]} if "robot_uids" in kwargs else {}
+    return {k: kwargs[k] for k in HAND_KWARGS if k in kwargs}
