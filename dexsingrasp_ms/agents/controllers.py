@@ -36,19 +36,23 @@ from mani_skill.utils.structs import Pose
 from dexsingrasp_ms import control as ctl
 
 
-def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str, finite: bool = True) -> torch.Tensor:
-    """Validate a batched action: shape ``(num_envs, dim)`` and (``finite``) no NaN/inf. Raises
-    ValueError naming it."""
+def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str) -> torch.Tensor:
+    """Validate a batched action's shape ``(num_envs, dim)``. Raises ValueError naming it. (NaN/inf:
+    :func:`check_finite`, done once per step for the whole action by the agent.)"""
     if not isinstance(action, torch.Tensor):
         action = torch.as_tensor(np.asarray(action, dtype=np.float32))
     if action.ndim == 1:
         action = action[None]
     if tuple(action.shape) != (num_envs, dim):
         raise ValueError(f"{name}: expected an action of shape ({num_envs}, {dim}), got {tuple(action.shape)}")
-    if finite and not torch.isfinite(action).all():
-        bad = (~torch.isfinite(action)).nonzero()[:, -1].unique().tolist()
-        raise ValueError(f"{name}: action has NaN/inf entries at dimensions {bad}: {action}")
     return action
+
+
+def check_finite(action: torch.Tensor, name: str) -> None:
+    """Raise ValueError naming ``name`` and the action dimensions that hold NaN or inf."""
+    if not torch.isfinite(action).all():
+        bad = (~torch.isfinite(action.reshape(-1, action.shape[-1]))).nonzero()[:, -1].unique().tolist()
+        raise ValueError(f"{name} has NaN/inf entries at dimensions {bad}: {action}")
 
 
 def set_drive_targets_fast(controller, targets: torch.Tensor) -> None:
@@ -92,9 +96,7 @@ class _TargetJointController(PDJointPosController):
         self.set_drive_targets(self._target_qpos)
 
     def _preprocess_action(self, action):
-        # (finiteness: the agent checks the whole action once per step, _LeapHandBase.set_action)
-        n, dim = self.scene.num_envs, self.single_action_space.shape[0]
-        return check_action(action, n, dim, type(self).__name__, finite=False)
+        return check_action(action, self.scene.num_envs, self.single_action_space.shape[0], type(self).__name__)
 
     def before_simulation_step(self):
         self._step += 1  # targets are set once per control step (no interpolation)
@@ -178,7 +180,7 @@ class PalmEEController(PDEEPosController):
         set_drive_targets_fast(self, targets)
 
     def _preprocess_action(self, action):
-        return check_action(action, self.scene.num_envs, 6, type(self).__name__, finite=False)
+        return check_action(action, self.scene.num_envs, 6, type(self).__name__)
 
     def set_action(self, action):
         action = self._preprocess_action(action).to(self.device).clamp(-1, 1)

@@ -44,6 +44,7 @@ from dexsingrasp_ms.agents.controllers import (
     PalmDeltaControllerConfig,
     PalmEEControllerConfig,
     SmoothedFingerControllerConfig,
+    check_finite,
 )
 from dexsingrasp_ms.geometry import quat_apply
 from dexsingrasp_ms.pose_reader import PoseReader
@@ -203,11 +204,7 @@ class _LeapHandBase(BaseAgent):
         converts it to NumPy first, a large share of the control cost of one CPU env), extended to inf:
         the one finiteness check of a step (the controllers skip theirs)."""
         if not self.scene.gpu_sim_enabled and isinstance(action, torch.Tensor):
-            if not torch.isfinite(action).all():
-                bad = (~torch.isfinite(action.reshape(action.shape[0] if action.ndim > 1 else 1, -1)))
-                raise ValueError(
-                    f"action contains NaN or inf at dimensions {bad.nonzero()[:, -1].unique().tolist()}: {action}"
-                )
+            check_finite(action, "action")
             self.controller.set_action(action)
         else:
             super().set_action(action)

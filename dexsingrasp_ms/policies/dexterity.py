@@ -33,12 +33,12 @@ class ReducedHandPolicy:
     def reduce(self, action: torch.Tensor) -> torch.Tensor:
         """(B, 22) full-hand action -> (B, 6 + k) action of the reduced hand."""
         u = action[:, PALM_DIMS:FULL_ACTION_DIM]
-        return torch.cat([action[:, :PALM_DIMS], (u @ self.pinv.T).clamp(-1.0, 1.0)], dim=-1)
+        return torch.cat([action[:, :PALM_DIMS], (u @ self.pinv.T.to(u.device)).clamp(-1.0, 1.0)], dim=-1)
 
     def expand(self, action: torch.Tensor) -> torch.Tensor:
         """(B, 6 + k) reduced-hand action -> the (B, 22) full-hand action it amounts to."""
-        u = (action[:, PALM_DIMS:] @ self.coupling.T).clamp(-1.0, 1.0)
-        u = torch.where(self.actuated, u, self.fixed_u)
+        u = (action[:, PALM_DIMS:] @ self.coupling.T.to(action.device)).clamp(-1.0, 1.0)
+        u = torch.where(self.actuated.to(u.device), u, self.fixed_u.to(u.device))
         return torch.cat([action[:, :PALM_DIMS], u], dim=-1)
 
     def reset(self, env_idx=None):
@@ -80,5 +80,4 @@ def adapt_to_env(policy, env):
             f"{type(base.agent).__name__} has no coupled finger controller"
         )
     fixed_u = 2.0 * (fingers._fixed - fingers._lower) / (fingers._upper - fingers._lower) - 1.0
-    dev = "cpu"
-    return ReducedHandPolicy(policy, fingers._coupling.to(dev), fingers._actuated.to(dev), fixed_u.to(dev))
+    return ReducedHandPolicy(policy, fingers._coupling, fingers._actuated, fixed_u)  # (moved to each action's device)

@@ -46,8 +46,8 @@ def smoke_ppo(**overrides) -> PPOConfig:
     return PPOConfig(**dict(SMOKE, **overrides))
 
 
-def merge_env_kwargs(cfg: PPOConfig, **reward_config) -> PPOConfig:
-    """``cfg`` with ``reward_config`` entries forced into its env kwargs."""
+def merge_env_kwargs(cfg: PPOConfig | TeacherConfig, **reward_config) -> PPOConfig | TeacherConfig:
+    """``cfg`` (PPO or teacher-trainer settings) with ``reward_config`` entries forced into its env kwargs."""
     kwargs = cfg.env_kwargs_dict()
     kwargs["reward_config"] = dict(kwargs.get("reward_config", {}), **reward_config)
     return replace(cfg, env_kwargs=json.dumps(kwargs))
@@ -76,10 +76,14 @@ def evaluate_baseline(name: str, policy, tasks: tuple[str, ...], cfg: EvalConfig
     return run
 
 
-def _train_or_reuse(cfg: PPOConfig, checkpoint: str | None, train_fn) -> str:
+def _train_or_reuse(cfg: PPOConfig | TeacherConfig, checkpoint: str | None, train_fn) -> str:
+    """``checkpoint`` if given, else the best checkpoint of a training of ``cfg`` (``train_fn``, default
+    the trainer its type names: PPO or the CPU teacher trainer)."""
     if checkpoint:
         return checkpoint
-    if train_fn is None:
+    if train_fn is None and isinstance(cfg, TeacherConfig):
+        from dexsingrasp_ms.rl.teacher import train_teacher as train_fn
+    elif train_fn is None:
         from dexsingrasp_ms.rl.trainer import train as train_fn
     return str(train_fn(cfg).best)
 
@@ -111,28 +115,13 @@ class GraspRewardOnlyConfig:
     eval: EvalConfig = field(default_factory=baseline_eval)
 
 
-def _train_teacher_or_reuse(cfg: TeacherConfig, checkpoint: str | None, train_fn=None) -> str:
-    if checkpoint:
-        return checkpoint
-    if train_fn is None:
-        from dexsingrasp_ms.rl.teacher import train_teacher as train_fn
-    return str(train_fn(cfg).best)
-
-
 def run_grasp_reward_only(cfg: GraspRewardOnlyConfig, train_fn=None) -> dict:
     run_dir = Path(cfg.run_dir)
-    if cfg.algo == "teacher":
-        kwargs = cfg.teacher.env_kwargs_dict()
-        kwargs["reward_config"] = dict(kwargs.get("reward_config", {}), singulation=False)
-        teacher_cfg = replace(
-            cfg.teacher, env_id="DexSinGrasp-SO", run_dir=str(run_dir / "train"), env_kwargs=json.dumps(kwargs)
-        )
-        best = _train_teacher_or_reuse(teacher_cfg, cfg.checkpoint, train_fn)
-    else:
-        ppo_cfg = merge_env_kwargs(
-            replace(cfg.ppo, env_id="DexSinGrasp-SO", run_dir=str(run_dir / "train")), singulation=False
-        )
-        best = _train_or_reuse(ppo_cfg, cfg.checkpoint, train_fn)
+    train_cfg = cfg.teacher if cfg.algo == "teacher" else cfg.ppo
+    train_cfg = merge_env_kwargs(
+        replace(train_cfg, env_id="DexSinGrasp-SO", run_dir=str(run_dir / "train")), singulation=False
+    )
+    best = _train_or_reuse(train_cfg, cfg.checkpoint, train_fn)
     policy = load_policy(best, device=cfg.eval.device)
     run = evaluate_baseline("GraspReward-Only", policy, cfg.tasks, cfg.eval, run_dir, dict(checkpoint=best))
     return dict(checkpoint=best, results=run["tasks"], skipped=run["skipped"])

@@ -3,12 +3,12 @@
 
 from __future__ import annotations
 
-import json
 import os
 
 import torch
 
 from dexsingrasp_ms.rl.checkpoint import load_checkpoint
+from dexsingrasp_ms.rl.config import parse_env_kwargs
 from dexsingrasp_ms.rl.networks import ActorCritic
 
 
@@ -80,5 +80,5 @@ def hand_env_kwargs(ckpt: dict) -> dict:
     """The env options a checkpoint's network needs: its hand (``robot_uids`` / ``dexterity``) when it was trained on
     another than the tasks' default one (the dexterity table's mid / low hands), else none."""
     raw = ckpt.get("config", {}).get("env_kwargs") or {}
-    kwargs = json.loads(raw) if isinstance(raw, str) else dict(raw)
+    kwargs = parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw)
     return {k: kwargs[k] for k in HAND_KWARGS if k in kwargs}
