@@ -64,6 +64,18 @@ def test_fit_normalizer_sets_population_statistics():
     assert out[0, 1].item() == pytest.approx(1.0)  # a constant feature is only centred
 
 
+def test_fit_bc_fits_a_linear_map_with_denormals_flushed():
+    torch.manual_seed(0)
+    net = torch.nn.Linear(3, 2)
+    w = torch.tensor([[1.0, -2.0, 0.5], [0.0, 1.0, 1.0]])
+    x = torch.randn(256, 3)
+    opt = torch.optim.Adam(net.parameters(), lr=0.05)
+    loss = dapg.fit_bc(net, net, x, x @ w.T, 400, opt, 64, 0.05, 0.0, torch.Generator().manual_seed(0))
+    assert loss < 1e-4 and torch.allclose(net.weight, w, atol=1e-2)
+    # denormals (|x| < 1.2e-38) are flushed to zero: they made a trained teacher's backward pass 3x slower
+    assert torch.tensor([1e-40]).item() == 0.0
+
+
 # ------------------------------------------------------------------------------------ rollouts
 
 

@@ -82,8 +82,14 @@ def fit_bc(
     > 0 the weights of ``averaged`` end as their exponential moving average (torch's
     ``AveragedModel``, decay ``ema``). ``sample(batch_size, generator) -> (obs, label)`` replaces the
     uniform minibatches of ``obs`` / ``label`` (e.g. a fixed mixture of two datasets). Returns the
-    mean loss of the last 10% of steps."""
+    mean loss of the last 10% of steps.
+
+    Turns on flushing of denormal floats to zero (process-wide; it stays on): a trained network's
+    backward pass produces denormals, which made these steps 3x slower on a CPU (58 vs 18 ms per step
+    of the 512-512-256 teacher at batch 512, the R-4 stage's weights)."""
     from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    torch.set_flush_denormal(True)
 
     avg = AveragedModel(averaged, multi_avg_fn=get_ema_multi_avg_fn(ema)) if ema > 0 else None
     sample = sample or functools.partial(sample_demo_batch, obs, label)

@@ -34,6 +34,7 @@ _WORKER: dict = {}  # per worker process: the env and the expert
 
 def _init_worker(task: str, env_kwargs: dict, expert_spec: str, trainer_pid: int) -> None:
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as the trainer's process (teacher.py): the same actions for any worker count
     _WORKER.update(task=task, env_kwargs=env_kwargs, expert_spec=expert_spec)
     threading.Thread(target=_exit_with, args=(trainer_pid,), daemon=True).start()
 

@@ -320,6 +320,7 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
 
 def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
     torch.set_num_threads(1)  # physx_cpu shares the cores; more threads only contend
+    torch.set_flush_denormal(True)  # denormals slow the backward pass of trained weights 3x (dapg.fit_bc)
     run_dir = Path(cfg.run_dir)
     ckpt_dir, data_dir = run_dir / "checkpoints", run_dir / "data"
     latest_path, best_path = ckpt_dir / "latest.pt", ckpt_dir / "best.pt"

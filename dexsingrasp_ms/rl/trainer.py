@@ -123,6 +123,7 @@ def train(cfg: PPOConfig, update_hook=None) -> TrainResult:
         torch.set_num_threads(cfg.torch_threads)
     elif cfg.sim_backend in ("physx_cpu", "cpu"):
         torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # denormals slow the backward pass of trained weights 3x (dapg.fit_bc)
     dist = distributed.setup(cfg.dist_backend, use_cuda=cfg.torch_device().type == "cuda")
     try:
         return _train(cfg, dist, update_hook)
