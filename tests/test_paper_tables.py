@@ -43,7 +43,7 @@ def test_cells_read_ours_then_the_papers():
     assert rows["Ours (Teacher)"]["D6 SR"] == "— (99)"
     assert rows["Scripted controller (ours)"]["D4 SR"] == "—"  # a row of ours only: no paper number
     text = markdown("random", {})
-    assert "R-n teachers" in text and "| Ours (Teacher) | — (97) |" in text
+    assert "R-n stages" in text and "| Ours (Teacher) | — (97) |" in text
 
 
 def test_cache_keys_follow_file_content_and_imports_refuse_stale_results(tmp_path):

@@ -94,14 +94,16 @@ ROWS: dict[str, list[Row]] = {
     "random": [
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in RANDOM}, "as in the dense table"),
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
-        Row("Ours (Teacher)", "Ours (Teacher)", {}, missing="R-n teachers (none trained: issue 10)"),
+        Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
+            "the curriculum's R-n stages, warm-started from D-8 (demonstrations + DAgger, RL off); the "
+            "demonstrator's tipping reaches at most 12 / 22 / 31% of these layouts (docs/teacher_training.md)"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
             "checkpoints/student.pt (distilled from the D-n teachers only)", missing="an R-n teacher to distil"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training; the demonstrator"),
     ],
     "curriculum": [
-        Row("Dense-to-random (Ours)", "Dense-to-random (Ours)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE},
-            "the shipped curriculum stages", missing="R-n stages"),
+        Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
+            {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE + RANDOM}, "the shipped curriculum stages"),
         Row("Training from scratch", "Training from scratch", {},
             missing="each task trained from scratch with the same per-stage budget"),
         Row("Random-to-dense", "Random-to-dense", {}, missing="the curriculum SO -> R-4 -> ... -> D-8"),
