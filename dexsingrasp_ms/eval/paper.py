@@ -98,14 +98,16 @@ ROWS: dict[str, list[Row]] = {
             "the curriculum's R-n stages, warm-started from D-8 (demonstrations + DAgger, RL off); the "
             "demonstrator's tipping reaches at most 12 / 22 / 31% of these layouts (docs/teacher_training.md)"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
-            "checkpoints/student.pt (distilled from the D-n teachers only)", missing="an R-n teacher to distil"),
+            "checkpoints/student.pt (distilled from the D-n teachers only; the R-n teachers, at the demonstrator's "
+            "4 / 18 / 20%, were not distilled)"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training; the demonstrator"),
     ],
     "curriculum": [
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
             {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE + RANDOM}, "the shipped curriculum stages"),
-        Row("Training from scratch", "Training from scratch", {},
-            missing="each task trained from scratch with the same per-stage budget"),
+        Row("Training from scratch", "Training from scratch",
+            {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE},
+            "each task by the same trainer and per-stage budget, no warm start", missing="the R-n tasks (not run)"),
         Row("Random-to-dense", "Random-to-dense", {}, missing="the curriculum SO -> R-4 -> ... -> D-8"),
     ],
     "irregular": [
