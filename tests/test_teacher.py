@@ -65,6 +65,8 @@ def test_fit_normalizer_sets_population_statistics():
 
 
 def test_fit_bc_fits_a_linear_map_with_denormals_flushed():
+    # another test in this process may have turned flushing on already: start from it off
+    assert torch.set_flush_denormal(False) and torch.tensor([1e-40]).item() != 0.0
     torch.manual_seed(0)
     net = torch.nn.Linear(3, 2)
     w = torch.tensor([[1.0, -2.0, 0.5], [0.0, 1.0, 1.0]])
