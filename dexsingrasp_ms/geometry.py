@@ -22,14 +22,13 @@ def yaw_to_quat(yaw: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.cos(half), zeros, zeros, torch.sin(half)], dim=-1)
 
 
-def _euler_terms() -> tuple[torch.Tensor, torch.Tensor]:
+def _euler_terms() -> torch.Tensor:
     """(16, 5) map from the products q_i q_j (flat index 4 i + j, wxyz) to roll num, yaw num, roll den,
-    yaw den, pitch: w x + y z, w z + x y, x x + y y, y y + z z, w y - z x; and the output order
-    (roll, pitch, yaw) of ``cat([atan2 of roll and yaw, pitch])``."""
+    yaw den, pitch: w x + y z, w z + x y, x x + y y, y y + z z, w y - z x."""
     m = torch.zeros(16, 5)
     for col, (a, b, sign) in enumerate([(1, 11, 1), (3, 6, 1), (5, 10, 1), (10, 15, 1), (2, 13, -1)]):
         m[a, col], m[b, col] = 1.0, float(sign)
-    return m, torch.tensor([0, 2, 1])
+    return m
 
 
 _EULER = {}
@@ -40,18 +39,17 @@ def quat_to_euler_xyz(q: torch.Tensor) -> torch.Tensor:
     roll = atan2(2 (w x + y z), 1 - 2 (x^2 + y^2)), pitch = asin(2 (w y - z x)),
     yaw = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2)).
 
-    Batched as one outer product of ``q`` and one product with a fixed +-1 matrix (ten tensor ops
-    instead of thirty): each sum a + b or a - b is the same float operation as written out, since
-    products with 1 and 0 are exact."""
+    Batched as one outer product of ``q`` and one product with a fixed +-2 matrix (ten tensor ops
+    instead of thirty): each sum 2 a + 2 b or 2 a - 2 b is the same float operation as 2 (a +- b)
+    written out, since products with 2, 1 and 0 are exact."""
     key = (q.device, q.dtype)
-    if key not in _EULER:
-        m, order = _euler_terms()
-        _EULER[key] = (m.to(q.device, q.dtype), order.to(q.device))
-    m, order = _EULER[key]
+    m2 = _EULER.get(key)
+    if m2 is None:
+        m2 = _EULER[key] = 2 * _euler_terms().to(q.device, q.dtype)
     prods = (q[..., :, None] * q[..., None, :]).flatten(-2)  # (..., 16): q_i q_j
-    t = 2 * (prods @ m)  # (..., 5)
+    t = prods @ m2  # (..., 5): 2 (q_i q_j @ m), exactly (doubling is exact)
     ang = torch.atan2(t[..., :2], 1 - t[..., 2:4])  # roll, yaw
-    return torch.cat([ang, torch.asin(t[..., 4:].clamp(-1.0, 1.0))], dim=-1)[..., order]
+    return torch.cat([ang[..., :1], torch.asin(t[..., 4:].clamp(-1.0, 1.0)), ang[..., 1:]], dim=-1)
 
 
 def farthest_point_sample(points: torch.Tensor, k: int, valid: torch.Tensor | None = None) -> torch.Tensor:
@@ -123,7 +121,7 @@ def min_distances(queries: torch.Tensor, cloud: torch.Tensor, cloud_sq: torch.Te
     prod = 2.0 * queries @ cloud.transpose(1, 2)
     if prod.requires_grad:  # autograd cannot record out= / in-place here
         sq = (queries * queries).sum(-1, keepdim=True) - prod + cloud_sq[:, None]
-    else:
-        sq = torch.sub((queries * queries).sum(-1, keepdim=True), prod, out=prod)
-        sq.add_(cloud_sq[:, None])
-    return sq.min(dim=-1).values.clamp(min=0.0).sqrt()
+        return sq.amin(dim=-1).clamp(min=0.0).sqrt()
+    sq = torch.sub((queries * queries).sum(-1, keepdim=True), prod, out=prod)
+    sq.add_(cloud_sq[:, None])
+    return sq.amin(dim=-1).clamp_(min=0.0).sqrt_()  # (amin: the minimum without its index)

@@ -352,3 +352,35 @@ def test_robot_variants_in_the_task(kwargs, dim):
     p1 = torch.cat([u.target.pose.p[:, None], u.neighbour_positions()], dim=1)
     assert (p1 - p0).norm(dim=-1).max().item() < 2e-3
     assert (obs[:, OBS_SLICES["prev_action"]][0, dim:] == 0).all()  # zero-padded to 22
+
+
+def _physx_drive_targets(u) -> torch.Tensor:
+    robot = u.agent.robot
+    joints = [robot.active_joints[i]._objs[0] for i in u.agent.obs_joint_indices.tolist()]
+    return torch.from_numpy(np.concatenate([j.get_drive_target() for j in joints]))[None]
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"dexterity": "low"}, {"robot_uids": "xarm6_leap_hand"}])
+def test_drive_targets_and_target_velocities_equal_what_physx_holds(kwargs):
+    """The step path's shortcuts read the same float32s as PhysX: the drive targets (the floating
+    hands' controllers keep them; the xArm's arm joints are read from PhysX) after resets, steps and
+    a state restore, and the target's velocities (ManiSkill's properties)."""
+    env = get_env("DexSinGrasp-D4", **kwargs)
+    u = env.unwrapped
+    held = bool(u.agent._held_target_controllers()) if hasattr(u.agent, "_held_target_controllers") else False
+    assert held == ("robot_uids" not in kwargs)
+    checked = 0
+    for seed in (3, 4):
+        env.reset(seed=seed)
+        assert torch.equal(u.agent.drive_targets(), _physx_drive_targets(u))
+        for i, a in enumerate(random_actions(env, 25, seed=seed)):
+            env.step(a)
+            if i == 10:
+                state = u.get_state()
+            assert torch.equal(u.agent.drive_targets(), _physx_drive_targets(u))
+            lin, ang = u._target_velocities()
+            assert torch.equal(lin, u.target.linear_velocity) and torch.equal(ang, u.target.angular_velocity)
+            checked += int(lin.abs().sum() > 0)
+        u.set_state(state)
+        assert torch.equal(u.agent.drive_targets(), _physx_drive_targets(u))
+    assert checked > 0  # the target moved in some steps: the velocities compared were not all zero

@@ -136,6 +136,21 @@ def test_hand_target_distances_and_min_distances():
     assert torch.allclose(min_distances(q, c), torch.cdist(q, c).min(-1).values, atol=1e-5)
 
 
+def test_hand_target_distances_reads_the_tips_off_the_last_four_hand_points():
+    """``tip_points=None`` (what the env passes) gives bitwise the numbers of passing the last four
+    hand points as the tips, with each point's distance computed once."""
+    g = torch.Generator().manual_seed(3)
+    target = torch.as_tensor(box_surface_points([0.045, 0.09, 0.045], 1024))[None].expand(B, -1, -1)
+    palm, hand = torch.rand(B, 3, generator=g) * 0.2, torch.rand(B, 21, 3, generator=g) * 0.2 - 0.1
+    sq = (target * target).sum(-1)
+    want = hand_target_distances(palm, hand[:, -4:], hand, target, sq)
+    got = hand_target_distances(palm, None, hand, target, sq)
+    assert got.keys() == want.keys()
+    for k in want:
+        assert torch.equal(got[k], want[k]), k
+    assert torch.equal(got["tips"], got["hand"][:, -4:])
+
+
 def test_box_surface_points_on_surface_and_spread():
     pts = box_surface_points([0.045, 0.09, 0.045], 512)
     a = abs(torch.as_tensor(pts))

@@ -267,6 +267,8 @@ class SmoothedFingerController(_TargetJointController):
         limits = self.articulation.get_qlimits()[0, self.active_joint_indices].to(self.device)
         self._lower, self._upper = limits[:, 0], limits[:, 1]
         self._coupling = torch.as_tensor(coupling, device=self.device)
+        self._coupling_t = self._coupling.T  # (a view: the same matmul as ``@ coupling.T``, one op less)
+        self._range = self._upper - self._lower
         self._actuated = self._coupling.abs().sum(1) > 0
         self._fixed = torch.as_tensor(
             np.broadcast_to(np.asarray(self.config.fixed_qpos, dtype=np.float32), (n,)).copy(),
@@ -275,8 +277,8 @@ class SmoothedFingerController(_TargetJointController):
 
     def action_to_joint_target(self, action: torch.Tensor) -> torch.Tensor:
         """The unsmoothed joint target of an action in [-1, 1]^k: a linear map onto the limits."""
-        u = (action.clamp(-1, 1) @ self._coupling.T).clamp(-1, 1)
-        target = self._lower + (u + 1.0) * 0.5 * (self._upper - self._lower)
+        u = (action.clamp(-1, 1) @ self._coupling_t).clamp(-1, 1)
+        target = self._lower + (u + 1.0) * 0.5 * self._range
         return torch.where(self._actuated, target, self._fixed)
 
     def reset(self):

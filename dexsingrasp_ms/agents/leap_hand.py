@@ -44,6 +44,7 @@ from dexsingrasp_ms.agents.controllers import (
     PalmDeltaControllerConfig,
     PalmEEControllerConfig,
     SmoothedFingerControllerConfig,
+    _TargetJointController,
     check_finite,
 )
 from dexsingrasp_ms.geometry import quat_apply
@@ -223,11 +224,10 @@ class _LeapHandBase(BaseAgent):
         ``link_poses``: this step's :meth:`hand_link_poses` if the caller has read them already.
         """
         raw = self.hand_link_poses() if link_poses is None else link_poses
-        p, q = raw[..., :3], raw[..., 3:]
         # the palm point (palm link, index 0) and the 21 points in one batched rotation: every
         # point's arithmetic is the same as rotating it alone, in half the tensor ops
-        idx = self._keypoint_links
-        points = p[:, idx] + quat_apply(q[:, idx], self._keypoint_offsets.expand(p.shape[0], -1, -1))
+        sel = raw[:, self._keypoint_links]  # (B, 22, 7): each point's link pose, one gather
+        points = sel[..., :3] + quat_apply(sel[..., 3:], self._keypoint_offsets.expand(raw.shape[0], -1, -1))
         return points[:, 0], points[:, 1:]
 
     def collision_boxes(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -302,17 +302,41 @@ class _LeapHandBase(BaseAgent):
     def drive_targets(self) -> torch.Tensor:
         """(B, 22) drive targets in observation order.
 
-        On the CPU read straight from the PhysX joints: ManiSkill's ``get_drive_targets`` wraps
+        On the CPU, when the controllers are this package's target-keeping joint controllers whose
+        joints are the observation's joints in order (the floating hands), their ``_target_qpos``
+        are the drive targets: every write of a target goes through ``set_drive_target`` with
+        exactly those float32 values (``set_drive_targets_fast``), so no PhysX read is needed.
+        Otherwise read straight from the PhysX joints: ManiSkill's ``get_drive_targets`` wraps
         every active joint's target in its own tensor first (twice the time, for the same float32s).
         """
         robot = self.robot
         if self.scene.gpu_sim_enabled:
             return robot.get_drive_targets()[:, self.obs_joint_indices]
+        held = self._held_target_controllers()
+        if held and all(c._target_qpos is not None for c in held):
+            return torch.cat([c._target_qpos for c in held], dim=1)
         px = getattr(self, "_px_obs_joints", None)
         if px is None:
             px = self._px_obs_joints = [robot.active_joints[i]._objs[0] for i in self.obs_joint_indices.tolist()]
         targets = np.concatenate([j.get_drive_target() for j in px])
         return torch.from_numpy(targets)[None].to(self.device)
+
+    def _held_target_controllers(self) -> tuple:
+        """The current controller's sub-controllers if each keeps its drive targets
+        (``_TargetJointController``) and together they drive the observation's joints in order;
+        else (). Memoised per controller object (a control-mode switch gives a new one)."""
+        ctrl = self.controller
+        memo = getattr(self, "_held_memo", None)
+        if memo is not None and memo[0] is ctrl:
+            return memo[1]
+        subs = tuple(getattr(ctrl, "controllers", {}).values()) or (ctrl,)
+        held = ()
+        if all(isinstance(c, _TargetJointController) for c in subs):
+            order = torch.cat([torch.as_tensor(c.active_joint_indices).long().cpu() for c in subs])
+            if torch.equal(order, self.obs_joint_indices.long().cpu()):
+                held = subs
+        self._held_memo = (ctrl, held)
+        return held
 
     def joint_state(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """qpos, qvel, qf (B, 22) in observation order, and the (22, 2) limits."""

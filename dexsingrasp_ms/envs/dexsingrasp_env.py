@@ -313,6 +313,7 @@ class DexSinGraspEnv(BaseEnv):
         b, dev = self.num_envs, self.device
         self._table_offset = torch.tensor([0, 0, sc.TABLE_HEIGHT], device=dev)  # table frame = world - this
         self._goal = torch.tensor(sc.GOAL_POS, device=dev) + self._table_offset
+        self._goal_b = self._goal[None]  # (1, 3), broadcast against (B, 3)
         self._pose_reader = None
         self._exclude_seg_ids = torch.tensor([int(a.per_scene_id[0]) for a in [self.table, *static_actors]], device=dev)
         self._prev_action = torch.zeros(b, 22, device=dev)
@@ -321,6 +322,15 @@ class DexSinGraspEnv(BaseEnv):
         self._target_init = torch.zeros(b, 3, device=dev)
         self._success = torch.zeros(b, dtype=torch.bool, device=dev)
         self._first_success = torch.full((b,), -1, dtype=torch.long, device=dev)
+        self._layout_changed()
+
+    def _layout_changed(self) -> None:
+        """Recompute what the step reads of ``_slot_type`` (which only resets and ``set_state_dict``
+        write): the active-neighbour mask and the gather index of each slot's active piece."""
+        self._neigh_mask = self._slot_type >= 0
+        # pieces[s][k] has type piece_types[k] == k (asserted at load), so a slot's active piece is
+        # its type's index; an unused slot (-1) reads its first (parked) piece
+        self._neigh_kind = self._slot_type.clamp(min=0)[..., None, None].expand(-1, -1, 1, 3)  # (B, 8, 1, 3)
 
     def _randomize_physics(self) -> None:
         """Draw and apply this build's physics randomisation (:mod:`.domain_randomization`);
@@ -378,6 +388,7 @@ class DexSinGraspEnv(BaseEnv):
             n = len(env_idx)
             target_init, neigh_init, slot_type = self._place_clutter(env_idx)
             self._slot_type[env_idx] = slot_type
+            self._layout_changed()
             self._neigh_init[env_idx] = neigh_init
             self._target_init[env_idx] = target_init
             self._prev_action[env_idx] = 0.0
@@ -451,10 +462,8 @@ class DexSinGraspEnv(BaseEnv):
             return torch.zeros(self.num_envs, 0, 3, device=self.device)
         if piece_poses is None:
             piece_poses = self._object_poses()[1]
-        # pieces[s][k] has type piece_types[k] == k (asserted at load), so a slot's active piece is
-        # its type's index; an unused slot (-1) reads its first (parked) piece
-        kind = self._slot_type.clamp(min=0)[..., None, None].expand(-1, -1, 1, 3)  # (B, 8, 1, 3)
-        return torch.gather(piece_poses[..., :3], 2, kind).squeeze(2)
+        # (each slot's active piece: the gather index of _layout_changed)
+        return torch.gather(piece_poses[..., :3], 2, self._neigh_kind).squeeze(2)
 
     def layout_arrays(self) -> torch.Tensor:
         """(B, 9, 4) current clutter as [x, y, yaw, type] rows (target first; type -1 for unused slots),
@@ -492,15 +501,16 @@ class DexSinGraspEnv(BaseEnv):
         return out
 
     def _neighbour_mask(self) -> torch.Tensor:
-        return self._slot_type >= 0
+        return self._neigh_mask
 
     def read_bodies(self) -> dict[str, torch.Tensor]:
         """One read of the simulator's body poses, the only place a step reads them: the target's
         pose ``target_raw`` (B, 7), every piece's pose ``piece_poses``, the palm point ``palm_point``
         (B, 3), the palm link's orientation ``palm_quat`` (B, 4, wxyz) and the 21 hand points
         ``hand_points`` (B, 21, 3). :meth:`evaluate` calls it and hands the observation's part on in
-        ``info["_reads"]``; the observation reads it from there (ManiSkill builds observations
-        from ``get_info()``'s result), or reads afresh when given an info without it."""
+        ``info["_reads"]``, with the target's position ``target_pos`` and ``goal_rel`` it computed
+        from them; the observation reads it from there (ManiSkill builds observations from
+        ``get_info()``'s result), or reads afresh when given an info without it."""
         traw, piece_poses = self._object_poses()
         links = self.agent.hand_link_poses()
         palm, hand_points = self.agent.hand_keypoints(links)
@@ -515,12 +525,13 @@ class DexSinGraspEnv(BaseEnv):
 
     def evaluate(self) -> dict[str, Any]:
         reads = self.read_bodies()
-        traw, piece_poses = reads["target_raw"], reads["piece_poses"]
+        piece_poses = reads.pop("piece_poses")  # (the rest is handed to the observation)
+        traw = reads["target_raw"]
         palm, hand_points = reads["palm_point"], reads["hand_points"]
         target_pos = traw[:, :3]
+        goal_rel = self._goal_b - target_pos
         target_points, target_sq = self._target_points(traw)
-        tips = hand_points[:, -4:]
-        d = hand_target_distances(palm, tips, hand_points, target_points, target_sq)
+        d = hand_target_distances(palm, None, hand_points, target_points, target_sq)  # tips: the last 4 points
         mask = self._neighbour_mask()
         if self.pieces:
             neigh = self.neighbour_positions(piece_poses)
@@ -532,7 +543,7 @@ class DexSinGraspEnv(BaseEnv):
             r_sing = singulation_term(self.reward_cfg, target_pos, neigh, self._neigh_init, mask, min_s)
             action_up = self._prev_action[:, 2]
             terms = unified_reward(
-                self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal[None],
+                self.reward_cfg, d["palm"], d["tips"], d["hand"], target_pos, self._target_init, self._goal_b,
                 action_up, r_sing,
             )  # fmt: skip
             if self.reward_cfg.objective == "unified":
@@ -542,7 +553,7 @@ class DexSinGraspEnv(BaseEnv):
             d_goal = terms["d_goal"]
             extra = dict(reward_terms={k: v for k, v in terms.items() if k != "reward"}, _dense_reward=reward)
         else:  # sparse / none: no reward terms are read, so none are computed
-            d_goal = (self._goal[None] - target_pos).norm(dim=-1)
+            d_goal = goal_rel.norm(dim=-1)
         sing_success = singulation_stage_success(self.reward_cfg, d["palm"], min_s)
         at_goal = d_goal <= sc.SUCCESS_RADIUS
         newly = at_goal & ~self._success
@@ -559,7 +570,7 @@ class DexSinGraspEnv(BaseEnv):
             singulation_success=sing_success,
             min_neighbour_displacement=min_s,
             **extra,
-            _reads={k: v for k, v in reads.items() if k != "piece_poses"},
+            _reads=dict(reads, target_pos=target_pos, goal_rel=goal_rel),
         )
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
@@ -654,17 +665,34 @@ class DexSinGraspEnv(BaseEnv):
 
     def _privileged_pieces(self, info: dict, time: torch.Tensor) -> dict[str, torch.Tensor]:
         """The teacher's object, hand-object, time and singulation pieces (simulator state)."""
-        traw = self._obs_reads(info)["target_raw"]
+        reads = self._obs_reads(info)
+        traw = reads["target_raw"]
+        if "goal_rel" in reads:  # this step's evaluate computed them
+            target_pos, goal_rel = reads["target_pos"], reads["goal_rel"]
+        else:
+            target_pos = traw[:, :3]
+            goal_rel = self._goal_b - target_pos
+        linvel, angvel = self._target_velocities()
         return dict(
-            object_pos=traw[:, :3] - self._table_offset,
+            object_pos=target_pos - self._table_offset,
             object_quat=traw[:, 3:],
-            object_linvel=self.target.linear_velocity,
-            object_angvel=ctl.VELOCITY_OBS_SCALE * self.target.angular_velocity,
-            goal_rel=self._goal[None] - traw[:, :3],
+            object_linvel=linvel,
+            object_angvel=ctl.VELOCITY_OBS_SCALE * angvel,
+            goal_rel=goal_rel,
             hand_object_dist=info["hand_object_dist"],
             time=time,
             singulation_dist=info["singulation_dist"],
         )
+
+    def _target_velocities(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The target's linear and angular velocity (B, 3) each. A one-body CPU target is read
+        straight from its PhysX body (the same float32s as ManiSkill's properties, which build each
+        through a NumPy array of per-body arrays: 3x the time)."""
+        bodies = self.target._bodies
+        if self.gpu_sim_enabled or len(bodies) != 1 or self.device.type != "cpu":
+            return self.target.linear_velocity, self.target.angular_velocity
+        body = bodies[0]
+        return torch.from_numpy(body.linear_velocity[None]), torch.from_numpy(body.angular_velocity[None])
 
     def _cloud_exclude_ids(self) -> torch.Tensor:
         """Segmentation ids dropped from the cloud: table and shelf, and the robot for the student."""
@@ -745,6 +773,7 @@ class DexSinGraspEnv(BaseEnv):
             sel = slice(None) if env_idx is None else env_idx
             self._prev_action[sel] = _to(task["prev_action"], self.device, torch.float32)
             self._slot_type[sel] = _to(task["slot_type"], self.device, torch.long)
+            self._layout_changed()
             self._neigh_init[sel] = _to(task["neighbour_init"], self.device, torch.float32).reshape(
                 -1, MAX_NEIGHBOURS, 3
             )

@@ -78,7 +78,7 @@ class RewardConfig:
 
 def hand_target_distances(
     palm_point: torch.Tensor,
-    tip_points: torch.Tensor,
+    tip_points: torch.Tensor | None,
     hand_points: torch.Tensor,
     target_points: torch.Tensor,
     target_sq: torch.Tensor | None = None,
@@ -86,9 +86,14 @@ def hand_target_distances(
     """Per-point and aggregated hand-target distances.
 
     Args: palm_point (B, 3), tip_points (B, 4, 3), hand_points (B, 21, 3), target_points (B, P, 3),
-    optionally their squared norms target_sq (B, P). Returns raw (uncapped) ``palm`` (B,), ``tips``
-    (B, 4) and ``hand`` (B, 21).
+    optionally their squared norms target_sq (B, P). ``tip_points`` None: the tips are the last four
+    hand points (the env's 21 points end with the fingertips), whose distances are then read off the
+    hand's instead of computed twice. Returns raw (uncapped) ``palm`` (B,), ``tips`` (B, 4) and
+    ``hand`` (B, 21).
     """
+    if tip_points is None:
+        d = min_distances(torch.cat([palm_point[:, None], hand_points], dim=1), target_points, target_sq)
+        return {"palm": d[:, 0], "tips": d[:, -4:], "hand": d[:, 1:]}
     queries = torch.cat([palm_point[:, None], tip_points, hand_points], dim=1)
     d = min_distances(queries, target_points, target_sq)
     return {"palm": d[:, 0], "tips": d[:, 1:5], "hand": d[:, 5:]}
