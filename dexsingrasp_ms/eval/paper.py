@@ -106,9 +106,10 @@ ROWS: dict[str, list[Row]] = {
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
             {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE + RANDOM}, "the shipped curriculum stages"),
         Row("Training from scratch", "Training from scratch",
-            {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE},
-            "each task by the same trainer and per-stage budget, no warm start", missing="the R-n tasks (not run)"),
-        Row("Random-to-dense", "Random-to-dense", {}, missing="the curriculum SO -> R-4 -> ... -> D-8"),
+            {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE + RANDOM},
+            "each task by the same trainer and per-stage budget, no warm start"),
+        Row("Random-to-dense", "Random-to-dense", {t: f"ckpt:checkpoints/teacher_r2d_{t}.pt" for t in DENSE + RANDOM},
+            "the curriculum SO -> R-4 -> R-6 -> R-8 -> D-4 -> D-6 -> D-8, same trainer and per-stage budget"),
     ],
     "irregular": [
         Row("GraspReward-Only", "GraspReward-Only", {"Irregular": GRO}, "as in the dense table"),
