@@ -76,8 +76,13 @@ def import_results(paths: list[str], cache: str) -> int:
 
     n = 0
     for path in paths:
-        with open(path) as f:
-            run = json.load(f)
+        if not os.path.isfile(path):
+            raise SystemExit(f"--import: no results file {path!r} (pass evaluate.py's OUT/<method>/results.json)")
+        try:
+            with open(path) as f:
+                run = json.load(f)
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise SystemExit(f"--import: {path!r} is not a results JSON file ({e})") from e
         created = time.mktime(time.strptime(run["created"], "%Y-%m-%dT%H:%M:%S")) if "created" in run else 0.0
         for task, res in run.get("tasks", {}).items():
             spec = res.get("policy") or run.get("policy")

@@ -70,6 +70,12 @@ def test_cache_keys_follow_file_content_and_imports_refuse_stale_results(tmp_pat
     assert pt.import_results([str(new)], str(cache)) == 1
     cached = json.loads((cache / f"{pt.cell_key(f'ckpt:{a}', 'D4', 2)}.json").read_text())
     assert cached["sr"] == 50.0 and cached["imported_from"] == str(new)
+    missing, broken = tmp_path / "nope" / "results.json", tmp_path / "broken.json"
+    broken.write_text("{not json")
+    for bad, what in ((missing, "no results file"), (broken, "not a results JSON")):
+        with pytest.raises(SystemExit, match=what) as e:
+            pt.import_results([str(bad)], str(cache))
+        assert str(bad) in str(e.value)
 
 
 def test_the_singulation_only_expert_tips_then_hovers_and_never_grasps():
