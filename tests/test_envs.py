@@ -367,8 +367,7 @@ def test_drive_targets_and_target_velocities_equal_what_physx_holds(kwargs):
     a state restore, and the target's velocities (ManiSkill's properties)."""
     env = get_env("DexSinGrasp-D4", **kwargs)
     u = env.unwrapped
-    held = bool(u.agent._held_target_controllers()) if hasattr(u.agent, "_held_target_controllers") else False
-    assert held == ("robot_uids" not in kwargs)
+    assert bool(u.agent._held_target_controllers()) == ("robot_uids" not in kwargs)
     checked = 0
     for seed in (3, 4):
         env.reset(seed=seed)

@@ -507,16 +507,18 @@ class DexSinGraspEnv(BaseEnv):
         """One read of the simulator's body poses, the only place a step reads them: the target's
         pose ``target_raw`` (B, 7), every piece's pose ``piece_poses``, the palm point ``palm_point``
         (B, 3), the palm link's orientation ``palm_quat`` (B, 4, wxyz) and the 21 hand points
-        ``hand_points`` (B, 21, 3). :meth:`evaluate` calls it and hands the observation's part on in
-        ``info["_reads"]``, with the target's position ``target_pos`` and ``goal_rel`` it computed
-        from them; the observation reads it from there (ManiSkill builds observations from
-        ``get_info()``'s result), or reads afresh when given an info without it."""
+        ``hand_points`` (B, 21, 3); and what the success check and the observation both derive from
+        them, the target's position ``target_pos`` (B, 3) and ``goal_rel`` (B, 3, goal - target).
+        :meth:`evaluate` calls it and hands the observation's part on in ``info["_reads"]``; the
+        observation reads it from there (ManiSkill builds observations from ``get_info()``'s
+        result), or reads afresh when given an info without it."""
         traw, piece_poses = self._object_poses()
         links = self.agent.hand_link_poses()
         palm, hand_points = self.agent.hand_keypoints(links)
+        target_pos = traw[:, :3]
         return dict(
             target_raw=traw, piece_poses=piece_poses, palm_point=palm, palm_quat=links[:, 0, 3:],
-            hand_points=hand_points,
+            hand_points=hand_points, target_pos=target_pos, goal_rel=self._goal_b - target_pos,
         )  # fmt: skip
 
     def _obs_reads(self, info: dict | None) -> dict[str, torch.Tensor]:
@@ -526,10 +528,8 @@ class DexSinGraspEnv(BaseEnv):
     def evaluate(self) -> dict[str, Any]:
         reads = self.read_bodies()
         piece_poses = reads.pop("piece_poses")  # (the rest is handed to the observation)
-        traw = reads["target_raw"]
+        traw, target_pos = reads["target_raw"], reads["target_pos"]
         palm, hand_points = reads["palm_point"], reads["hand_points"]
-        target_pos = traw[:, :3]
-        goal_rel = self._goal_b - target_pos
         target_points, target_sq = self._target_points(traw)
         d = hand_target_distances(palm, None, hand_points, target_points, target_sq)  # tips: the last 4 points
         mask = self._neighbour_mask()
@@ -553,7 +553,7 @@ class DexSinGraspEnv(BaseEnv):
             d_goal = terms["d_goal"]
             extra = dict(reward_terms={k: v for k, v in terms.items() if k != "reward"}, _dense_reward=reward)
         else:  # sparse / none: no reward terms are read, so none are computed
-            d_goal = goal_rel.norm(dim=-1)
+            d_goal = reads["goal_rel"].norm(dim=-1)
         sing_success = singulation_stage_success(self.reward_cfg, d["palm"], min_s)
         at_goal = d_goal <= sc.SUCCESS_RADIUS
         newly = at_goal & ~self._success
@@ -570,7 +570,7 @@ class DexSinGraspEnv(BaseEnv):
             singulation_success=sing_success,
             min_neighbour_displacement=min_s,
             **extra,
-            _reads=dict(reads, target_pos=target_pos, goal_rel=goal_rel),
+            _reads=reads,
         )
 
     def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
@@ -667,18 +667,13 @@ class DexSinGraspEnv(BaseEnv):
         """The teacher's object, hand-object, time and singulation pieces (simulator state)."""
         reads = self._obs_reads(info)
         traw = reads["target_raw"]
-        if "goal_rel" in reads:  # this step's evaluate computed them
-            target_pos, goal_rel = reads["target_pos"], reads["goal_rel"]
-        else:
-            target_pos = traw[:, :3]
-            goal_rel = self._goal_b - target_pos
         linvel, angvel = self._target_velocities()
         return dict(
-            object_pos=target_pos - self._table_offset,
+            object_pos=reads["target_pos"] - self._table_offset,
             object_quat=traw[:, 3:],
             object_linvel=linvel,
             object_angvel=ctl.VELOCITY_OBS_SCALE * angvel,
-            goal_rel=goal_rel,
+            goal_rel=reads["goal_rel"],
             hand_object_dist=info["hand_object_dist"],
             time=time,
             singulation_dist=info["singulation_dist"],
