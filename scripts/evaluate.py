@@ -18,9 +18,10 @@ tables as the local run, with the same numbers (``dexsingrasp_ms.eval.sweep``; n
 ``pip install -e '.[distributed]'``).
 
 Policies (``--policy``, repeatable): ``scripted`` (the singulate-and-grasp controller), ``scripted-singulation``
-(its tipping stages only), ``topdown``
-(straight top-down grasp), ``zero`` (still hand), ``ckpt:PATH`` (a PPO checkpoint), ``student:PATH`` (a distilled
-point-cloud student from scripts/train_student.py; runs the env in point-cloud mode),
+(its tipping stages only), ``scripted-low`` / ``scripted-xarm`` (its versions for the low-dexterity hand and the
+xArm6 hand, run on that hand), ``topdown`` (straight top-down grasp), ``zero`` (still hand), ``ckpt:PATH`` (a PPO
+checkpoint), ``student:PATH`` (a distilled point-cloud student from scripts/train_student.py; runs the env in
+point-cloud mode),
 ``multistage:SING.pt,GRASP.pt[,THRESHOLD]`` (Multi-Stage baseline; a stage may be another spec,
 e.g. ``multistage:scripted-singulation,checkpoints/teacher_SO.pt``). Episode ``i`` uses seed
 ``--seed-offset + i``; R-n and Irregular use ``--split`` (test) arrangements; R-n is skipped when

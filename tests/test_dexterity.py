@@ -97,3 +97,53 @@ def test_a_checkpoint_names_its_hand_for_the_evaluator(tmp_path):
     }
     assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {}
     assert hand_env_kwargs({"config": {}}) == {}
+
+
+def _normalised(q):
+    from dexsingrasp_ms.robot_description import HAND_JOINT_LIMITS
+
+    lim = torch.tensor(HAND_JOINT_LIMITS)
+    return 2.0 * (torch.as_tensor(q, dtype=torch.float32) - lim[:, 0]) / (lim[:, 1] - lim[:, 0]) - 1.0
+
+
+def test_low_expert_postures_are_ones_the_low_hand_can_hold():
+    from dexsingrasp_ms.policies.singulate import SingulateGraspParams
+
+    c = torch.as_tensor(coupling_matrix("low"))
+    proj = c @ torch.linalg.pinv(c)
+    actuated = c.sum(1) > 0
+    low, full = SingulateGraspParams.for_low(), SingulateGraspParams()
+    for name in ("xp_fingers", "xm_fingers", "grasp_open", "grasp_close", "rest_fingers"):
+        u = _normalised(getattr(low, name))
+        assert torch.allclose((proj @ u)[actuated], u[actuated], atol=1e-5), name
+        assert torch.all(torch.as_tensor(getattr(low, name))[~actuated] == 0.0), name  # held at 0 rad
+    # the default press (one knuckle bent, the rest straight) is off the coupling, by a lot
+    u = _normalised(full.xp_fingers)
+    assert (proj @ u - u)[actuated].abs().max() > 0.3
+    # the low press curls each finger evenly (one normalised target per finger)
+    u = _normalised(low.xp_fingers)
+    for group in ([1, 2, 3], [5, 6, 7], [9, 10, 11]):
+        assert torch.allclose(u[group], torch.full((3,), -0.45), atol=1e-5)
+
+
+def test_scripted_low_spec_runs_on_the_low_hand_and_reaches_its_finger_goals():
+    from dexsingrasp_ms.eval.policies import make_policy, policy_label
+
+    expert = make_policy("scripted-low", 1)
+    assert expert.env_kwargs == {"robot_uids": "floating_leap_hand_low"}
+    assert policy_label("scripted-low") == "ScriptedLow"
+    env = gym.make("DexSinGrasp-SO", obs_mode="state", num_envs=1, render_backend="none", **expert.env_kwargs)
+    errors = {}
+    for spec in ("scripted-low", "scripted"):
+        pol = adapt_to_env(make_policy(spec, 1), env)
+        obs, _ = env.reset(seed=0)
+        pol.reset()
+        for _ in range(20):  # SO: straight to grasp_approach, fingers open
+            a = pol(obs)
+            pol.executed(a)
+            obs, *_ = env.step(a)
+        assert pol.phase()[0] in ("grasp_approach", "grasp_descend")  # fingers open in both
+        # the expert tracks the controllers' targets; how far are they from what it asked for?
+        errors[spec] = (pol.policy.finger_target[0] - torch.tensor(pol.policy.p.grasp_open)).abs().max().item()
+    assert errors["scripted-low"] < 0.02  # reached
+    assert errors["scripted"] > 0.1  # a goal off the coupling is never reached

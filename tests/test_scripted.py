@@ -108,3 +108,39 @@ def test_singulate_grasp_on_the_xarm_reads_the_palm_point_and_lifts_a_lone_cube(
         assert bool(info["success"].any())
     finally:
         env.close()
+
+
+def test_scripted_xarm_tips_both_side_neighbours_and_lifts_the_target_on_d4():
+    """The arm's press and timing model (``for_arm``): a stiff palm presses by position, and its slower
+    approaches get time to arrive (with 1.8 cm presses and the floating hand's timing the arm solved 0 of
+    6 D-4 training seeds)."""
+    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+
+    policy = make_policy("scripted-xarm", 1)
+    assert policy.env_kwargs == {"robot_uids": "xarm6_leap_hand"}
+    res = evaluate_task("D4", policy, EvalConfig(episodes=1, seed_offset=7000, progress=False))
+    assert res["success"] == [True]
+
+
+def test_finger_settle_tol_holds_an_approach_until_the_fingers_reach_their_goal():
+    import gymnasium as gym
+
+    env = gym.make("DexSinGrasp-SO", obs_mode="state", render_backend="none")
+    try:
+        ends = {}
+        curled = [0.0, 2.1, 0.0, 0.0, 0.0, 2.1, 0.0, 0.0, 0.0, 2.1, 0.0, 0.0, 1.6, 0.0, 0.0, 0.0]  # slow to reach
+        for tol in (None, 0.1):
+            policy = SingulateGraspPolicy(1, SingulateGraspParams(finger_settle_tol=tol, grasp_open=curled))
+            obs, _ = env.reset(seed=0)
+            for t in range(60):
+                action = policy(obs)
+                if policy.phase() == ["grasp_descend"]:  # SO goes straight to grasp_approach
+                    # the finger targets when the approach counted as arrived
+                    ends[tol] = (t, (policy.finger_target[0] - torch.tensor(curled)).abs().max().item())
+                    break
+                obs, *_ = env.step(action)
+        # the palm alone arrives before the knuckles' 2.1 rad bend is done; with the tolerance it waits
+        assert ends[None][1] > 0.1 >= ends[0.1][1] and ends[0.1][0] > ends[None][0]
+    finally:
+        env.close()

@@ -124,9 +124,11 @@ ROWS: dict[str, list[Row]] = {
             {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE}, _TEACHER_NOTE, missing="Irregular fine-tune"),
         Row("Mid-DoF LEAP Hand", "Mid-DoF LEAP Hand", {t: f"ckpt:checkpoints/teacher_mid_{t}.pt" for t in DENSE},
             "the same curriculum and trainer, floating_leap_hand_mid (19-D actions)", missing="Irregular fine-tune"),
-        Row("Low-DoF LEAP Hand", "Low-DoF LEAP Hand", {"D4": "ckpt:checkpoints/teacher_low_D4.pt"},
-            "the same curriculum and trainer, floating_leap_hand_low (12-D actions)",
-            missing="the D-6 / D-8 stages (not run) and the Irregular fine-tune"),
+        Row("Low-DoF LEAP Hand", "Low-DoF LEAP Hand", {t: f"ckpt:checkpoints/teacher_low_{t}.pt" for t in DENSE},
+            "the same curriculum and trainer, floating_leap_hand_low (12-D actions), its own demonstrator "
+            "(scripted-low)", missing="Irregular fine-tune"),
+        Row("Scripted controller, low hand (ours)", None, {t: "scripted-low" for t in DENSE},
+            "no training; the low hand's demonstrator (SingulateGraspParams.for_low)"),
     ],
 }  # fmt: skip
 

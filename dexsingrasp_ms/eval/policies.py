@@ -9,6 +9,12 @@ spec                               policy
                                    top-down grasp, no singulation)
 ``scripted-singulation``           the tipping stages of ``scripted`` only, then the palm hovers
                                    (the Multi-Stage baseline's singulation expert)
+``scripted-low``                   ``scripted`` with postures the low-dexterity hand can hold
+                                   (``SingulateGraspParams.for_low``); runs on
+                                   ``floating_leap_hand_low`` (its ``env_kwargs``)
+``scripted-xarm``                  ``scripted`` with the press and timing model of the hand on the
+                                   xArm6 (``SingulateGraspParams.for_arm``); runs on
+                                   ``xarm6_leap_hand``
 ``zero``                           all-zero actions (the hand holds still; never succeeds)
 ``ckpt:PATH``                      a PPO checkpoint through ``dexsingrasp_ms.rl.load_policy``
 ``multistage:SING.pt,GRASP.pt``    ``dexsingrasp_ms.rl.MultiStagePolicy`` of two checkpoints
@@ -32,9 +38,12 @@ import re
 
 import torch
 
-BASELINE_SPECS = ("scripted", "scripted-singulation", "topdown", "zero")
+BASELINE_SPECS = ("scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "topdown", "zero")
+#: scripted experts made for another hand: spec -> (``SingulateGraspParams`` constructor, robot uid)
+_HAND_EXPERTS = {"scripted-low": ("for_low", "floating_leap_hand_low"), "scripted-xarm": ("for_arm", "xarm6_leap_hand")}
 SPEC_HELP = (
-    "scripted | scripted-singulation | topdown | zero | ckpt:PATH | multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
+    "scripted | scripted-singulation | scripted-low | scripted-xarm | topdown | zero | ckpt:PATH | "
+    "multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
     "student:PATH"
 )
 
@@ -91,8 +100,8 @@ def _stage_policy(spec: str, part: str, num_envs: int, device):
 def policy_label(spec: str) -> str:
     """A short method name for tables: ``scripted``, ``topdown``, the checkpoint's file stem..."""
     if spec in BASELINE_SPECS:
-        return {"scripted": "Scripted", "scripted-singulation": "ScriptedSingulation", "topdown": "TopDown",
-                "zero": "Zero"}[spec]  # fmt: skip
+        return {"scripted": "Scripted", "scripted-singulation": "ScriptedSingulation", "scripted-low": "ScriptedLow",
+                "scripted-xarm": "ScriptedXArm", "topdown": "TopDown", "zero": "Zero"}[spec]  # fmt: skip
     kind, _, rest = spec.partition(":")
     if kind == "ckpt":
         p = os.path.normpath(rest)
@@ -123,6 +132,14 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
         from dexsingrasp_ms.policies.singulate import SingulateGraspParams
 
         return SingulateGraspPolicy(num_envs, SingulateGraspParams(singulation_only=True), device=device)
+    if spec in _HAND_EXPERTS:
+        from dexsingrasp_ms.policies import SingulateGraspPolicy
+        from dexsingrasp_ms.policies.singulate import SingulateGraspParams
+
+        params, uid = _HAND_EXPERTS[spec]
+        policy = SingulateGraspPolicy(num_envs, getattr(SingulateGraspParams, params)(), device=device)
+        policy.env_kwargs = {"robot_uids": uid}  # the evaluator runs the hand it is made for
+        return policy
     if spec == "topdown":
         from dexsingrasp_ms.policies import TopDownGraspPolicy
 

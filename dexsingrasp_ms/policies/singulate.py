@@ -108,6 +108,8 @@ class SingulateGraspParams:
     xm_hover_z: float = 0.21
     xm_press_z: float = 0.12
     xm_drag_x: float = -0.25
+    rest_fingers: list = field(default_factory=_q)
+    """finger goals between the presses (all joints 0 rad)."""
     # -- grasp (the top-down grasp of TopDownGraspPolicy, index + middle + thumb; ring open)
     grasp_open: list = field(default_factory=lambda: _q(j12=1.6))
     grasp_close: list = field(
@@ -140,6 +142,9 @@ class SingulateGraspParams:
     ``arrive_speed`` m/s."""
     press_settle_speed: float = 0.02
     """a press ends once its PD target is at the goal and the palm sinks slower than this (m/s)."""
+    finger_settle_tol: float | None = None
+    """if set, an approach or press also waits (within its duration) until every finger target is
+    within this many radians of the phase's finger goal (None: the palm alone decides)."""
     press_rate: float = 0.03
     drag_rate: float = 0.1
     lift_rate: float = 0.03
@@ -154,15 +159,99 @@ class SingulateGraspParams:
 
     @classmethod
     def for_arm(cls, **overrides) -> SingulateGraspParams:
-        """Parameters for the hand on the xArm6 (``robot_uids="xarm6_leap_hand"``): palm position from
-        the palm point, targets clamped to the arm controller's palm workspace, and shallower presses
-        (the IK-driven arm is stiff, the floating palm a 50/150 N/m spring). Measured: SO 3/3 seeds,
-        D-4 1-2 of 3-6 seeds (the floating hand: 100% / 95%); the press model of the arm is not tuned."""
+        """Parameters for the hand on the xArm6 (``robot_uids="xarm6_leap_hand"``, policy spec
+        ``scripted-xarm``): palm position from the palm point, targets clamped to the arm controller's
+        palm workspace, and a press model for a stiff, slower palm.
+
+        * **Presses.** The floating palm is a 50 / 150 N/m spring, so its presses set a force by
+          putting the PD target far below the contact. The arm is IK-driven and stiff, and its palm
+          target runs at most ``max_lead`` (5 cm) ahead of the palm, so a press is a position: the +x
+          press goes 4.8 cm below the tips' contact height (``xp_press_z`` 0.175; at 0.205, 1.8 cm, the
+          tips slid over the block on 5 of 6 D-4 seeds). The thumb presses 3.3 cm below its contact
+          (0.14; at 0.155 the tipping block's edge lifted the stiff palm off it and the block fell
+          back on 3 of 30 D-8 seeds), 1 cm further out than the floating hand's (``xm_x`` 0.055: the
+          floating hand's 0.045 left the thumb's far end too far inside the block, which then did not
+          tip on 5 of 30 D-4 seeds; 0.13 deep, half the seeds failed).
+        * **Moves.** The arm's palm moves more slowly than the floating one (the IK lead cap and the arm's
+          joint speed): the thumb's approach, 22 steps on the floating hand, ended 4 cm short of its
+          press point, and the grasp's 24-step approach 5 cm short of the target, so the grasp closed
+          off-centre and too high. The approaches are capped at 40 / 45 steps (they end as soon as the palm
+          has arrived) and the descent before the close takes 20 steps instead of 10.
+        * **Fingers settle** before an approach or press counts as arrived (``finger_settle_tol``
+          0.1 rad): where the +x cell is empty, the palm reached the thumb's press point while the thumb
+          had swung half of its 2 rad under the palm, and pressed with the side of it.
+
+        Tuned on training seeds 7000-7129; ``python scripts/evaluate.py --policy scripted-xarm`` measures it on
+        the test seeds (docs/teacher_training.md, "The xArm6 hand")."""
         from dexsingrasp_ms.agents.controllers import PalmEEControllerConfig as arm
 
         base = dict(
             palm_from_joints=False, palm_limits=(tuple(arm.workspace_lower), tuple(arm.workspace_upper)),
-            xp_press_z=0.205, xm_press_z=0.155,
+            xp_press_z=0.175, xm_x=0.055, xm_press_z=0.14, xm_approach=40, grasp_approach=45, grasp_descend=20,
+            finger_settle_tol=0.1,
+        )  # fmt: skip
+        return cls(**dict(base, **overrides))
+
+    @classmethod
+    def for_low(cls, **overrides) -> SingulateGraspParams:
+        """Parameters for the low-dexterity hand (``floating_leap_hand_low``, policy spec ``scripted-low``),
+        whose index, middle and ring fingers bend their three flexion joints together and whose thumb
+        bends its two flexion joints together (one normalised target per group,
+        :func:`~dexsingrasp_ms.agents.leap_hand.coupling_matrix`).
+
+        * **Every posture is one the hand can hold**: each finger goal is projected onto the coupling
+          (the least-squares group target, in normalised units). A goal off the coupling is never
+          reached, so the controller's catch-up command (``(goal - 0.9 target) / 0.1``) saturates at
+          the joint limits, and the hand follows the least-squares action of the *saturated* command,
+          not of the goal: the default thumb press (DIP -1.2, tip -0.34 rad) then ends with both
+          joints near 0 instead of near -0.8, and the -x press misses.
+        * **The +x press**: the default bends one knuckle (MCP 0.9 rad) with the other joints straight,
+          so the tips lean outwards and the press itself pushes the block's top outwards. Its projection
+          curls every joint ~0.3 rad and tips few blocks. Here the fingers curl evenly at normalised
+          target -0.45 (MCP 0.39, PIP 0.15, DIP 0.30 rad, 0.84 rad in all, close to the default's 0.9).
+          Their lowest point lies 9.8 cm in x and 10.2 cm below the palm_lower origin (forward
+          kinematics), and the palm presses so that it lands 0.7 cm inside the block's outer edge, as the
+          default's does. The curled tips slip off the block's top under the default's load, so the palm's
+          PD target goes 9.8 cm below the contact height (default 8.3: ~2 N more), and since the fingers
+          give more under it, a press counts as "found no block" only 4.5 cm below the block's top
+          (default 3 cm).
+        * **The grasp** closes harder than the projection of the default close: index and middle at
+          normalised target 0.3 (MCP 1.34, PIP 1.05, DIP 1.20 rad) and the thumb's flexion at 0.6
+          (1.28, 1.24 rad). The projected close holds a lone cube, but under the demonstrations' action
+          noise (0.1) it dropped half of the SO cubes (training seeds 8000-8019); this one none.
+
+        ``python scripts/evaluate.py --policy scripted-low --tasks D4 D6 D8`` measures it on the test seeds
+        (docs/teacher_training.md, "Lower-dexterity hands")."""
+        from dexsingrasp_ms.agents.leap_hand import coupling_matrix
+
+        c = torch.as_tensor(coupling_matrix("low"))
+        proj = c @ torch.linalg.pinv(c)  # (16, 16), on the normalised targets of the actuated joints
+        actuated = c.sum(1) > 0
+        lo, hi = _FINGER_LIMITS[:, 0], _FINGER_LIMITS[:, 1]
+
+        def on_coupling(q: list) -> list:
+            u = 2.0 * (torch.tensor(q) - lo) / (hi - lo) - 1.0
+            qp = lo + ((proj @ u).clamp(-1.0, 1.0) + 1.0) * 0.5 * (hi - lo)
+            return torch.where(actuated, qp, torch.zeros(16)).tolist()  # the low hand holds the rest at 0
+
+        def with_groups(q: list, **u_by_joint: float) -> list:
+            """``q`` with the joints ``j<id>=u`` at normalised target u."""
+            q = list(q)
+            for k, u in u_by_joint.items():
+                j = int(k[1:])
+                q[j] = float(lo[j] + (u + 1.0) * 0.5 * (hi[j] - lo[j]))
+            return q
+
+        d = cls()
+        flexion = ("j1", "j2", "j3", "j5", "j6", "j7", "j9", "j10", "j11")
+        curl = with_groups([0.0] * 16, **dict.fromkeys(flexion, -0.45))
+        close = with_groups(on_coupling(d.grasp_close), **dict.fromkeys(flexion[:6], 0.3), j14=0.6, j15=0.6)
+        tip_below, tip_x, block_top = 0.102, 0.098, 0.09
+        base = dict(
+            xp_fingers=on_coupling(curl), xp_tip_below_palm=tip_below, xp_x=0.138 - tip_x,
+            xp_hover_z=block_top + tip_below + 0.012, xp_press_z=block_top + tip_below - 0.098, probe_margin=0.045,
+            xm_fingers=on_coupling(d.xm_fingers), grasp_open=on_coupling(d.grasp_open),
+            grasp_close=close, rest_fingers=on_coupling(d.rest_fingers),
         )  # fmt: skip
         return cls(**dict(base, **overrides))
 
@@ -179,7 +268,7 @@ class SingulateGraspPolicy:
         self.device = dev = torch.device(device)
         nan = float("nan")
         top = p.block_top
-        rest = _q()
+        rest = p.rest_fingers
         # name, duration, palm goal x (None: hold) and z, mode, fingers, rate, exit when palm z below;
         # MOVE phases listed in ``arrive`` also end once the palm has arrived
         arrive = ("xp_approach", "xm_raise", "xm_approach", "grasp_raise", "grasp_approach", "xp_press", "xm_press")
@@ -334,6 +423,8 @@ class SingulateGraspPolicy:
         # a press has arrived once its PD target is at the goal and the palm stopped sinking
         pressed = ((goal - cur).abs().amax(-1) < 1e-4) & (v[:, 2].abs() < p.press_settle_speed)
         arrived = torch.where(self.mode[k] == PRESS, pressed, arrived)
+        if p.finger_settle_tol is not None:
+            arrived = arrived & ((self.finger_target - want).abs().amax(-1) < p.finger_settle_tol)
         t_next = torch.where(self.arrive[k] & arrived & ~entering, self.end[k], t_next)
         exit_z = self.exit_z[k]
         travelled = (pos[:, 0] - self.hold_x).abs() > p.fallen_travel
