@@ -442,3 +442,12 @@ def test_worker_processes_end_when_the_trainer_is_killed(tmp_path):
     while time.time() < deadline and os.path.exists(f"/proc/{pid}"):
         time.sleep(0.25)
     assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+
+
+def test_an_expert_made_for_another_hand_must_run_on_that_hand(tmp_path):
+    with pytest.raises(ValueError, match="floating_leap_hand_low"):
+        tiny(tmp_path, expert="scripted-low").validate()  # the env runs the full floating hand
+    with pytest.raises(ValueError, match="xarm6_leap_hand"):
+        tiny(tmp_path, expert="scripted-xarm", env_kwargs='{"robot_uids": "floating_leap_hand"}').validate()
+    tiny(tmp_path, expert="scripted-low", env_kwargs='{"robot_uids": "floating_leap_hand_low"}').validate()
+    tiny(tmp_path, expert="scripted").validate()

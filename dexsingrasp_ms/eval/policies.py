@@ -97,6 +97,12 @@ def _stage_policy(spec: str, part: str, num_envs: int, device):
     return _checkpoint(spec, part, device)
 
 
+def spec_robot_uids(spec: str) -> str | None:
+    """The robot a scripted spec is made for (``scripted-low``: the low hand), None for any other."""
+    entry = _HAND_EXPERTS.get(spec.strip()) if isinstance(spec, str) else None
+    return entry[1] if entry else None
+
+
 def policy_label(spec: str) -> str:
     """A short method name for tables: ``scripted``, ``topdown``, the checkpoint's file stem..."""
     if spec in BASELINE_SPECS:
