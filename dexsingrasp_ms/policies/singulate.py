@@ -168,10 +168,10 @@ class SingulateGraspParams:
           target runs at most ``max_lead`` (5 cm) ahead of the palm, so a press is a position: the +x
           press goes 4.8 cm below the tips' contact height (``xp_press_z`` 0.175; at 0.205, 1.8 cm, the
           tips slid over the block on 5 of 6 D-4 seeds). The thumb presses 3.3 cm below its contact
-          (0.14; at 0.155 the tipping block's edge lifted the stiff palm off it and the block fell
-          back on 3 of 30 D-8 seeds), 1 cm further out than the floating hand's (``xm_x`` 0.055: the
-          floating hand's 0.045 left the thumb's far end too far inside the block, which then did not
-          tip on 5 of 30 D-4 seeds; 0.13 deep, half the seeds failed).
+          (``xm_press_z`` 0.14; at 0.155 the tipping block's edge lifted the stiff palm off it and the
+          block fell back on 3 of 30 D-8 seeds; at 0.13 half of 30 D-4 seeds failed), and 1 cm further
+          out than the floating hand's (``xm_x`` 0.055: at 0.045 the thumb's far end sat too far inside
+          the block, which then did not tip on 5 of 30 D-4 seeds).
         * **Moves.** The arm's palm moves more slowly than the floating one (the IK lead cap and the arm's
           joint speed): the thumb's approach, 22 steps on the floating hand, ended 4 cm short of its
           press point, and the grasp's 24-step approach 5 cm short of the target, so the grasp closed
