@@ -100,10 +100,9 @@ def test_a_checkpoint_names_its_hand_for_the_evaluator(tmp_path):
 
 
 def _normalised(q):
-    from dexsingrasp_ms.robot_description import HAND_JOINT_LIMITS
+    from dexsingrasp_ms.policies.scripted import finger_action
 
-    lim = torch.tensor(HAND_JOINT_LIMITS)
-    return 2.0 * (torch.as_tensor(q, dtype=torch.float32) - lim[:, 0]) / (lim[:, 1] - lim[:, 0]) - 1.0
+    return finger_action(torch.as_tensor(q, dtype=torch.float32))
 
 
 def test_low_expert_postures_are_ones_the_low_hand_can_hold():

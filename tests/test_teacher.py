@@ -450,4 +450,5 @@ def test_an_expert_made_for_another_hand_must_run_on_that_hand(tmp_path):
     with pytest.raises(ValueError, match="xarm6_leap_hand"):
         tiny(tmp_path, expert="scripted-xarm", env_kwargs='{"robot_uids": "floating_leap_hand"}').validate()
     tiny(tmp_path, expert="scripted-low", env_kwargs='{"robot_uids": "floating_leap_hand_low"}').validate()
+    tiny(tmp_path, expert="scripted-low", env_kwargs='{"dexterity": "low"}').validate()  # the env's other way to say it
     tiny(tmp_path, expert="scripted").validate()

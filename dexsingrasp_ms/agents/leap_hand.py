@@ -437,3 +437,16 @@ AGENT_UIDS = {
     ("xarm6", "mid"): "xarm6_leap_hand_mid",
     ("xarm6", "low"): "xarm6_leap_hand_low",
 }
+#: the tasks' agent when ``robot_uids`` is not given
+DEFAULT_ROBOT_UID = AGENT_UIDS[("floating", "full")]
+
+
+def resolve_robot_uid(robot_uids: str = DEFAULT_ROBOT_UID, dexterity: str | None = None) -> str:
+    """The agent uid the env kwargs ``robot_uids`` and ``dexterity`` build: ``dexterity`` ("full",
+    "mid", "low") picks that variant of the chosen hand (floating or xArm6); None keeps ``robot_uids``."""
+    if dexterity is None:
+        return robot_uids
+    base = "xarm6" if robot_uids.startswith("xarm6") else "floating"
+    if (base, dexterity) not in AGENT_UIDS:
+        raise ValueError(f"unknown dexterity {dexterity!r}; expected 'full', 'mid' or 'low'")
+    return AGENT_UIDS[(base, dexterity)]

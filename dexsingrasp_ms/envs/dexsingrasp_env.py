@@ -58,7 +58,7 @@ from mani_skill.utils.structs.types import GPUMemoryConfig, SceneConfig, SimConf
 
 from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms import scene_config as sc
-from dexsingrasp_ms.agents.leap_hand import AGENT_UIDS, ActionConfig
+from dexsingrasp_ms.agents.leap_hand import AGENT_UIDS, DEFAULT_ROBOT_UID, ActionConfig, resolve_robot_uid
 from dexsingrasp_ms.clutter.dense import DENSE_CELLS, sample_dense_cells
 from dexsingrasp_ms.clutter.specs import MAX_NEIGHBOURS, TYPE_HALF_SIZES
 from dexsingrasp_ms.envs import domain_randomization as dr_physics
@@ -106,7 +106,7 @@ class DexSinGraspEnv(BaseEnv):
         *args,
         layout: str = "dense",
         num_neighbours: int = 8,
-        robot_uids: str = "floating_leap_hand",
+        robot_uids: str = DEFAULT_ROBOT_UID,
         dexterity: str | None = None,
         split: str = "train",
         reward_config: dict | None = None,
@@ -131,11 +131,7 @@ class DexSinGraspEnv(BaseEnv):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}")
         if layout == "random" and num_neighbours not in (4, 6, 8):
             raise ValueError(f"random layouts exist for 4, 6 or 8 neighbours, got {num_neighbours}")
-        if dexterity is not None:
-            base = "xarm6" if robot_uids.startswith("xarm6") else "floating"
-            if (base, dexterity) not in AGENT_UIDS:
-                raise ValueError(f"unknown dexterity {dexterity!r}; expected 'full', 'mid' or 'low'")
-            robot_uids = AGENT_UIDS[(base, dexterity)]
+        robot_uids = resolve_robot_uid(robot_uids, dexterity)
         if robot_uids not in self.SUPPORTED_ROBOTS:
             raise ValueError(f"unsupported robot_uids {robot_uids!r}; supported: {self.SUPPORTED_ROBOTS}")
         obs_mode = kwargs.get("obs_mode", "state")

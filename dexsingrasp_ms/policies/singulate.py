@@ -227,25 +227,21 @@ class SingulateGraspParams:
         c = torch.as_tensor(coupling_matrix("low"))
         proj = c @ torch.linalg.pinv(c)  # (16, 16), on the normalised targets of the actuated joints
         actuated = c.sum(1) > 0
-        lo, hi = _FINGER_LIMITS[:, 0], _FINGER_LIMITS[:, 1]
+        qpos = SingulateGraspPolicy._denorm  # normalised finger targets -> joint angles (finger_action's inverse)
 
         def on_coupling(q: list) -> list:
-            u = 2.0 * (torch.tensor(q) - lo) / (hi - lo) - 1.0
-            qp = lo + ((proj @ u).clamp(-1.0, 1.0) + 1.0) * 0.5 * (hi - lo)
+            qp = qpos((proj @ finger_action(torch.tensor(q))).clamp(-1.0, 1.0), _FINGER_LIMITS)
             return torch.where(actuated, qp, torch.zeros(16)).tolist()  # the low hand holds the rest at 0
 
-        def with_groups(q: list, **u_by_joint: float) -> list:
-            """``q`` with the joints ``j<id>=u`` at normalised target u."""
-            q = list(q)
-            for k, u in u_by_joint.items():
-                j = int(k[1:])
-                q[j] = float(lo[j] + (u + 1.0) * 0.5 * (hi[j] - lo[j]))
-            return q
+        def with_joints(q: list, joints: tuple, u: float) -> list:
+            """``q`` with ``joints`` at normalised target u."""
+            at_u = qpos(torch.full((16,), u), _FINGER_LIMITS)
+            return [at_u[j].item() if j in joints else x for j, x in enumerate(q)]
 
         d = cls()
-        flexion = ("j1", "j2", "j3", "j5", "j6", "j7", "j9", "j10", "j11")
-        curl = with_groups([0.0] * 16, **dict.fromkeys(flexion, -0.45))
-        close = with_groups(on_coupling(d.grasp_close), **dict.fromkeys(flexion[:6], 0.3), j14=0.6, j15=0.6)
+        flexion = (1, 2, 3, 5, 6, 7, 9, 10, 11)
+        curl = with_joints([0.0] * 16, flexion, -0.45)
+        close = with_joints(with_joints(on_coupling(d.grasp_close), flexion[:6], 0.3), (14, 15), 0.6)
         tip_below, tip_x, block_top = 0.102, 0.098, 0.09
         base = dict(
             xp_fingers=on_coupling(curl), xp_tip_below_palm=tip_below, xp_x=0.138 - tip_x,

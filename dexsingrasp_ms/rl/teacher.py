@@ -254,10 +254,12 @@ class TeacherConfig:
         if self.round_episodes >= 10_000 or self.demo_episodes >= 10_000:
             raise ValueError("at most 9999 episodes a round (round seeds are 10000 apart)")
         normalize_task(self.env_id)
+        from dexsingrasp_ms.agents.leap_hand import DEFAULT_ROBOT_UID, resolve_robot_uid
         from dexsingrasp_ms.eval.policies import spec_robot_uids
 
         made_for = spec_robot_uids(self.expert)
-        runs_on = self.env_kwargs_dict().get("robot_uids", "floating_leap_hand")
+        kw = self.env_kwargs_dict()
+        runs_on = resolve_robot_uid(kw.get("robot_uids", DEFAULT_ROBOT_UID), kw.get("dexterity"))
         if made_for is not None and made_for != runs_on:
             raise ValueError(
                 f"expert {self.expert!r} is made for robot_uids={made_for!r}, but the env runs {runs_on!r}; "
