@@ -39,8 +39,14 @@ import re
 import torch
 
 BASELINE_SPECS = ("scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "topdown", "zero")
-#: scripted experts made for another hand: spec -> (``SingulateGraspParams`` constructor, robot uid)
-_HAND_EXPERTS = {"scripted-low": ("for_low", "floating_leap_hand_low"), "scripted-xarm": ("for_arm", "xarm6_leap_hand")}
+#: the singulate-and-grasp controller's specs: spec -> (``SingulateGraspParams`` class method building its
+#: parameters ("": the class itself), keyword arguments, the robot uid it is made for (None: the default hand))
+_SCRIPTED = {
+    "scripted": ("", {}, None),
+    "scripted-singulation": ("", {"singulation_only": True}, None),
+    "scripted-low": ("for_low", {}, "floating_leap_hand_low"),
+    "scripted-xarm": ("for_arm", {}, "xarm6_leap_hand"),
+}
 SPEC_HELP = (
     "scripted | scripted-singulation | scripted-low | scripted-xarm | topdown | zero | ckpt:PATH | "
     "multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
@@ -99,8 +105,8 @@ def _stage_policy(spec: str, part: str, num_envs: int, device):
 
 def spec_robot_uids(spec: str) -> str | None:
     """The robot a scripted spec is made for (``scripted-low``: the low hand), None for any other."""
-    entry = _HAND_EXPERTS.get(spec.strip()) if isinstance(spec, str) else None
-    return entry[1] if entry else None
+    entry = _SCRIPTED.get(spec.strip()) if isinstance(spec, str) else None
+    return entry[2] if entry else None
 
 
 def policy_label(spec: str) -> str:
@@ -129,22 +135,15 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
     if not isinstance(spec, str) or not spec.strip():
         raise PolicySpecError(f"empty policy spec {spec!r}; expected {SPEC_HELP}")
     spec = spec.strip()
-    if spec == "scripted":
-        from dexsingrasp_ms.policies import SingulateGraspPolicy
-
-        return SingulateGraspPolicy(num_envs, device=device)
-    if spec == "scripted-singulation":
+    if spec in _SCRIPTED:
         from dexsingrasp_ms.policies import SingulateGraspPolicy
         from dexsingrasp_ms.policies.singulate import SingulateGraspParams
 
-        return SingulateGraspPolicy(num_envs, SingulateGraspParams(singulation_only=True), device=device)
-    if spec in _HAND_EXPERTS:
-        from dexsingrasp_ms.policies import SingulateGraspPolicy
-        from dexsingrasp_ms.policies.singulate import SingulateGraspParams
-
-        params, uid = _HAND_EXPERTS[spec]
-        policy = SingulateGraspPolicy(num_envs, getattr(SingulateGraspParams, params)(), device=device)
-        policy.env_kwargs = {"robot_uids": uid}  # the evaluator runs the hand it is made for
+        build, kwargs, uid = _SCRIPTED[spec]
+        params = (getattr(SingulateGraspParams, build) if build else SingulateGraspParams)(**kwargs)
+        policy = SingulateGraspPolicy(num_envs, params, device=device)
+        if uid is not None:
+            policy.env_kwargs = {"robot_uids": uid}  # the evaluator runs the hand it is made for
         return policy
     if spec == "topdown":
         from dexsingrasp_ms.policies import TopDownGraspPolicy
