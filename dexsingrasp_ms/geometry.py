@@ -7,11 +7,13 @@ import functools
 import numpy as np
 import torch
 
+from dexsingrasp_ms.scalars import scalar
+
 
 def quat_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """Rotate vectors ``v`` (..., 3) by wxyz quaternions ``q`` (..., 4), broadcasting."""
     w, xyz = q[..., :1], q[..., 1:]
-    t = 2.0 * torch.cross(xyz.expand_as(v), v, dim=-1)
+    t = torch.cross(xyz.expand_as(v), v, dim=-1) * scalar(2.0, v.device)
     return v + w * t + torch.cross(xyz.expand_as(v), t, dim=-1)
 
 
@@ -48,7 +50,7 @@ def quat_to_euler_xyz(q: torch.Tensor) -> torch.Tensor:
         m2 = _EULER[key] = 2 * _euler_terms().to(q.device, q.dtype)
     prods = (q[..., :, None] * q[..., None, :]).flatten(-2)  # (..., 16): q_i q_j
     t = prods @ m2  # (..., 5): 2 (q_i q_j @ m), exactly (doubling is exact)
-    ang = torch.atan2(t[..., :2], 1 - t[..., 2:4])  # roll, yaw
+    ang = torch.atan2(t[..., :2], scalar(1.0, q.device) - t[..., 2:4])  # roll, yaw
     return torch.cat([ang[..., :1], torch.asin(t[..., 4:].clamp(-1.0, 1.0)), ang[..., 1:]], dim=-1)
 
 
@@ -118,7 +120,7 @@ def min_distances(queries: torch.Tensor, cloud: torch.Tensor, cloud_sq: torch.Te
     """
     if cloud_sq is None:
         cloud_sq = (cloud * cloud).sum(-1)
-    prod = 2.0 * queries @ cloud.transpose(1, 2)
+    prod = queries * scalar(2.0, queries.device) @ cloud.transpose(1, 2)  # (2 queries) @ cloud^T
     if prod.requires_grad:  # autograd cannot record out= / in-place here
         sq = (queries * queries).sum(-1, keepdim=True) - prod + cloud_sq[:, None]
         return sq.amin(dim=-1).clamp(min=0.0).sqrt()

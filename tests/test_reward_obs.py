@@ -245,3 +245,23 @@ def test_singulation_stage_reward_hand_computed():
     assert torch.allclose(min_neighbour_displacement(now, init, mask), torch.tensor([0.01, 0.0]))
     with pytest.raises(ValueError, match="objective"):
         RewardConfig(objective="other")
+
+
+def test_cached_scalars_give_the_same_floats_as_python_numbers():
+    from dexsingrasp_ms.scalars import scalar
+
+    x = torch.randn(4096, generator=torch.Generator().manual_seed(3))
+    for c in (0.2, 10.0, 0.05, 1.0 / 3.0, 0.9):
+        assert scalar(c) is scalar(c)  # made once
+        assert torch.equal(x * scalar(c), x * c) and torch.equal(x <= scalar(c), x <= c)
+        assert torch.equal(scalar(c) - x, c - x)
+
+
+def test_scale_joint_pos_is_the_textbook_scaling_bit_for_bit():
+    g = torch.Generator().manual_seed(4)
+    lo = torch.rand(22, generator=g) * -2.0
+    hi = lo + 0.1 + torch.rand(22, generator=g) * 3.0
+    q = lo + (hi - lo) * torch.rand(64, 22, generator=g)
+    expected = 2.0 * (q - lo) / (hi - lo) - 1.0
+    assert torch.equal(ob.normalize_joint_pos(q, torch.stack([lo, hi], 1)), expected)
+    assert torch.equal(ob.scale_joint_pos(q, lo, 0.5 * (hi - lo)), expected)

@@ -34,6 +34,7 @@ from mani_skill.utils.geometry.rotation_conversions import (
 from mani_skill.utils.structs import Pose
 
 from dexsingrasp_ms import control as ctl
+from dexsingrasp_ms.scalars import scalar
 
 
 def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str) -> torch.Tensor:
@@ -137,7 +138,7 @@ class PalmDeltaController(_TargetJointController):
         action = self._preprocess_action(action).to(self.device)
         self._step = 0
         target = self._target_qpos + action.clamp(-1, 1) * self._step_size_per_unit
-        self._target_qpos = torch.maximum(torch.minimum(target, self._upper), self._lower)
+        self._target_qpos = torch.clamp(target, self._lower, self._upper)
         self.set_drive_targets(self._target_qpos)
 
 
@@ -269,6 +270,7 @@ class SmoothedFingerController(_TargetJointController):
         self._coupling = torch.as_tensor(coupling, device=self.device)
         self._coupling_t = self._coupling.T  # (a view: the same matmul as ``@ coupling.T``, one op less)
         self._range = self._upper - self._lower
+        self._half_range = 0.5 * self._range  # ((u + 1) * 0.5) * range bit for bit: halving is exact
         self._actuated = self._coupling.abs().sum(1) > 0
         self._fixed = torch.as_tensor(
             np.broadcast_to(np.asarray(self.config.fixed_qpos, dtype=np.float32), (n,)).copy(),
@@ -278,7 +280,7 @@ class SmoothedFingerController(_TargetJointController):
     def action_to_joint_target(self, action: torch.Tensor) -> torch.Tensor:
         """The unsmoothed joint target of an action in [-1, 1]^k: a linear map onto the limits."""
         u = (action.clamp(-1, 1) @ self._coupling_t).clamp(-1, 1)
-        target = self._lower + (u + 1.0) * 0.5 * self._range
+        target = self._lower + (u + scalar(1.0, u.device)) * self._half_range
         return torch.where(self._actuated, target, self._fixed)
 
     def reset(self):
@@ -294,7 +296,7 @@ class SmoothedFingerController(_TargetJointController):
         self._step = 0
         lam = self.config.smoothing
         new = self.action_to_joint_target(action)
-        self._target_qpos = lam * new + (1.0 - lam) * self._target_qpos
+        self._target_qpos = scalar(lam, new.device) * new + scalar(1.0 - lam, new.device) * self._target_qpos
         self.set_drive_targets(self._target_qpos)
 
 

@@ -75,6 +75,7 @@ from dexsingrasp_ms.envs.reward import (
 )
 from dexsingrasp_ms.geometry import box_surface_points, quat_apply, quat_to_euler_xyz, yaw_to_quat
 from dexsingrasp_ms.pose_reader import PoseReader
+from dexsingrasp_ms.scalars import scalar
 from dexsingrasp_ms.tasks import CUBOID_TASKS, MAX_EPISODE_STEPS, TASK_SPECS
 
 #: Cuboid task id suffix -> (layout kind, number of neighbours), read from the task registry.
@@ -549,13 +550,14 @@ class DexSinGraspEnv(BaseEnv):
             d_goal = terms["d_goal"]
             extra = dict(reward_terms={k: v for k, v in terms.items() if k != "reward"}, _dense_reward=reward)
         else:  # sparse / none: no reward terms are read, so none are computed
-            d_goal = reads["goal_rel"].norm(dim=-1)
+            d_goal = torch.linalg.vector_norm(reads["goal_rel"], dim=-1)
         sing_success = singulation_stage_success(self.reward_cfg, d["palm"], min_s)
-        at_goal = d_goal <= sc.SUCCESS_RADIUS
+        at_goal = d_goal <= scalar(sc.SUCCESS_RADIUS, self.device)
         newly = at_goal & ~self._success
         self._first_success = torch.where(newly, self._elapsed_steps.to(torch.long), self._first_success)
         self._success = self._success | at_goal
-        sing = torch.where(mask, (neigh - target_pos[:, None]).norm(dim=-1), 0.0)
+        sing = torch.linalg.vector_norm(neigh - target_pos[:, None], dim=-1)
+        sing = torch.where(mask, sing, scalar(0.0, self.device))
         return dict(
             success=self._success.clone(),
             fail=torch.zeros_like(self._success),
@@ -597,10 +599,13 @@ class DexSinGraspEnv(BaseEnv):
         robot, idx = self.agent.robot, self.agent.obs_joint_indices
         qpos, qvel = robot.get_qpos()[:, idx], robot.get_qvel()[:, idx]  # read once, shared with the forces
         limits = self.agent.obs_qlimits
+        scale = getattr(self, "_qpos_scale", None)
+        if scale is None or scale[0] is not limits:  # (a new agent at reconfiguration)
+            scale = self._qpos_scale = (limits, limits[:, 0], 0.5 * (limits[:, 1] - limits[:, 0]))
         pieces = dict(
-            joint_pos=ob.normalize_joint_pos(qpos, limits),
-            joint_vel=ctl.VELOCITY_OBS_SCALE * qvel,
-            joint_force=10.0 * self.joint_drive_forces(qpos, qvel),
+            joint_pos=ob.scale_joint_pos(qpos, scale[1], scale[2]),
+            joint_vel=qvel * scalar(ctl.VELOCITY_OBS_SCALE, self.device),
+            joint_force=self.joint_drive_forces(qpos, qvel) * scalar(10.0, self.device),
             palm_pos=reads["palm_point"] - self._table_offset,
             palm_euler=quat_to_euler_xyz(reads["palm_quat"]),
             prev_action=self._prev_action,
@@ -624,7 +629,7 @@ class DexSinGraspEnv(BaseEnv):
         qpos = robot.get_qpos()[:, idx] if qpos is None else qpos
         qvel = robot.get_qvel()[:, idx] if qvel is None else qvel
         f = k * (self.agent.drive_targets() - qpos) - dmp * qvel
-        return torch.maximum(torch.minimum(f, lim), neg_lim)
+        return torch.clamp(f, neg_lim, lim)
 
     def _time_encoding(self) -> torch.Tensor:
         """``ob.time_encoding(self._elapsed_steps)``; for one CPU env memoised per step count (the
@@ -668,7 +673,7 @@ class DexSinGraspEnv(BaseEnv):
             object_pos=reads["target_pos"] - self._table_offset,
             object_quat=traw[:, 3:],
             object_linvel=linvel,
-            object_angvel=ctl.VELOCITY_OBS_SCALE * angvel,
+            object_angvel=angvel * scalar(ctl.VELOCITY_OBS_SCALE, self.device),
             goal_rel=reads["goal_rel"],
             hand_object_dist=info["hand_object_dist"],
             time=time,

@@ -30,6 +30,8 @@ import math
 
 import torch
 
+from dexsingrasp_ms.scalars import scalar
+
 OBS_CLIP = 5.0
 
 OBS_PIECES: list[tuple[str, int]] = [
@@ -83,9 +85,16 @@ def time_encoding(step: torch.Tensor) -> torch.Tensor:
 
 
 def normalize_joint_pos(qpos: torch.Tensor, limits: torch.Tensor) -> torch.Tensor:
-    """Scale qpos (B, J) into [-1, 1] by limits (J, 2)."""
+    """Scale qpos (B, J) into [-1, 1] by limits (J, 2): ``2 (qpos - lo) / (hi - lo) - 1``."""
     lo, hi = limits[:, 0], limits[:, 1]
-    return 2.0 * (qpos - lo) / (hi - lo) - 1.0
+    return scale_joint_pos(qpos, lo, 0.5 * (hi - lo))
+
+
+def scale_joint_pos(qpos: torch.Tensor, lo: torch.Tensor, half_span: torch.Tensor) -> torch.Tensor:
+    """:func:`normalize_joint_pos` with the limits' lower ends ``lo`` and ``half_span = (hi - lo) / 2``
+    (J,) given, for a caller that keeps them. ``(qpos - lo) / half_span`` is bit for bit
+    ``2 (qpos - lo) / (hi - lo)``: halving and doubling are exact."""
+    return (qpos - lo) / half_span - scalar(1.0, qpos.device)
 
 
 def pad_to(x: torch.Tensor, n: int) -> torch.Tensor:

@@ -23,11 +23,14 @@ lifting as both sources intend.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
+from types import SimpleNamespace
 
 import torch
 
 from dexsingrasp_ms.geometry import min_distances
+from dexsingrasp_ms.scalars import scalar
 
 
 @dataclass(frozen=True)
@@ -104,8 +107,8 @@ def min_neighbour_displacement(
 ) -> torch.Tensor:
     """min_s (B,): the smallest horizontal displacement of any active neighbour from its start
     (0 where a scene has no neighbours)."""
-    value = (neighbour_pos[..., :2] - neighbour_init_pos[..., :2]).norm(dim=-1)
-    value = torch.where(neighbour_mask, value, float("inf"))  # (scalar fills: no constant tensors per step)
+    value = torch.linalg.vector_norm((neighbour_pos - neighbour_init_pos)[..., :2], dim=-1)
+    value = torch.where(neighbour_mask, value, scalar(float("inf"), value.device))
     return value.amin(dim=1).nan_to_num(posinf=0.0)
 
 
@@ -125,7 +128,10 @@ def singulation_stage_reward(
 
 def singulation_stage_success(cfg: RewardConfig, d_palm_raw: torch.Tensor, min_s: torch.Tensor) -> torch.Tensor:
     """The success flag of :func:`singulation_stage_reward` alone (for tasks that do not use its reward)."""
-    return (min_s >= cfg.sing_success_min) & (d_palm_raw.clamp(max=cfg.palm_cap) <= cfg.sing_palm_radius)
+    dev = min_s.device
+    return (min_s >= scalar(cfg.sing_success_min, dev)) & (
+        d_palm_raw.clamp(max=cfg.palm_cap) <= scalar(cfg.sing_palm_radius, dev)
+    )
 
 
 def singulation_term(
@@ -144,6 +150,7 @@ def singulation_term(
         if min_s is None:
             min_s = min_neighbour_displacement(neighbour_pos, neighbour_init_pos, neighbour_mask)
         m = min_s.clamp(0.0, cfg.singulation_cap)
+        return m * scalar(cfg.singulation_weight, m.device)
     else:
         value = (neighbour_pos - target_pos[:, None]).norm(dim=-1)
         value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
@@ -163,30 +170,32 @@ def unified_reward(
     action_up: torch.Tensor,
     r_sing: torch.Tensor,
 ) -> dict[str, torch.Tensor]:
-    """The unified reward and its terms, batched. Returns a dict with ``reward`` and every term (B,)."""
-    d_palm = d_palm_raw.clamp(max=cfg.palm_cap)
-    d_tips = d_tips_raw.sum(-1).clamp(max=cfg.tips_cap)
-    d_joints = (cfg.joints_scale * d_hand_raw.sum(-1)).clamp(max=cfg.joints_cap)
-    d_goal = (goal_pos - target_pos).norm(dim=-1)
-    holding = (d_joints <= cfg.hold_joints_threshold) & (d_palm <= cfg.hold_palm_threshold)
-    lifted = (target_pos[:, 2] - target_init_pos[:, 2]) >= cfg.lifted_height
+    """The unified reward and its terms, batched. Returns a dict with ``reward`` and every term (B,).
 
-    r_palm = -cfg.palm_weight * d_palm
-    r_joints = -d_joints
-    r_tips = -d_tips
-    r_goal = -cfg.goal_dist_weight * d_goal + (cfg.goal_const - cfg.goal_weight * d_goal)
-    r_lift = cfg.lift_weight * torch.where(
-        lifted,
-        cfg.lifted_const + (cfg.lifted_goal_const - d_goal),
-        cfg.lift_const + cfg.lift_action_coef * action_up,
-    )  # weighted once, for the sum and the reported term
-    r_bonus = torch.where(d_goal <= cfg.bonus_radius, 1.0 / (1.0 + cfg.bonus_scale * d_goal), 0.0)
+    Written for few tensor ops (a step runs it once per env step; on a CPU each op costs its dispatch,
+    not its arithmetic): the capped distances are one (B, 3) row, the holding terms one (B, 4) row,
+    and every constant is a tensor of :func:`_reward_constants` (a Python number is wrapped into a
+    new tensor by every op that takes one).
+    """
+    c = _reward_constants(cfg, d_palm_raw.device)
+    # [d_palm, d_tips, d_joints], each capped
+    dist = torch.stack([d_palm_raw, d_tips_raw.sum(-1), d_hand_raw.sum(-1)], 1)
+    dist = torch.minimum(dist * c.dist_scale, c.dist_cap)
+    d_palm, d_tips, d_joints = dist.unbind(1)
+    r_palm, r_tips, r_joints = (dist * c.dist_weight).unbind(1)  # -2 d_palm, -d_tips, -d_joints
+    d_goal = torch.linalg.vector_norm(goal_pos - target_pos, dim=-1)
+    holding = (d_joints <= c.hold_joints) & (d_palm <= c.hold_palm)
+    lifted = (target_pos - target_init_pos)[:, 2] >= c.lifted_height
     if not cfg.singulation:
         r_sing = torch.zeros_like(r_sing)
-    zero = 0.0  # torch.where fills with a scalar: no zero tensor per step
-    approach = r_palm + r_joints + r_sing
-    hold = r_joints + r_tips + r_palm + r_goal + r_lift + r_bonus + r_sing
-    reward = torch.where(holding, hold, approach)
+    # the terms affine in d_goal: [r_goal, r_lift once lifted, the bonus's denominator 1 + 10 d_goal]
+    r_goal, r_lifted, bonus_den = torch.addcmul(c.goal_offset, d_goal[:, None], c.goal_slope).unbind(1)
+    r_lift = torch.where(lifted, r_lifted, torch.addcmul(c.lift_offset, action_up, c.lift_slope))
+    r_bonus = torch.where(d_goal <= c.bonus_radius, bonus_den.reciprocal(), c.zero)
+    # the terms that count only while holding (0 otherwise)
+    held = torch.where(holding[:, None], torch.stack([r_tips, r_goal, r_lift, r_bonus], 1), c.zero)
+    reward = r_palm + r_joints + r_sing + held.sum(1)
+    h_tips, h_goal, h_lift, h_bonus = held.unbind(1)
     return {
         "reward": reward,
         "d_palm": d_palm,
@@ -197,9 +206,35 @@ def unified_reward(
         "lifted": lifted,
         "r_palm": r_palm,
         "r_joints": r_joints,
-        "r_tips": torch.where(holding, r_tips, zero),
-        "r_goal": torch.where(holding, r_goal, zero),
-        "r_lift": torch.where(holding, r_lift, zero),
-        "r_bonus": torch.where(holding, r_bonus, zero),
+        "r_tips": h_tips,
+        "r_goal": h_goal,
+        "r_lift": h_lift,
+        "r_bonus": h_bonus,
         "r_sing": r_sing,
     }
+
+
+@functools.lru_cache(maxsize=16)
+def _reward_constants(cfg: RewardConfig, device: torch.device) -> SimpleNamespace:
+    """:func:`unified_reward`'s constants as float32 tensors on ``device``, made once per config."""
+
+    def t(*values: float) -> torch.Tensor:
+        return torch.tensor(values if len(values) > 1 else values[0], dtype=torch.float32, device=device)
+
+    w_lift = cfg.lift_weight
+    return SimpleNamespace(
+        dist_scale=t(1.0, 1.0, cfg.joints_scale),
+        dist_cap=t(cfg.palm_cap, cfg.tips_cap, cfg.joints_cap),
+        dist_weight=t(-cfg.palm_weight, -1.0, -1.0),
+        hold_joints=t(cfg.hold_joints_threshold),
+        hold_palm=t(cfg.hold_palm_threshold),
+        lifted_height=t(cfg.lifted_height),
+        # r_goal = -0.5 d + (0.9 - 2 d); r_lift (lifted) = 2 (0.2 + (0.2 - d)); bonus denominator 1 + 10 d
+        goal_offset=t(cfg.goal_const, w_lift * (cfg.lifted_const + cfg.lifted_goal_const), 1.0),
+        goal_slope=t(-(cfg.goal_dist_weight + cfg.goal_weight), -w_lift, cfg.bonus_scale),
+        # r_lift (not lifted) = 2 (0.1 + 0.3 a_up)
+        lift_offset=t(w_lift * cfg.lift_const),
+        lift_slope=t(w_lift * cfg.lift_action_coef),
+        bonus_radius=t(cfg.bonus_radius),
+        zero=t(0.0),
+    )
