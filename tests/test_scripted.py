@@ -123,6 +123,22 @@ def test_scripted_xarm_tips_both_side_neighbours_and_lifts_the_target_on_d4():
     assert res["success"] == [True]
 
 
+def test_scripted_locked_tips_the_minus_x_block_where_the_default_thumb_press_fails_on_a_locked_palm():
+    """On a locked palm (``lock_rotation``) the default thumb press lets the -x block fall back
+    (D-4 training seed 7004: the +x block tipped, the -x one moved 2 mm); ``for_locked_palm``'s
+    straighter thumb tips it and the target is lifted. The spec runs on a locked palm by itself."""
+    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+
+    locked = {"action_config": {"lock_rotation": True}}
+    policy = make_policy("scripted-locked", 1)
+    assert policy.env_kwargs == locked and policy.p.xm_fingers[14] == -0.95 and policy.p.xm_press_z == 0.13
+    cfg = EvalConfig(episodes=1, seed_offset=7004, progress=False)
+    assert evaluate_task("D4", policy, cfg)["success"] == [True]
+    default_on_locked = EvalConfig(episodes=1, seed_offset=7004, progress=False, env_kwargs=locked)
+    assert evaluate_task("D4", make_policy("scripted", 1), default_on_locked)["success"] == [False]
+
+
 def test_finger_settle_tol_holds_an_approach_until_the_fingers_reach_their_goal():
     import gymnasium as gym
 

@@ -452,3 +452,19 @@ def test_an_expert_made_for_another_hand_must_run_on_that_hand(tmp_path):
     tiny(tmp_path, expert="scripted-low", env_kwargs='{"robot_uids": "floating_leap_hand_low"}').validate()
     tiny(tmp_path, expert="scripted-low", env_kwargs='{"dexterity": "low"}').validate()  # the env's other way to say it
     tiny(tmp_path, expert="scripted").validate()
+
+
+def test_an_expert_made_for_a_locked_palm_must_run_on_a_locked_palm(tmp_path):
+    with pytest.raises(ValueError, match="lock_rotation"):
+        tiny(tmp_path, expert="scripted-locked").validate()
+    with pytest.raises(ValueError, match="lock_rotation"):
+        tiny(tmp_path, expert="scripted-locked", env_kwargs='{"action_config": {"lock_rotation": false}}').validate()
+    tiny(tmp_path, expert="scripted-locked", env_kwargs='{"action_config": {"lock_rotation": true}}').validate()
+
+
+def test_a_checkpoint_trained_with_an_action_config_is_evaluated_with_it():
+    from dexsingrasp_ms.rl.policy import hand_env_kwargs
+
+    cfg = {"env_kwargs": '{"action_config": {"lock_rotation": true}, "reward_mode": "sparse"}'}
+    assert hand_env_kwargs({"config": cfg}) == {"action_config": {"lock_rotation": True}}
+    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {}

@@ -33,22 +33,26 @@ encoder) says so in an ``env_kwargs`` attribute, which the evaluator applies.
 
 from __future__ import annotations
 
+import copy
 import os
 import re
 
 import torch
 
-BASELINE_SPECS = ("scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "topdown", "zero")
+BASELINE_SPECS = (
+    "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "topdown", "zero",
+)  # fmt: skip
 #: the singulate-and-grasp controller's specs: spec -> (``SingulateGraspParams`` class method building its
-#: parameters ("": the class itself), keyword arguments, the robot uid it is made for (None: the default hand))
+#: parameters ("": the class itself), keyword arguments, the env options it is made for ({}: the default hand))
 _SCRIPTED = {
-    "scripted": ("", {}, None),
-    "scripted-singulation": ("", {"singulation_only": True}, None),
-    "scripted-low": ("for_low", {}, "floating_leap_hand_low"),
-    "scripted-xarm": ("for_arm", {}, "xarm6_leap_hand"),
+    "scripted": ("", {}, {}),
+    "scripted-singulation": ("", {"singulation_only": True}, {}),
+    "scripted-low": ("for_low", {}, {"robot_uids": "floating_leap_hand_low"}),
+    "scripted-xarm": ("for_arm", {}, {"robot_uids": "xarm6_leap_hand"}),
+    "scripted-locked": ("for_locked_palm", {}, {"action_config": {"lock_rotation": True}}),
 }
 SPEC_HELP = (
-    "scripted | scripted-singulation | scripted-low | scripted-xarm | topdown | zero | ckpt:PATH | "
+    "scripted | scripted-singulation | scripted-low | scripted-xarm | scripted-locked | topdown | zero | ckpt:PATH | "
     "multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
     "student:PATH"
 )
@@ -103,17 +107,24 @@ def _stage_policy(spec: str, part: str, num_envs: int, device):
     return _checkpoint(spec, part, device)
 
 
+def spec_env_kwargs(spec: str) -> dict:
+    """The env options a scripted spec is made for (``scripted-low``: the low hand's ``robot_uids``;
+    ``scripted-locked``: ``action_config={"lock_rotation": True}``), {} for any other spec."""
+    entry = _SCRIPTED.get(spec.strip()) if isinstance(spec, str) else None
+    return copy.deepcopy(entry[2]) if entry else {}
+
+
 def spec_robot_uids(spec: str) -> str | None:
     """The robot a scripted spec is made for (``scripted-low``: the low hand), None for any other."""
-    entry = _SCRIPTED.get(spec.strip()) if isinstance(spec, str) else None
-    return entry[2] if entry else None
+    return spec_env_kwargs(spec).get("robot_uids")
 
 
 def policy_label(spec: str) -> str:
     """A short method name for tables: ``scripted``, ``topdown``, the checkpoint's file stem..."""
     if spec in BASELINE_SPECS:
         return {"scripted": "Scripted", "scripted-singulation": "ScriptedSingulation", "scripted-low": "ScriptedLow",
-                "scripted-xarm": "ScriptedXArm", "topdown": "TopDown", "zero": "Zero"}[spec]  # fmt: skip
+                "scripted-xarm": "ScriptedXArm", "scripted-locked": "ScriptedLocked", "topdown": "TopDown",
+                "zero": "Zero"}[spec]  # fmt: skip
     kind, _, rest = spec.partition(":")
     if kind == "ckpt":
         p = os.path.normpath(rest)
@@ -139,11 +150,11 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
         from dexsingrasp_ms.policies import SingulateGraspPolicy
         from dexsingrasp_ms.policies.singulate import SingulateGraspParams
 
-        build, kwargs, uid = _SCRIPTED[spec]
+        build, kwargs, env_kwargs = _SCRIPTED[spec]
         params = (getattr(SingulateGraspParams, build) if build else SingulateGraspParams)(**kwargs)
         policy = SingulateGraspPolicy(num_envs, params, device=device)
-        if uid is not None:
-            policy.env_kwargs = {"robot_uids": uid}  # the evaluator runs the hand it is made for
+        if env_kwargs:
+            policy.env_kwargs = spec_env_kwargs(spec)  # the evaluator runs the hand it is made for
         return policy
     if spec == "topdown":
         from dexsingrasp_ms.policies import TopDownGraspPolicy

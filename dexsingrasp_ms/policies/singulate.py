@@ -251,6 +251,26 @@ class SingulateGraspParams:
         )  # fmt: skip
         return cls(**dict(base, **overrides))
 
+    @classmethod
+    def for_locked_palm(cls, **overrides) -> SingulateGraspParams:
+        """Parameters for the floating hand with its palm rotation locked
+        (``action_config={"lock_rotation": True}``, policy spec ``scripted-locked``, which runs on such
+        an env by itself).
+
+        The compliant palm tilts ~0.09 rad in pitch and ~0.06 in roll under the thumb's -x press and
+        sits ~1 cm lower; the locked palm holds the thumb ~1 cm higher and further out. With the
+        default thumb press (joint 14 at -1.2 rad) the -x block then tilts ~0.3 rad, the thumb slides off its
+        outer corner and the block falls back: the locked palm tipped no -x block on 10 of D-4's 40
+        training seeds 7000-7039 (SR 75%) and solved 23% of D-8's 7000-7029. A straighter thumb (joint 14
+        at -0.95 rad) and a press target 1 cm higher (``xm_press_z`` 0.13) keep the tip on the block's
+        top until it rolls over. Chosen on training seeds 7000-7039 from joint 14 at -0.8 / -0.9 /
+        -0.95 / -1.0 / -1.2 and press heights 0.10 / 0.12 / 0.13: SR 97.5 / 95 / 97.5% on D-4 / D-6 / D-8
+        (-0.9: 90 / 100 / 97.5%; -0.8: 70% on D-4)."""
+        d = cls()
+        thumb = list(d.xm_fingers)
+        thumb[14] = -0.95
+        return cls(**dict(dict(xm_fingers=thumb, xm_press_z=0.13), **overrides))
+
 
 class SingulateGraspPolicy:
     """Tip the +x and -x neighbours over, then grasp top-down and lift; call ``reset`` at episode start.

@@ -72,13 +72,15 @@ def load_policy(path: str | os.PathLike, device="cpu", deterministic: bool = Tru
     return policy
 
 
-#: the env options that choose the hand (and with it the action size)
-HAND_KWARGS = ("robot_uids", "dexterity")
+#: the env options that choose the hand (and with it the action size) and its control (``action_config``:
+#: e.g. a locked palm rotation)
+HAND_KWARGS = ("robot_uids", "dexterity", "action_config")
 
 
 def hand_env_kwargs(ckpt: dict) -> dict:
     """The env options a checkpoint's network needs: its hand (``robot_uids`` / ``dexterity``) when it was trained on
-    another than the tasks' default one (the dexterity table's mid / low hands), else none."""
+    another than the tasks' default one (the dexterity table's mid / low hands), and the hand's ``action_config``
+    when it was trained with one (a locked palm), else none."""
     raw = ckpt.get("config", {}).get("env_kwargs") or {}
     kwargs = parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw)
     return {k: kwargs[k] for k in HAND_KWARGS if k in kwargs}

@@ -255,7 +255,7 @@ class TeacherConfig:
             raise ValueError("at most 9999 episodes a round (round seeds are 10000 apart)")
         normalize_task(self.env_id)
         from dexsingrasp_ms.agents.leap_hand import DEFAULT_ROBOT_UID, resolve_robot_uid
-        from dexsingrasp_ms.eval.policies import spec_robot_uids
+        from dexsingrasp_ms.eval.policies import spec_env_kwargs, spec_robot_uids
 
         made_for = spec_robot_uids(self.expert)
         kw = self.env_kwargs_dict()
@@ -264,6 +264,13 @@ class TeacherConfig:
             raise ValueError(
                 f"expert {self.expert!r} is made for robot_uids={made_for!r}, but the env runs {runs_on!r}; "
                 f"pass --env-kwargs '{{\"robot_uids\": \"{made_for}\"}}'"
+            )
+        needs = spec_env_kwargs(self.expert).get("action_config", {})
+        has = kw.get("action_config") or {}
+        if any(has.get(k) != v for k, v in needs.items()):
+            raise ValueError(
+                f"expert {self.expert!r} is made for action_config {needs}, but the env has {has}; "
+                f"pass --env-kwargs '{{\"action_config\": {json.dumps(needs)}}}'"
             )
 
     @property
