@@ -468,3 +468,29 @@ def test_a_checkpoint_trained_with_an_action_config_is_evaluated_with_it():
     cfg = {"env_kwargs": '{"action_config": {"lock_rotation": true}, "reward_mode": "sparse"}'}
     assert hand_env_kwargs({"config": cfg}) == {"action_config": {"lock_rotation": True}}
     assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {}
+
+
+def test_obs_norm_min_var_only_centres_near_constant_features_and_travels_with_the_checkpoint():
+    """A feature that barely varies in training (a locked palm's rotation: variance ~1e-5) is only
+    centred under ``obs_norm_min_var`` 1e-4, not blown up by 1 / std; the setting is rebuilt from a
+    checkpoint's config."""
+    from dexsingrasp_ms.rl.networks import ActorCritic
+    from dexsingrasp_ms.rl.policy import model_from_checkpoint
+
+    x = torch.zeros(1000, 3)
+    x[:, 0] = torch.linspace(-1.0, 1.0, 1000)  # variance ~0.33: scaled
+    x[:, 1] = torch.linspace(-0.006, 0.006, 1000)  # variance ~1.2e-5
+    out = {}
+    for min_var in (1e-6, 1e-4):
+        model = ActorCritic(3, 2, (8,), (8,), obs_norm_min_var=min_var)
+        model.obs_rms.update(x)
+        out[min_var] = model.normalize(torch.tensor([[0.5, 0.006, 0.0]]))[0]
+        ckpt = {"config": {"actor_hidden": [8], "critic_hidden": [8], "obs_norm_min_var": min_var},
+                "obs_dim": 3, "act_dim": 2, "model": model.state_dict()}  # fmt: skip
+        rebuilt = model_from_checkpoint(ckpt)
+        assert rebuilt.obs_rms.min_var == min_var
+        probe = torch.tensor([[0.5, 0.006, 0.0]])
+        assert torch.equal(rebuilt.normalize(probe), model.normalize(probe))
+    assert out[1e-6][1].item() == pytest.approx(0.006 / math.sqrt(1.2e-5), rel=0.01)  # ~1.7: 1 / std
+    assert out[1e-4][1].item() == pytest.approx(0.006, abs=1e-6)  # centred only
+    assert out[1e-6][0].item() == pytest.approx(out[1e-4][0].item())  # a varying feature is scaled either way

@@ -86,11 +86,12 @@ class ActorCritic(nn.Module):
         init_std: float = 0.8,
         normalize_obs: bool = True,
         obs_norm_clip: float = 5.0,
+        obs_norm_min_var: float = 1e-6,
     ):
         super().__init__()
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.normalize_obs = normalize_obs
-        self.obs_rms = RunningMeanStd(obs_dim, clip=obs_norm_clip)
+        self.obs_rms = RunningMeanStd(obs_dim, clip=obs_norm_clip, min_var=obs_norm_min_var)
         self.actor = mlp(obs_dim, actor_hidden, act_dim, out_gain=0.01)
         self.critic = mlp(obs_dim, critic_hidden, 1, out_gain=1.0)
         self.log_std = nn.Parameter(torch.full((act_dim,), math.log(init_std)))

@@ -23,6 +23,7 @@ def model_from_checkpoint(ckpt: dict, path: str | os.PathLike = "<checkpoint>") 
         init_std=cfg.get("init_std", 0.8),
         normalize_obs=cfg.get("normalize_obs", True),
         obs_norm_clip=cfg.get("obs_norm_clip", 5.0),
+        obs_norm_min_var=cfg.get("obs_norm_min_var", 1e-6),
     )
     try:
         model.load_state_dict(ckpt["model"])

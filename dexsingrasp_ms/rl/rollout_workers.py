@@ -103,7 +103,7 @@ def model_arch(model: ActorCritic) -> dict:
         obs_dim=model.obs_dim, act_dim=model.act_dim,
         actor_hidden=[m.out_features for m in model.actor if isinstance(m, torch.nn.Linear)][:-1],
         critic_hidden=[m.out_features for m in model.critic if isinstance(m, torch.nn.Linear)][:-1],
-        normalize_obs=model.normalize_obs, obs_norm_clip=model.obs_rms.clip,
+        normalize_obs=model.normalize_obs, obs_norm_clip=model.obs_rms.clip, obs_norm_min_var=model.obs_rms.min_var,
     )  # fmt: skip
 
 

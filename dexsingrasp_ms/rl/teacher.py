@@ -220,6 +220,9 @@ class TeacherConfig:
     init_std: float = 0.1
     normalize_obs: bool = True
     obs_norm_clip: float = 5.0
+    obs_norm_min_var: float = 1e-6
+    """observation features whose training variance is below this are only centred, not scaled (on a
+    locked palm the palm's rotation features vary by ~1e-5 and 1 / std blows their solver jitter up)"""
 
     def env_kwargs_dict(self) -> dict:
         return parse_env_kwargs(self.env_kwargs)
@@ -351,8 +354,9 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
     obs_dim = int(np.prod(env.unwrapped.single_observation_space.shape))
     act_dim = int(np.prod(env.unwrapped.single_action_space.shape))
     model = ActorCritic(
-        obs_dim, act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs, cfg.obs_norm_clip
-    )
+        obs_dim, act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs, cfg.obs_norm_clip,
+        cfg.obs_norm_min_var,
+    )  # fmt: skip
     actor_params = [*model.actor.parameters(), model.log_std]
     bc_opt = make_adam(model.actor.parameters(), cfg.bc_lr)
     actor_opt = make_adam(actor_params, cfg.rl_actor_lr)
