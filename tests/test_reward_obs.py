@@ -252,7 +252,7 @@ def test_cached_scalars_give_the_same_floats_as_python_numbers():
 
     x = torch.randn(4096, generator=torch.Generator().manual_seed(3))
     for c in (0.2, 10.0, 0.05, 1.0 / 3.0, 0.9):
-        assert scalar(c) is scalar(c)  # made once
+        assert scalar(c) is scalar(c) and scalar(c).dtype == torch.float32 and scalar(c).ndim == 0  # made once
         assert torch.equal(x * scalar(c), x * c) and torch.equal(x <= scalar(c), x <= c)
         assert torch.equal(scalar(c) - x, c - x)
 

@@ -269,8 +269,7 @@ class SmoothedFingerController(_TargetJointController):
         self._lower, self._upper = limits[:, 0], limits[:, 1]
         self._coupling = torch.as_tensor(coupling, device=self.device)
         self._coupling_t = self._coupling.T  # (a view: the same matmul as ``@ coupling.T``, one op less)
-        self._range = self._upper - self._lower
-        self._half_range = 0.5 * self._range  # ((u + 1) * 0.5) * range bit for bit: halving is exact
+        self._half_range = 0.5 * (self._upper - self._lower)  # ((u + 1) * 0.5) * range bit for bit: halving is exact
         self._actuated = self._coupling.abs().sum(1) > 0
         self._fixed = torch.as_tensor(
             np.broadcast_to(np.asarray(self.config.fixed_qpos, dtype=np.float32), (n,)).copy(),

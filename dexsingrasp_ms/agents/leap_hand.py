@@ -199,6 +199,9 @@ class _LeapHandBase(BaseAgent):
         )
         #: (22, 2) nominal limits of the observation's joints (its [-1, 1] scaling)
         self.obs_qlimits = self._nominal_qlimits.to(self.device)[self.obs_joint_indices]
+        #: (22,) each: their lower ends and half spans, the arguments of ``observation.scale_joint_pos``
+        self.obs_qlo = self.obs_qlimits[:, 0]
+        self.obs_qhalf_span = 0.5 * (self.obs_qlimits[:, 1] - self.obs_qlimits[:, 0])
 
     def set_action(self, action):
         """ManiSkill's ``BaseAgent.set_action`` with its NaN check done in torch (``np.isnan`` on a tensor

@@ -598,12 +598,8 @@ class DexSinGraspEnv(BaseEnv):
         joint states are read here, body poses come from ``reads`` (:meth:`read_bodies`)."""
         robot, idx = self.agent.robot, self.agent.obs_joint_indices
         qpos, qvel = robot.get_qpos()[:, idx], robot.get_qvel()[:, idx]  # read once, shared with the forces
-        limits = self.agent.obs_qlimits
-        scale = getattr(self, "_qpos_scale", None)
-        if scale is None or scale[0] is not limits:  # (a new agent at reconfiguration)
-            scale = self._qpos_scale = (limits, limits[:, 0], 0.5 * (limits[:, 1] - limits[:, 0]))
         pieces = dict(
-            joint_pos=ob.scale_joint_pos(qpos, scale[1], scale[2]),
+            joint_pos=ob.scale_joint_pos(qpos, self.agent.obs_qlo, self.agent.obs_qhalf_span),
             joint_vel=qvel * scalar(ctl.VELOCITY_OBS_SCALE, self.device),
             joint_force=self.joint_drive_forces(qpos, qvel) * scalar(10.0, self.device),
             palm_pos=reads["palm_point"] - self._table_offset,

@@ -150,13 +150,12 @@ def singulation_term(
         if min_s is None:
             min_s = min_neighbour_displacement(neighbour_pos, neighbour_init_pos, neighbour_mask)
         m = min_s.clamp(0.0, cfg.singulation_cap)
-        return m * scalar(cfg.singulation_weight, m.device)
     else:
         value = (neighbour_pos - target_pos[:, None]).norm(dim=-1)
         value = torch.where(neighbour_mask, value, torch.full_like(value, float("inf")))
         m = value.min(dim=1).values
         m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
-    return cfg.singulation_weight * m
+    return m * scalar(cfg.singulation_weight, m.device)
 
 
 def unified_reward(
