@@ -160,3 +160,29 @@ def test_finger_settle_tol_holds_an_approach_until_the_fingers_reach_their_goal(
         assert ends[None][1] > 0.1 >= ends[0.1][1] and ends[0.1][0] > ends[None][0]
     finally:
         env.close()
+
+
+def test_scripted_fast_ends_the_minus_x_drag_after_16_cm_and_succeeds_sooner():
+    """A tipped cube lands on its side, still 9 cm tall, so the default -x drag runs on until the thumb
+    is past it (~19 cm on D-8 training seed 7001). ``SingulateGraspParams.fast`` (spec ``scripted-fast``)
+    ends it after ``drag_travel_max`` = 16 cm (plus the last step's < 1 cm), and the episode succeeds
+    sooner with the same presses."""
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    env = get_env("D8")
+    travel, first = {}, {}
+    for name, policy in (("scripted", SingulateGraspPolicy(1)), ("fast", make_policy("scripted-fast", 1))):
+        obs, _ = env.reset(seed=7001, options=dict(reconfigure=True))
+        xs = []
+        for _ in range(300):
+            action = policy(obs)
+            if policy.phase()[0] == "xm_drag":
+                xs.append(float(obs[0, OBS_SLICES["joint_pos"]][0]))
+            obs, _, _, _, info = env.step(action)
+            if bool(info["success"][0]):
+                break
+        lo, hi = policy.rlim[0].tolist()  # root x joint limits: joint_pos is scaled to [-1, 1] by them
+        travel[name] = (max(xs) - min(xs)) * 0.5 * (hi - lo)
+        first[name] = int(info["first_success_step"][0])
+    assert travel["scripted"] > 0.18 and 0.15 < travel["fast"] < 0.17, travel
+    assert 0 < first["fast"] < first["scripted"] - 10, first

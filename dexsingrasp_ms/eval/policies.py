@@ -15,6 +15,8 @@ spec                               policy
 ``scripted-xarm``                  ``scripted`` with the press and timing model of the hand on the
                                    xArm6 (``SingulateGraspParams.for_arm``); runs on
                                    ``xarm6_leap_hand``
+``scripted-fast``                  ``scripted`` with shorter phases (``SingulateGraspParams.fast``:
+                                   the -x drag capped at 16 cm, faster close and lift)
 ``zero``                           all-zero actions (the hand holds still; never succeeds)
 ``ckpt:PATH``                      a PPO checkpoint through ``dexsingrasp_ms.rl.load_policy``
 ``multistage:SING.pt,GRASP.pt``    ``dexsingrasp_ms.rl.MultiStagePolicy`` of two checkpoints
@@ -40,7 +42,8 @@ import re
 import torch
 
 BASELINE_SPECS = (
-    "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "topdown", "zero",
+    "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "scripted-fast", "topdown",
+    "zero",
 )  # fmt: skip
 #: the singulate-and-grasp controller's specs: spec -> (``SingulateGraspParams`` class method building its
 #: parameters ("": the class itself), keyword arguments, the env options it is made for ({}: the default hand))
@@ -50,9 +53,11 @@ _SCRIPTED = {
     "scripted-low": ("for_low", {}, {"robot_uids": "floating_leap_hand_low"}),
     "scripted-xarm": ("for_arm", {}, {"robot_uids": "xarm6_leap_hand"}),
     "scripted-locked": ("for_locked_palm", {}, {"action_config": {"lock_rotation": True}}),
+    "scripted-fast": ("fast", {}, {}),
 }
 SPEC_HELP = (
-    "scripted | scripted-singulation | scripted-low | scripted-xarm | scripted-locked | topdown | zero | ckpt:PATH | "
+    "scripted | scripted-singulation | scripted-low | scripted-xarm | scripted-locked | scripted-fast | topdown | "
+    "zero | ckpt:PATH | "
     "multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
     "student:PATH"
 )
@@ -123,7 +128,8 @@ def policy_label(spec: str) -> str:
     """A short method name for tables: ``scripted``, ``topdown``, the checkpoint's file stem..."""
     if spec in BASELINE_SPECS:
         return {"scripted": "Scripted", "scripted-singulation": "ScriptedSingulation", "scripted-low": "ScriptedLow",
-                "scripted-xarm": "ScriptedXArm", "scripted-locked": "ScriptedLocked", "topdown": "TopDown",
+                "scripted-xarm": "ScriptedXArm", "scripted-locked": "ScriptedLocked", "scripted-fast": "ScriptedFast",
+                "topdown": "TopDown",
                 "zero": "Zero"}[spec]  # fmt: skip
     kind, _, rest = spec.partition(":")
     if kind == "ckpt":

@@ -90,6 +90,9 @@ class SingulateGraspParams:
     fallen_travel: float = 0.06
     """a drag is over (its block fell) once the tips are more than ``fallen_margin`` below ``block_top``
     and the palm has dragged more than ``fallen_travel`` (a block falls after 4.5 cm)."""
+    drag_travel_max: float | None = None
+    """if set, a drag also ends once the palm has dragged this far (m): a tipped cube lands on its side,
+    still ``block_top`` tall, so the tips ride over it and drop only once they are past it (None: no cap)."""
     # -- tip the +x neighbour (fingers)
     xp_fingers: list = field(default_factory=lambda: _q(j1=0.9, j5=0.9, j9=0.9))
     xp_tip_below_palm: float = 0.133
@@ -249,6 +252,27 @@ class SingulateGraspParams:
             xm_fingers=on_coupling(d.xm_fingers), grasp_open=on_coupling(d.grasp_open),
             grasp_close=close, rest_fingers=on_coupling(d.rest_fingers),
         )  # fmt: skip
+        return cls(**dict(base, **overrides))
+
+    @classmethod
+    def fast(cls, **overrides) -> SingulateGraspParams:
+        """The default controller with shorter phases (policy spec ``scripted-fast``): the same presses
+        and drags, 17-22 steps sooner to success on D-n.
+
+        * **The -x drag ends after 16 cm** (``drag_travel_max``). A tipped cube lands on its side, still
+          9 cm tall, so the thumb rides over it and its drop (the default end signal) comes only once it
+          is past the fallen block, ~20 cm out; by 16 cm the block has long passed its balance point
+          (~6 cm). At 13 cm the thumb, ended too early, dragged a -x block back on 4 of 40 D-4 seeds.
+        * **Lift at 5 cm a step** (``lift_rate``, default 3), **close in 8 steps** (12) **after a 7-step
+          descent** (10): the grasp holds the cube through the faster lift.
+        * The fallen-tips margin stays at 3.5 cm: 1.5-2.5 cm ended the +x drag before the block had
+          fallen on 2 of 40 D-6 seeds.
+
+        Chosen on training seeds 7000-7039 (never test, selection or demonstration seeds): SR 100 / 100
+        / 100% and AS 155.9 / 172.2 / 183.7 on D-4 / D-6 / D-8, against the default's 100 / 100 / 100%
+        and 173.0 / 192.4 / 205.7. ``python scripts/evaluate.py --policy scripted-fast`` measures it on
+        the test seeds (docs/teacher_training.md, "A faster demonstrator")."""
+        base = dict(drag_travel_max=0.16, lift_rate=0.05, grasp_close_steps=8, grasp_descend=7)
         return cls(**dict(base, **overrides))
 
     @classmethod
@@ -445,7 +469,10 @@ class SingulateGraspPolicy:
         exit_z = self.exit_z[k]
         travelled = (pos[:, 0] - self.hold_x).abs() > p.fallen_travel
         dragging_target = (target - self.phase_target).norm(dim=-1) > p.target_moved
-        done = ~torch.isnan(exit_z) & (((pos[:, 2] < exit_z) & travelled) | dragging_target)
+        ended = ((pos[:, 2] < exit_z) & travelled) | dragging_target
+        if p.drag_travel_max is not None:
+            ended = ended | ((pos[:, 0] - self.hold_x).abs() > p.drag_travel_max)
+        done = ~torch.isnan(exit_z) & ended
         t_next = torch.where(done, self.end[k], t_next)
         if p.singulation_only:  # hover in grasp_raise: never start the grasp
             t_next = torch.minimum(t_next, self.end[self._idx["grasp_raise"]] - 1)
