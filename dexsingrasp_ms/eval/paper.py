@@ -80,8 +80,8 @@ GRO = "ckpt:checkpoints/teacher_SO.pt"
 MS = "multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.16"
 STUDENT = "student:checkpoints/student.pt"
 _TEACHER_NOTE = (
-    "per-task teachers checkpoints/teacher_<TASK>.pt (demonstrations + DAgger, RL off; D-6 / D-8 cloned from "
-    "scripted-fast, the other tasks from scripted)"
+    "per-task teachers checkpoints/teacher_<TASK>.pt (demonstrations + DAgger, RL off; D-4 / D-6 / D-8 cloned "
+    "from scripted-fast, the other tasks from scripted)"
 )
 ROWS: dict[str, list[Row]] = {
     "dense": [
@@ -94,7 +94,7 @@ ROWS: dict[str, list[Row]] = {
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in DENSE}, "checkpoints/student.pt (point clouds)"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in DENSE}, "no training; the demonstrator"),
         Row("Scripted controller, fast (ours)", None, {t: "scripted-fast" for t in DENSE},
-            "no training; SingulateGraspParams.fast(), the D-6 / D-8 teachers' demonstrator"),
+            "no training; SingulateGraspParams.fast(), the D-n teachers' demonstrator"),
     ],
     "random": [
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in RANDOM}, "as in the dense table"),
@@ -110,7 +110,7 @@ ROWS: dict[str, list[Row]] = {
     "curriculum": [
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
             {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE + RANDOM},
-            "the shipped curriculum stages (D-6 / D-8 cloned from scripted-fast, the other rows' stages from "
+            "the shipped curriculum stages (D-4 / D-6 / D-8 cloned from scripted-fast, the other rows' stages from "
             "scripted)"),
         Row("Training from scratch", "Training from scratch",
             {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE + RANDOM},
