@@ -221,26 +221,6 @@ def tiny(tmp_path, **kw) -> TeacherConfig:
     return TeacherConfig(**base)
 
 
-def _expert_episode(seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(states, the scripted controller's actions) of one SO episode on a seed no trainer uses."""
-    import gymnasium as gym
-
-    from dexsingrasp_ms.policies import SingulateGraspPolicy
-
-    env = gym.make("DexSinGrasp-SO", obs_mode="state", render_backend="none")
-    try:
-        obs, _ = env.reset(seed=seed, options=dict(reconfigure=True))
-        expert, states, actions = SingulateGraspPolicy(1), [], []
-        for _ in range(60):
-            action = expert(obs)
-            states.append(obs.clone())
-            actions.append(action)
-            obs, *_ = env.step(action)
-    finally:
-        env.close()
-    return torch.cat(states), torch.cat(actions)
-
-
 def test_tiny_so_run_learns_the_expert_and_loads_as_a_policy(tmp_path):
     """The tiny run's network imitates the expert on states of an episode it never saw: its action
     error there falls below a quarter of an untrained network's. (A closed-loop lift from 4
@@ -257,8 +237,16 @@ def test_tiny_so_run_learns_the_expert_and_loads_as_a_policy(tmp_path):
     result = train_teacher(cfg, log=lambda *_: None)
     assert 0.0 <= result.best_eval["success_rate"] <= 1.0 and result.best_eval["episodes"] == 2
     policy = load_policy(result.best)  # a plain PPO-format checkpoint: ckpt:PATH works
-    states, labels = _expert_episode(7000)
-    err = {name: (p(states) - labels).square().mean().item() for name, p in (("trained", policy), ("init", untrained))}
+    from dexsingrasp_ms.policies import SingulateGraspPolicy
+    from dexsingrasp_ms.rl.demos import labelled_rollouts, make_rollout_env
+
+    env = make_rollout_env("SO")  # an expert episode on a seed no trainer uses
+    try:
+        steps = labelled_rollouts(env, SingulateGraspPolicy(1), [7000])
+    finally:
+        env.close()
+    policies = (("trained", policy), ("init", untrained))
+    err = {n: (p(steps.obs) - steps.label).square().mean().item() for n, p in policies}
     assert err["trained"] < 0.25 * err["init"], err
     assert evaluate_task("SO", policy, ecfg)["sr"] == 100.0 * result.best_eval["success_rate"]
     # the shippable export: no optimizer or RNG state, the same actions

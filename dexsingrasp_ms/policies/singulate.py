@@ -467,11 +467,12 @@ class SingulateGraspPolicy:
             arrived = arrived & ((self.finger_target - want).abs().amax(-1) < p.finger_settle_tol)
         t_next = torch.where(self.arrive[k] & arrived & ~entering, self.end[k], t_next)
         exit_z = self.exit_z[k]
-        travelled = (pos[:, 0] - self.hold_x).abs() > p.fallen_travel
+        dragged = (pos[:, 0] - self.hold_x).abs()
+        travelled = dragged > p.fallen_travel
         dragging_target = (target - self.phase_target).norm(dim=-1) > p.target_moved
         ended = ((pos[:, 2] < exit_z) & travelled) | dragging_target
         if p.drag_travel_max is not None:
-            ended = ended | ((pos[:, 0] - self.hold_x).abs() > p.drag_travel_max)
+            ended = ended | (dragged > p.drag_travel_max)
         done = ~torch.isnan(exit_z) & ended
         t_next = torch.where(done, self.end[k], t_next)
         if p.singulation_only:  # hover in grasp_raise: never start the grasp
