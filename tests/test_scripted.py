@@ -186,3 +186,57 @@ def test_scripted_fast_ends_the_minus_x_drag_after_16_cm_and_succeeds_sooner():
         first[name] = int(info["first_success_step"][0])
     assert travel["scripted"] > 0.18 and 0.15 < travel["fast"] < 0.17, travel
     assert 0 < first["fast"] < first["scripted"] - 10, first
+
+
+def _obs_at(n, palm_x=0.0, sing=(0.1, 0.1, 0.1, 0.1)):
+    """n identical synthetic observations: palm up at 0.26 m, root x joint at ``palm_x`` m, side distances."""
+    obs = torch.zeros(n, OBS_DIM)
+    obs[:, OBS_SLICES["palm_pos"]] = torch.tensor([-0.01, -0.05, 0.26])
+    obs[:, OBS_SLICES["joint_pos"].start] = palm_x / 0.25  # the root x joint spans +-0.25 m
+    obs[:, OBS_SLICES["singulation_dist"].start : OBS_SLICES["singulation_dist"].start + len(sing)] = torch.tensor(sing)
+    return obs
+
+
+def test_random_presses_follow_the_side_pieces_distances():
+    """``press_shift_max`` (``scripted-random``): the +x press moves out and the -x press in by the ±x
+    side pieces' centre distance beyond a D-n cell's 0.10 m (slots 0 and 2), clamped to 1.5 cm; the
+    default controller keeps its fixed presses."""
+    obs = torch.cat([_obs_at(1, sing=(0.11, 0.12, 0.107, 0.11)), _obs_at(1, sing=(0.14, 0.1, 0.09, 0.1))])
+    policy = SingulateGraspPolicy(2, SingulateGraspParams.for_random())
+    policy(obs)
+    shift = {name: policy.press_shift[:, i].tolist() for i, name in enumerate(policy.phase_names)}
+    torch.testing.assert_close(torch.tensor(shift["xp_press"]), torch.tensor([0.01, 0.015]))  # capped at 1.5 cm
+    torch.testing.assert_close(torch.tensor(shift["xm_approach"]), torch.tensor([-0.007, 0.0]))  # never outwards
+    assert shift["xp_drag"] == shift["grasp_approach"] == [0.0, 0.0]
+    default = SingulateGraspPolicy(2)
+    default(obs)
+    assert default.press_shift.abs().max() == 0.0
+
+
+def test_a_drag_that_tipped_nothing_is_retried_once_with_the_press_raised():
+    """``retry_press_dz``: a +x drag after which no neighbour's centre distance grew by 4 cm goes back to the
+    +x approach (its press 3 cm higher), once; a drag that tipped its piece (its distance grew ~9 cm) goes on
+    to the -x stage. Env 0 tips, env 1 does not, twice."""
+    p = SingulateGraspParams.for_random()
+    policy = SingulateGraspPolicy(2, p)
+    start = {name: int(policy.start[i]) for i, name in enumerate(policy.phase_names)}
+    policy(_obs_at(2))  # episode start (t = 0)
+    sing_after = torch.tensor([[0.19, 0.1, 0.1, 0.1], [0.1, 0.1, 0.1, 0.1]])
+    for attempt in range(2):
+        policy.t[:] = start["xp_press"]
+        policy(_obs_at(2, 0.07))  # the press begins: the distances it compares with
+        policy.t[:] = start["xp_drag"]
+        policy(_obs_at(2, 0.07))  # the drag begins at x = 0.07
+        obs = _obs_at(2, 0.07 + 0.17)  # 17 cm dragged: past drag_travel_max, the drag is over
+        obs[:, OBS_SLICES["singulation_dist"].start : OBS_SLICES["singulation_dist"].start + 4] = sing_after
+        policy(obs)
+        if attempt == 0:
+            assert policy.phase() == ["xm_raise", "xp_approach"]
+            assert policy.t[1] == start["xp_approach"] + 1  # not 0: that is an episode start
+            press = policy.phase_names.index("xp_press")
+            assert policy.press_dz[:, press].tolist() == pytest.approx([0.0, 0.03])
+            assert policy.retried.tolist() == [[False, False], [True, False]]
+        else:  # retried once already: on to the -x stage
+            assert policy.phase() == ["xm_raise", "xm_raise"]
+    policy.reset()
+    assert not policy.retried.any() and policy.press_dz.abs().max() == 0.0

@@ -81,7 +81,7 @@ MS = "multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.16"
 STUDENT = "student:checkpoints/student.pt"
 _TEACHER_NOTE = (
     "per-task teachers checkpoints/teacher_<TASK>.pt (demonstrations + DAgger, RL off; D-4 / D-6 / D-8 cloned "
-    "from scripted-fast, the other tasks from scripted)"
+    "from scripted-fast, R-4 / R-6 / R-8 from scripted-random, SO from scripted)"
 )
 ROWS: dict[str, list[Row]] = {
     "dense": [
@@ -100,18 +100,19 @@ ROWS: dict[str, list[Row]] = {
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in RANDOM}, "as in the dense table"),
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
-            "the curriculum's R-n stages, warm-started from D-8 (demonstrations + DAgger, RL off); the "
-            "demonstrator's tipping reaches at most 12 / 22 / 31% of these layouts (docs/teacher_training.md)"),
+            "the R-n stages cloned from scripted-random, warm-started from D-8 (demonstrations + DAgger, RL off); "
+            "the demonstrator reaches 11 / 27 / 29 of these 100 episodes each (docs/teacher_training.md)"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
-            "checkpoints/student.pt (distilled from the D-n teachers only; the R-n teachers, at the demonstrator's "
-            "4 / 18 / 20%, were not distilled)"),
-        Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training; the demonstrator"),
+            "checkpoints/student.pt (distilled from the D-n teachers only; the R-n teachers were not distilled)"),
+        Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),
+        Row("Scripted controller, random (ours)", None, {t: "scripted-random" for t in RANDOM},
+            "no training; SingulateGraspParams.for_random(), presses made for the R-n pieces"),
     ],
     "curriculum": [
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
             {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE + RANDOM},
-            "the shipped curriculum stages (D-4 / D-6 / D-8 cloned from scripted-fast, the other rows' stages from "
-            "scripted)"),
+            "the shipped curriculum stages (D-4 / D-6 / D-8 cloned from scripted-fast, R-4 / R-6 / R-8 from "
+            "scripted-random; the other rows' stages from scripted)"),
         Row("Training from scratch", "Training from scratch",
             {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE + RANDOM},
             "each task by the same trainer and per-stage budget, no warm start"),

@@ -17,6 +17,9 @@ spec                               policy
                                    ``xarm6_leap_hand``
 ``scripted-fast``                  ``scripted`` with shorter phases (``SingulateGraspParams.fast``:
                                    the -x drag capped at 16 cm, faster close and lift)
+``scripted-random``                ``scripted-fast`` with presses made for the R-n pieces
+                                   (``SingulateGraspParams.for_random``: the ±x presses follow the
+                                   side pieces' distances, a harder +x press)
 ``zero``                           all-zero actions (the hand holds still; never succeeds)
 ``ckpt:PATH``                      a PPO checkpoint through ``dexsingrasp_ms.rl.load_policy``
 ``multistage:SING.pt,GRASP.pt``    ``dexsingrasp_ms.rl.MultiStagePolicy`` of two checkpoints
@@ -42,8 +45,8 @@ import re
 import torch
 
 BASELINE_SPECS = (
-    "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "scripted-fast", "topdown",
-    "zero",
+    "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "scripted-fast",
+    "scripted-random", "topdown", "zero",
 )  # fmt: skip
 #: the singulate-and-grasp controller's specs: spec -> (``SingulateGraspParams`` class method building its
 #: parameters ("": the class itself), keyword arguments, the env options it is made for ({}: the default hand))
@@ -54,9 +57,11 @@ _SCRIPTED = {
     "scripted-xarm": ("for_arm", {}, {"robot_uids": "xarm6_leap_hand"}),
     "scripted-locked": ("for_locked_palm", {}, {"action_config": {"lock_rotation": True}}),
     "scripted-fast": ("fast", {}, {}),
+    "scripted-random": ("for_random", {}, {}),
 }
 SPEC_HELP = (
-    "scripted | scripted-singulation | scripted-low | scripted-xarm | scripted-locked | scripted-fast | topdown | "
+    "scripted | scripted-singulation | scripted-low | scripted-xarm | scripted-locked | scripted-fast | "
+    "scripted-random | topdown | "
     "zero | ckpt:PATH | "
     "multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
     "student:PATH"
@@ -129,6 +134,7 @@ def policy_label(spec: str) -> str:
     if spec in BASELINE_SPECS:
         return {"scripted": "Scripted", "scripted-singulation": "ScriptedSingulation", "scripted-low": "ScriptedLow",
                 "scripted-xarm": "ScriptedXArm", "scripted-locked": "ScriptedLocked", "scripted-fast": "ScriptedFast",
+                "scripted-random": "ScriptedRandom",
                 "topdown": "TopDown",
                 "zero": "Zero"}[spec]  # fmt: skip
     kind, _, rest = spec.partition(":")

@@ -90,6 +90,19 @@ class SingulateGraspParams:
     fallen_travel: float = 0.06
     """a drag is over (its block fell) once the tips are more than ``fallen_margin`` below ``block_top``
     and the palm has dragged more than ``fallen_travel`` (a block falls after 4.5 cm)."""
+    press_shift_max: float = 0.0
+    """R-n layouts (``side_slots``): the +x press moves out, the -x press in, by the side piece's
+    centre distance beyond ``side_ref`` (0.10 m, a D-n side cell), clamped to [0, press_shift_max] m, so
+    that the tips land as far inside the piece's outer edge as on a D-n block (0: fixed presses)."""
+    side_slots: tuple = (0, 2)
+    """``singulation_dist`` slots of the +x and -x side pieces (R-n: the sides are slots 0..3, +x first)."""
+    side_ref: float = 0.10
+    retry_press_dz: tuple | None = None
+    """if set, (+x, -x): a drag after which no neighbour's centre distance grew by ``tipped_rise`` (nothing
+    tipped: the tips stuck or slid over the top) is tried once more from its approach, that side's press
+    target this many metres higher (None: no retry)."""
+    tipped_rise: float = 0.04
+    """a tipped piece's centre moves ~9 cm outwards; one pushed aside without tipping, a few mm."""
     drag_travel_max: float | None = None
     """if set, a drag also ends once the palm has dragged this far (m): a tipped cube lands on its side,
     still ``block_top`` tall, so the tips ride over it and drop only once they are past it (None: no cap)."""
@@ -276,6 +289,42 @@ class SingulateGraspParams:
         return cls(**dict(base, **overrides))
 
     @classmethod
+    def for_random(cls, **overrides) -> SingulateGraspParams:
+        """:meth:`fast` made for the random arrangements R-n (policy spec ``scripted-random``): the same
+        strategy (tip the ±x side pieces over, grasp top-down), with presses that find the R-n pieces.
+
+        * **The ±x presses follow the pieces** (``press_shift_max`` 1.5 cm): an R-n side piece sits
+          1.0-1.8 cm from the target (a D-n block 1 cm), shifted and turned, so the fixed presses landed
+          up to 2 cm inside its outer edge. The press moves out by the piece's centre distance (the
+          observation's ``singulation_dist`` slots 0 and 2, the +x and -x sides) beyond a D-n cell's 0.10 m.
+        * **The +x press is harder** (``xp_press_z`` 0.11, default 0.14: ~4.5 N more). A 1x2 lying along
+          the side (1.46 kg) needs ~7.8 N of drag to tip, and under the default press the tips slid over
+          its top: it tipped none of 9 such pieces on R-4 training seeds, this press 7 (the palm's x spring
+          gives at most ~9 N, so a 1x3 along a side, ~11 N, stays out of reach). The harder press sinks the
+          tips deeper, so "found no block" needs 4.5 cm of sinking (``probe_margin``, default 3), and a
+          drag counts as done only after 9 cm (``fallen_travel``, default 6): the heavier piece rolls more slowly.
+        * **Fingers settle before an approach counts as arrived** (``finger_settle_tol`` 0.1 rad): where the
+          +x drag held the palm in place (a piece too heavy to tip), the thumb's approach arrived in 2
+          steps, before the thumb had swung under the palm, and pressed with the side of it.
+        * **A drag that tipped nothing is tried once more** (``retry_press_dz``): no neighbour's centre
+          distance grew by 4 cm, so the tips stuck or slid over the top; the +x retry presses at the
+          default height (3 cm higher), the -x retry as before. It rescued 4 of 6 such failures on R-4
+          training seeds 7040-7139.
+
+        The thumb cannot tip a 1x2 or 1x3 at -x (its press buckles at ~7 N; 1 of 9 R-4 pieces tipped
+        under any press tried), nor can any press tip a radial 1x2 (~14 N). So this controller solves the
+        layouts whose -x piece is a 1x1 and whose +x piece a 1x1 or a 1x2 along the side. Chosen on
+        training seeds 7000-7139 (never test, selection, validation or demonstration seeds): SR 24 / 14 / 27%
+        on R-4 / R-6 / R-8 (seeds 7040-7139), against ``scripted-fast``'s 16 / 6 / 24%.
+        ``python scripts/evaluate.py --policy scripted-random --tasks R4 R6 R8`` measures it on the test
+        seeds (docs/teacher_training.md, "A demonstrator made for the R-n pieces")."""
+        base = dict(
+            xp_press_z=0.11, probe_margin=0.045, fallen_travel=0.09, finger_settle_tol=0.1, press_shift_max=0.015,
+            retry_press_dz=(0.03, 0.0),
+        )  # fmt: skip
+        return cls.fast(**dict(base, **overrides))
+
+    @classmethod
     def for_locked_palm(cls, **overrides) -> SingulateGraspParams:
         """Parameters for the floating hand with its palm rotation locked
         (``action_config={"lock_rotation": True}``, policy spec ``scripted-locked``, which runs on such
@@ -351,14 +400,21 @@ class SingulateGraspPolicy:
         self.palm_target = torch.zeros(b, 3, device=dev)  # joint space (root x, y, z)
         self.finger_target = torch.zeros(b, 16, device=dev)
         self.hold_x = torch.zeros(b, device=dev)  # palm x when the phase began
+        self.press_shift = torch.zeros(b, len(phases), device=dev)  # per-env x shift of each phase's goal
+        self._xp_phases = torch.tensor([ph[0] in ("xp_approach", "xp_press") for ph in phases], device=dev)
+        self._xm_phases = torch.tensor([ph[0] in ("xm_approach", "xm_press") for ph in phases], device=dev)
+        self.press_dz = torch.zeros(b, len(phases), device=dev)  # per-env z shift of each phase's goal (retries)
+        self.retried = torch.zeros(b, 2, dtype=torch.bool, device=dev)  # +x / -x drag retried
+        self.press_sing = torch.zeros(b, OBS_SLICES["singulation_dist"].stop - OBS_SLICES["singulation_dist"].start,
+                                      device=dev)  # singulation_dist when the press began
         self._last_phase = torch.zeros(b, dtype=torch.long, device=dev)  # phase of the last returned action
 
     # ------------------------------------------------------------------------------------------
     def reset(self, env_idx: torch.Tensor | None = None):
-        if env_idx is None:
-            self.t[:] = 0
-        else:
-            self.t[torch.as_tensor(env_idx, device=self.device)] = 0
+        idx = slice(None) if env_idx is None else torch.as_tensor(env_idx, device=self.device)
+        self.t[idx] = 0
+        self.retried[idx] = False
+        self.press_dz[idx] = 0.0
 
     @torch.no_grad()
     def executed(self, action: torch.Tensor) -> None:
@@ -416,6 +472,10 @@ class SingulateGraspPolicy:
             no_side = ~((d > 0) & (d < p.side_radius)).any(-1)
             skip_to = "grasp_raise" if p.singulation_only else "grasp_approach"
             self.t = torch.where(first & no_side, self.start[self._idx[skip_to]], self.t)
+            if p.press_shift_max > 0:  # the ±x side pieces' distances beyond a D-n cell's
+                sp, sm = ((d[:, list(p.side_slots)] - p.side_ref).clamp(0.0, p.press_shift_max)).unbind(-1)
+                shift = sp[:, None] * self._xp_phases - sm[:, None] * self._xm_phases
+                self.press_shift = torch.where(f, shift, self.press_shift)
         pos = q_palm + self.root  # palm_lower origin, table frame
         target = obs[:, OBS_SLICES["object_pos"]]
         k = self._phase_index()
@@ -426,9 +486,13 @@ class SingulateGraspPolicy:
         self.target_xy = torch.where(aim[:, None], target[:, :2], self.target_xy)
         self.hold_x = torch.where(entering, pos[:, 0], self.hold_x)
         self.phase_target = torch.where(entering[:, None], target, self.phase_target)
+        sing = obs[:, OBS_SLICES["singulation_dist"]]
+        pressing = entering & ((k == self._idx["xp_press"]) | (k == self._idx["xm_press"]))
+        self.press_sing = torch.where(pressing[:, None], sing, self.press_sing)
         gx = self.goal_x[k]
-        gx = torch.where(torch.isnan(gx), self.hold_x, gx + self.target_xy[:, 0])
-        goal = torch.stack([gx, self.target_xy[:, 1] + self.palm_y, self.goal_z[k]], dim=1)
+        shift_x, shift_z = self.press_shift.gather(1, k[:, None])[:, 0], self.press_dz.gather(1, k[:, None])[:, 0]
+        gx = torch.where(torch.isnan(gx), self.hold_x, gx + self.target_xy[:, 0] + shift_x)
+        goal = torch.stack([gx, self.target_xy[:, 1] + self.palm_y, self.goal_z[k] + shift_z], dim=1)
         # lift: servo the palm so that the held target goes to the goal (the grasp holds it off-centre)
         lifting = (k == self._idx["lift"])[:, None]
         goal = torch.where(lifting, pos + obs[:, OBS_SLICES["goal_rel"]], goal)
@@ -475,6 +539,17 @@ class SingulateGraspPolicy:
             ended = ended | (dragged > p.drag_travel_max)
         done = ~torch.isnan(exit_z) & ended
         t_next = torch.where(done, self.end[k], t_next)
+        if p.retry_press_dz is not None:  # a drag that tipped nothing (ended or timed out) is tried once more
+            over = t_next >= self.end[k]
+            tipped = (sing - self.press_sing).amax(-1) > p.tipped_rise
+            for side, (drag, approach, press) in enumerate((("xp_drag", "xp_approach", "xp_press"),
+                                                             ("xm_drag", "xm_approach", "xm_press"))):
+                retry = over & (k == self._idx[drag]) & ~tipped & ~self.retried[:, side]
+                # one step into the approach: t = 0 means a new episode
+                t_next = torch.where(retry, self.start[self._idx[approach]] + 1, t_next)
+                self.retried[:, side] |= retry
+                col = self.press_dz[:, self._idx[press]]
+                self.press_dz[:, self._idx[press]] = torch.where(retry, col + p.retry_press_dz[side], col)
         if p.singulation_only:  # hover in grasp_raise: never start the grasp
             t_next = torch.minimum(t_next, self.end[self._idx["grasp_raise"]] - 1)
         self.t = t_next
