@@ -101,7 +101,8 @@ ROWS: dict[str, list[Row]] = {
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
             "the R-n stages cloned from scripted-random, warm-started from D-8 (demonstrations + DAgger, RL off); "
-            "the demonstrator reaches 11 / 27 / 29 of these 100 episodes each (docs/teacher_training.md)"),
+            "the demonstrator reaches 11 / 27 / 29 of these 100 episodes each; the R-6 file is the R-8 stage's "
+            "network, higher on R-6 validation (docs/teacher_training.md)"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
             "checkpoints/student.pt (distilled from the D-n teachers only; the R-n teachers were not distilled)"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),
@@ -112,7 +113,7 @@ ROWS: dict[str, list[Row]] = {
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
             {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE + RANDOM},
             "the shipped curriculum stages (D-4 / D-6 / D-8 cloned from scripted-fast, R-4 / R-6 / R-8 from "
-            "scripted-random; the other rows' stages from scripted)"),
+            "scripted-random, the R-6 file being the R-8 stage's network; the other rows' stages from scripted)"),
         Row("Training from scratch", "Training from scratch",
             {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE + RANDOM},
             "each task by the same trainer and per-stage budget, no warm start"),
@@ -125,6 +126,9 @@ ROWS: dict[str, list[Row]] = {
         Row("Ours (Teacher, D-8, zero-shot)", "Ours (Teacher, D-8 Finetuned)",
             {"Irregular": "ckpt:checkpoints/teacher_D8.pt"}, "not fine-tuned on the 200 train instances",
             missing="the fine-tuning on the 200 train instances"),
+        Row("Ours (Student, zero-shot)", "Ours (Student, D-8 Finetuned)", {"Irregular": STUDENT},
+            "checkpoints/student.pt, distilled from the D-n teachers, not fine-tuned on irregular clutter",
+            missing="a fine-tuned teacher to distil"),
         Row("Scripted controller (ours)", None, {"Irregular": "scripted"}, "no training"),
     ],
     "dexterity": [
