@@ -418,6 +418,21 @@ def test_self_imitation_keeps_per_seed_the_fastest_noisy_success_that_beats_the_
     assert x.shape == (8, 168) and (y[:, 0] == 1000.0).sum() == 2
 
 
+def test_success_weighted_minibatches_draw_their_share_from_the_successful_episodes():
+    from dexsingrasp_ms.rl.teacher import success_sampler
+
+    data = _steps([(1, 100), (2, -1), (3, -1), (4, -1)])  # steps 0-2 belong to the only success (seed 1)
+    assert success_sampler(data, 0.0) is None  # uniform minibatches, as before the option
+    x, _ = success_sampler(data, 0.5)(1000, torch.Generator().manual_seed(0))
+    won = x[:, 0] < 3
+    # 500 drawn from seed 1's steps, the other 500 uniform over all 12 steps (a quarter of them seed 1's)
+    assert 575 <= int(won.sum()) <= 675 and won[500:].all()
+    with pytest.raises(ValueError, match="none of the 2 episodes succeeded"):
+        success_sampler(_steps([(1, -1), (2, -1)]), 0.3)
+    with pytest.raises(ValueError, match="bc_success_fraction"):
+        replace(TeacherConfig(), bc_success_fraction=1.0).validate()
+
+
 def test_self_imitation_stage_runs_once_and_is_recorded(tmp_path):
     cfg = tiny(tmp_path, rounds=0, sil_rounds=1, sil_episodes=2, sil_samples=1, sil_steps=20, sil_noise=0.3)
     result = train_teacher(cfg, log=lambda *_: None)

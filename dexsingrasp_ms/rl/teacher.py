@@ -157,6 +157,10 @@ class TeacherConfig:
     bc_batch: int = 512
     bc_lr: float = 1e-3
     """per round: cosine decay from bc_lr to bc_lr / 10"""
+    bc_success_fraction: float = 0.0
+    """share of every behaviour-cloning minibatch (rounds and refit) drawn from the steps of the episodes
+    that succeeded, the rest uniform over all steps (0: uniform over all steps). On R-n most demonstrations
+    fail on pieces no press moves, so uniform minibatches spend most of the fit on them"""
     bc_ema: float = 0.999
     """the actor kept after a round is the exponential moving average of its weights over that round's
     steps (decay per step; 0: the last weights): closed-loop success of cloned policies varies a lot
@@ -241,6 +245,8 @@ class TeacherConfig:
                      "rl_num_envs"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.bc_success_fraction < 1.0:
+            raise ValueError(f"bc_success_fraction must be in [0, 1), got {self.bc_success_fraction}")
         if not 0.0 < self.sil_fraction < 1.0:
             raise ValueError(f"sil_fraction must be in (0, 1), got {self.sil_fraction}")
         for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations", "refit_steps",
@@ -297,14 +303,27 @@ def bc_fit(
     cfg: TeacherConfig,
     generator: torch.Generator,
 ) -> float:
-    """``steps`` Adam steps of :func:`dapg.bc_loss` on uniform minibatches of ``data`` (cosine lr
-    from ``bc_lr`` to ``bc_lr / 10``); with ``bc_ema`` the actor ends as the moving average of its
-    weights (torch's ``AveragedModel``). Returns the mean loss of the last 10% of steps."""
+    """``steps`` Adam steps of :func:`dapg.bc_loss` on minibatches of ``data`` (uniform, or with a
+    ``bc_success_fraction`` share from its successful episodes; cosine lr from ``bc_lr`` to
+    ``bc_lr / 10``); with ``bc_ema`` the actor ends as the moving average of its weights (torch's
+    ``AveragedModel``). Returns the mean loss of the last 10% of steps."""
     model.train()
     return dapg.fit_bc(
         model.actor, model.mean_action, data.obs, data.label, steps, optimizer, cfg.bc_batch, cfg.bc_lr, cfg.bc_ema,
-        generator,
+        generator, sample=success_sampler(data, cfg.bc_success_fraction),
     )  # fmt: skip
+
+
+def success_sampler(data: LabelledSteps, fraction: float):
+    """The minibatch sampler of :func:`bc_fit`: None (uniform over ``data``) when ``fraction`` is 0,
+    else :func:`mixture_sampler` of all steps and those of the successful episodes. ValueError when
+    ``fraction`` > 0 and no episode of ``data`` succeeded."""
+    if fraction == 0.0:
+        return None
+    won = data.episode_seed[data.episode_success].tolist()
+    if not won:
+        raise ValueError(f"bc_success_fraction={fraction} but none of the {len(data.episode_seed)} episodes succeeded")
+    return mixture_sampler(data, select_episodes(data, won), fraction)
 
 
 def evaluate_policy(model: ActorCritic, cfg: TeacherConfig, workers=None) -> dict:
