@@ -1,12 +1,15 @@
 """Constants of the DexSinGrasp action and drives, in one place: the controllers
 (``agents/controllers.py``), the agents' ``pd_joint_*`` modes (``agents/leap_hand.py``), the scripted
 policies that integrate the controllers' targets themselves (``policies/``) and the observation's
-velocity scale (``envs/``) all read them from here.
+velocity scale (``envs/``) all read them from here; so does :func:`step_palm_target`, the palm
+target's update, which the policies and ``rl/palm_target.py`` replay outside the controller.
 
 Values follow the original method (``docs/reference_facts.md``).
 """
 
 from __future__ import annotations
+
+import torch
 
 from dexsingrasp_ms.robot_description import HAND_JOINT_EFFORT
 from dexsingrasp_ms.scene_config import CONTROL_FREQ
@@ -15,6 +18,8 @@ from dexsingrasp_ms.scene_config import CONTROL_FREQ
 PALM_STEP_SCALE = 20.0
 #: ... which at the tasks' 60 Hz is 1/3 m per unit action.
 PALM_STEP = PALM_STEP_SCALE / CONTROL_FREQ
+
+
 #: Rotation target step per unit action is ``ROT_STEP_SCALE / control_freq`` radians (rotation is off by default).
 ROT_STEP_SCALE = 3.0
 #: lambda of the finger target smoothing ``target = lambda * new + (1 - lambda) * previous``.
@@ -40,3 +45,13 @@ PALM_POINT_OFFSET = (-0.01, -0.05, -0.04)
 
 #: The observation's ``joint_vel`` and ``object_angvel`` are this times the velocities.
 VELOCITY_OBS_SCALE = 0.2
+
+
+def step_palm_target(
+    target: torch.Tensor, action: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor
+) -> torch.Tensor:
+    """The palm translation target after one control step of ``action`` (B, 3): ``target + PALM_STEP * a``
+    (``a`` clipped to [-1, 1]), clamped to the joint limits ``lower`` / ``upper``, as the palm controller
+    moves it."""
+    return torch.maximum(torch.minimum(target + action.clamp(-1.0, 1.0) * PALM_STEP, upper), lower)
+

@@ -12,28 +12,31 @@ numbers the docs quote; none writes into a run directory.
     # the uniform average of checkpoints that share an observation normaliser ("model soup")
     python scripts/clone_probes.py soup --out outputs/soup_R4.pt A.pt B.pt ...
 
-The cloning settings are the trainer's round 0 (8000 Adam steps, batch 512, cosine lr 1e-3, weight
-EMA 0.999, minibatch seed 500); the closed-loop number is 60 train-split episodes from seed 900000 on
-``--task`` (the trainer's selection; ``--eval-seed 960000 --eval-episodes 100``: the validation episodes).
+The cloning is the trainer's round 0 with its defaults (``rl.teacher.bc_fit``, ``TeacherConfig()``:
+8000 Adam steps, batch 512, cosine lr 1e-3, weight EMA 0.999, minibatch seed 500); the closed-loop
+number is 60 train-split episodes from seed 900000 on ``--task`` (the trainer's selection;
+``--eval-seed 960000 --eval-episodes 100``: the validation episodes).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import torch
 
+from dexsingrasp_ms.envs.observation import OBS_DIM
 from dexsingrasp_ms.rl import dapg
 from dexsingrasp_ms.rl.checkpoint import atomic_save, load_checkpoint
 from dexsingrasp_ms.rl.demos import LabelledSteps, load_steps
 from dexsingrasp_ms.rl.networks import ActorCritic
 from dexsingrasp_ms.rl.palm_target import PalmTargetTracker, episode_leads
 from dexsingrasp_ms.rl.policy import PPOPolicy, model_from_checkpoint
+from dexsingrasp_ms.rl.teacher import TeacherConfig, bc_fit
 from dexsingrasp_ms.rl.trainer import make_adam
 
 LEAD_SCALE = 10.0  # leads in dm: the same order as the observation's other features
-BC = dict(steps=8000, batch=512, lr=1e-3, ema=0.999, seed=500)
 
 
 def _steps(paths: list[str]) -> LabelledSteps:
@@ -50,12 +53,12 @@ def _tracker(task: str) -> PalmTargetTracker:
         env.close()
 
 
-def _clone(model: ActorCritic, x: torch.Tensor, label: torch.Tensor) -> float:
-    dapg.fit_normalizer(model.obs_rms, x)
-    model.train()
-    opt = make_adam(model.actor.parameters(), BC["lr"])
-    return dapg.fit_bc(model.actor, model.mean_action, x, label, BC["steps"], opt, BC["batch"], BC["lr"], BC["ema"],
-                       torch.Generator().manual_seed(BC["seed"]))  # fmt: skip
+def _clone(model: ActorCritic, data: LabelledSteps) -> float:
+    """The trainer's round 0 on ``data``: the normaliser fitted to its states, then ``bc_fit``."""
+    cfg = TeacherConfig()
+    dapg.fit_normalizer(model.obs_rms, data.obs)
+    opt = make_adam(model.actor.parameters(), cfg.bc_lr)
+    return bc_fit(model, data, cfg.bc_steps, opt, cfg, torch.Generator().manual_seed(cfg.seed * 1000 + 500))
 
 
 def _selection(args, policy) -> str:
@@ -77,7 +80,7 @@ class LeadPolicy:
 
     @torch.no_grad()
     def __call__(self, obs):
-        obs = torch.as_tensor(obs, dtype=torch.float32).reshape(-1, 168)
+        obs = torch.as_tensor(obs, dtype=torch.float32).reshape(-1, OBS_DIM)
         return self.model.mean_action(torch.cat([obs, LEAD_SCALE * self.tracker(obs)], 1)).clamp(-1.0, 1.0)
 
 
@@ -111,18 +114,16 @@ def lead_fit(args) -> None:
 def lead_clone(args) -> None:
     s = _steps(args.steps)
     tracker = _tracker(args.task)
-    x = torch.cat([s.obs, LEAD_SCALE * episode_leads(s.obs, s.episode, tracker)], 1)
+    data = replace(s, obs=torch.cat([s.obs, LEAD_SCALE * episode_leads(s.obs, s.episode, tracker)], 1))
     warm = load_checkpoint(args.init)
-    base = model_from_checkpoint(warm, args.init)
-    model = ActorCritic(171, base.act_dim, (512, 512, 256), (512, 512, 256), 0.1, True)
-    state = dict(base.state_dict())
+    state = dict(warm["model"])
     for k in ("actor.0.weight", "critic.0.weight"):  # the warm start's first layers, zero weights on the lead
         state[k] = torch.cat([state[k], torch.zeros(state[k].shape[0], 3)], 1)
-    for k in ("obs_rms.mean", "obs_rms.var"):  # (refitted below)
+    for k in ("obs_rms.mean", "obs_rms.var"):  # (refitted by _clone)
         state[k] = torch.cat([state[k], torch.zeros(3, dtype=state[k].dtype)])
-    model.load_state_dict(state)
+    model = model_from_checkpoint(dict(warm, obs_dim=data.obs.shape[1], model=state), args.init)
     t0 = time.perf_counter()
-    loss = _clone(model, x, s.label)
+    loss = _clone(model, data)
     print(f"cloned {len(s)} steps with the lead as input: loss {loss:.5f}, {time.perf_counter() - t0:.0f} s")
     print(_selection(args, LeadPolicy(model, tracker)))
 
@@ -132,7 +133,7 @@ def pool(args) -> None:
     warm = load_checkpoint(args.init)
     model = model_from_checkpoint(warm, args.init)
     t0 = time.perf_counter()
-    loss = _clone(model, s.obs, s.label)
+    loss = _clone(model, s)
     print(f"cloned {len(s)} steps of {len(args.steps)} files: loss {loss:.5f}, {time.perf_counter() - t0:.0f} s")
     atomic_save(dict(warm, model=model.state_dict(), init_from=args.init, pooled_from=list(args.steps)), args.out)
     print(f"wrote {args.out}")
@@ -147,10 +148,11 @@ def soup(args) -> None:
             raise ValueError(f"{p}: its observation normaliser differs from {args.checkpoints[0]}'s; a soup needs one")
     avg = {k: torch.stack([c["model"][k].double() for c in cks]).mean(0).to(v.dtype) if v.is_floating_point() else v
            for k, v in first.items()}  # fmt: skip
-    atomic_save(dict(cks[0], model=avg, souped_from=list(args.checkpoints)), args.out)
+    souped = dict(cks[0], model=avg, souped_from=list(args.checkpoints))
+    atomic_save(souped, args.out)
     print(f"wrote {args.out}: the mean of {len(cks)} networks")
     if args.evaluate:
-        print(_selection(args, PPOPolicy(model_from_checkpoint(load_checkpoint(args.out), args.out))))
+        print(_selection(args, PPOPolicy(model_from_checkpoint(souped, args.out))))
 
 
 def _eval_args(q: argparse.ArgumentParser) -> None:

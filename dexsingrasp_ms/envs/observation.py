@@ -97,6 +97,12 @@ def scale_joint_pos(qpos: torch.Tensor, lo: torch.Tensor, half_span: torch.Tenso
     return (qpos - lo) / half_span - scalar(1.0, qpos.device)
 
 
+def unscale_joint_pos(x: torch.Tensor, lo: torch.Tensor, half_span: torch.Tensor) -> torch.Tensor:
+    """The inverse of :func:`scale_joint_pos`: joint positions from their [-1, 1] values,
+    ``lo + (x + 1) * half_span``."""
+    return lo + (x + 1.0) * half_span
+
+
 def pad_to(x: torch.Tensor, n: int) -> torch.Tensor:
     """Zero-pad the last dim of x to n."""
     if x.shape[-1] == n:

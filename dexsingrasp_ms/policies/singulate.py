@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 import torch
 
 from dexsingrasp_ms import control as ctl
-from dexsingrasp_ms.envs.observation import OBS_SLICES
+from dexsingrasp_ms.envs.observation import OBS_SLICES, unscale_joint_pos
 from dexsingrasp_ms.policies.scripted import PALM_POINT_OFFSET, finger_action
 from dexsingrasp_ms.robot_description import HAND_JOINT_LIMITS, ROOT_JOINT_NAMES, ROOT_JOINT_TABLE
 
@@ -425,8 +425,7 @@ class SingulateGraspPolicy:
         re-integrates them from the executed action to keep tracking the controllers' real targets."""
         palm_before, finger_before = self._targets_before
         a = torch.as_tensor(action).to(self.device, torch.float32).reshape(palm_before.shape[0], -1)
-        palm = palm_before + a[:, :3].clamp(-1.0, 1.0) * ctl.PALM_STEP
-        self.palm_target = torch.maximum(torch.minimum(palm, self.rlim[:, 1]), self.rlim[:, 0])
+        self.palm_target = ctl.step_palm_target(palm_before, a[:, :3], self.rlim[:, 0], self.rlim[:, 1])
         lam = ctl.FINGER_SMOOTHING
         self.finger_target = lam * self._denorm(a[:, 6:22].clamp(-1.0, 1.0), self.flim) + (1.0 - lam) * finger_before
 
@@ -448,7 +447,7 @@ class SingulateGraspPolicy:
 
     @staticmethod
     def _denorm(x: torch.Tensor, lim: torch.Tensor) -> torch.Tensor:
-        return lim[:, 0] + (x + 1.0) * 0.5 * (lim[:, 1] - lim[:, 0])
+        return unscale_joint_pos(x, lim[:, 0], 0.5 * (lim[:, 1] - lim[:, 0]))
 
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:

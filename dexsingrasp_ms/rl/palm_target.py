@@ -5,15 +5,15 @@ position on reset and moves it by ``PALM_STEP * a`` a control step, clamped to t
 limits. The observation shows the palm's joint positions and the previous action, not that target,
 although under load it runs 5-30 cm ahead of the palm (the press and drag force of its spring).
 :class:`PalmTargetTracker` integrates it from the observations alone (exact to float rounding,
-``tests/test_teacher.py``), so a diagnosis or a policy input can use the target's lead over the palm.
+``tests/test_palm_target.py``), so a diagnosis or a policy input can use the target's lead over the palm.
 """
 
 from __future__ import annotations
 
 import torch
 
-from dexsingrasp_ms.control import PALM_STEP
-from dexsingrasp_ms.envs.observation import OBS_SLICES
+from dexsingrasp_ms.control import step_palm_target
+from dexsingrasp_ms.envs.observation import OBS_CLIP, OBS_DIM, OBS_SLICES, unscale_joint_pos
 
 _JOINT_POS, _PREV_ACTION, _TIME = OBS_SLICES["joint_pos"], OBS_SLICES["prev_action"], OBS_SLICES["time"]
 
@@ -42,17 +42,16 @@ class PalmTargetTracker:
 
     def palm_position(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, 3) palm x, y, z joint positions, un-scaled from the observation's [-1, 1]."""
-        return self.lower + (obs[:, _JOINT_POS][:, :3] + 1.0) * self.half_span
+        return unscale_joint_pos(obs[:, _JOINT_POS][:, :3], self.lower, self.half_span)
 
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         """Advance by one observation (B, 168) and return the target's lead over the palm (B, 3), metres."""
-        obs = torch.as_tensor(obs, dtype=torch.float32).reshape(-1, OBS_SLICES["singulation_dist"].stop)
+        obs = torch.as_tensor(obs, dtype=torch.float32).reshape(-1, OBS_DIM)
         q = self.palm_position(obs)
         start = obs[:, _TIME][:, 0] == 0
         if self.target is None or self.target.shape != q.shape:
             self.target = q.clone()
-        moved = self.target + PALM_STEP * obs[:, _PREV_ACTION][:, :3]
-        moved = torch.minimum(torch.maximum(moved, self.lower), self.upper)
+        moved = step_palm_target(self.target, obs[:, _PREV_ACTION][:, :3], self.lower, self.upper)
         self.target = torch.where(start[:, None], q, moved)
         return self.target - q
 
@@ -61,13 +60,12 @@ def episode_leads(obs: torch.Tensor, episode: torch.Tensor, tracker: PalmTargetT
     """(N, 3) leads of flat labelled steps (``LabelledSteps.obs`` / ``.episode``). Each episode's steps
     must be all of its steps from reset, in order (demonstrations and ungated rounds); a step-count
     feature that does not count 0, 1, 2, ... gives a ValueError naming the episode."""
-    steps = obs[:, _TIME][:, 0]
     new = torch.ones(len(obs), dtype=torch.bool)
     new[1:] = episode[1:] != episode[:-1]
-    expected = torch.zeros(len(obs))
-    for i in range(1, len(obs)):  # the step count a complete episode shows (the observation clips it at 5)
-        expected[i] = 0.0 if new[i] else min(float(expected[i - 1]) + 1.0, 5.0)
-    bad = (steps - expected).abs() > 1e-4
+    index = torch.arange(len(obs))
+    since_reset = index - torch.where(new, index, 0).cummax(0).values
+    expected = since_reset.to(obs.dtype).clamp(max=OBS_CLIP)  # the step count a complete episode shows
+    bad = (obs[:, _TIME][:, 0] - expected).abs() > 1e-4
     if bool(bad.any()):
         raise ValueError(f"episode {int(episode[bad.nonzero()[0, 0]])} is not complete from its reset: its palm target "
                          "cannot be rebuilt (a gated DAgger round drops steps)")
