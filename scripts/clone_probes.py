@@ -9,6 +9,9 @@ numbers the docs quote; none writes into a run directory.
     # one network cloned on several runs' steps (e.g. two tasks'), saved as a checkpoint and evaluated
     python scripts/clone_probes.py pool --init runs/rnd_R8/checkpoints/best.pt --out outputs/pool_R4R8.pt \\
         runs/rnd_R4d/data/round_000.pt runs/rnd_R8/data/round_000.pt
+    # one network per minibatch seed on the same steps, acting as one (the mean of their actions)
+    python scripts/clone_probes.py ensemble runs/rnd_R4d/data/round_000.pt --init checkpoints/teacher_D8.pt \\
+        --seeds 0 1 2 3 4 --out outputs/ens_R4.pt
     # the uniform average of checkpoints that share an observation normaliser ("model soup")
     python scripts/clone_probes.py soup --out outputs/soup_R4.pt A.pt B.pt ...
 
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 
@@ -32,7 +36,7 @@ from dexsingrasp_ms.rl.checkpoint import atomic_save, load_checkpoint
 from dexsingrasp_ms.rl.demos import LabelledSteps, load_steps
 from dexsingrasp_ms.rl.networks import ActorCritic
 from dexsingrasp_ms.rl.palm_target import PalmTargetTracker, episode_leads
-from dexsingrasp_ms.rl.policy import PPOPolicy, model_from_checkpoint
+from dexsingrasp_ms.rl.policy import PPOPolicy, ensemble_checkpoint, model_from_checkpoint, policy_model_from_checkpoint
 from dexsingrasp_ms.rl.teacher import TeacherConfig, bc_fit
 from dexsingrasp_ms.rl.trainer import make_adam
 
@@ -53,9 +57,10 @@ def _tracker(task: str) -> PalmTargetTracker:
         env.close()
 
 
-def _clone(model: ActorCritic, data: LabelledSteps) -> float:
-    """The trainer's round 0 on ``data``: the normaliser fitted to its states, then ``bc_fit``."""
-    cfg = TeacherConfig()
+def _clone(model: ActorCritic, data: LabelledSteps, seed: int = 0) -> float:
+    """The trainer's round 0 on ``data``: the normaliser fitted to its states, then ``bc_fit`` (its
+    minibatches drawn from ``seed``, the trainer's ``--seed``)."""
+    cfg = replace(TeacherConfig(), seed=seed)
     dapg.fit_normalizer(model.obs_rms, data.obs)
     opt = make_adam(model.actor.parameters(), cfg.bc_lr)
     return bc_fit(model, data, cfg.bc_steps, opt, cfg, torch.Generator().manual_seed(cfg.seed * 1000 + 500))
@@ -155,6 +160,28 @@ def soup(args) -> None:
         print(_selection(args, PPOPolicy(model_from_checkpoint(souped, args.out))))
 
 
+def ensemble(args) -> None:
+    """Members cloned on the same steps from the same warm start, one per minibatch seed (each saved
+    beside ``--out`` as it finishes, so a killed run resumes), joined into one ensemble checkpoint."""
+    s = _steps(args.steps)
+    warm = load_checkpoint(args.init)
+    out = Path(args.out)
+    paths = []
+    for seed in args.seeds:
+        path = out.with_name(f"{out.stem}_member{seed}.pt")
+        if not path.exists():
+            model = model_from_checkpoint(warm, args.init)
+            t0 = time.perf_counter()
+            loss = _clone(model, s, seed)
+            atomic_save(dict(warm, model=model.state_dict(), init_from=args.init, cloned_from=list(args.steps)), path)
+            print(f"member seed {seed}: loss {loss:.5f}, {time.perf_counter() - t0:.0f} s -> {path}", flush=True)
+        paths.append(path)
+    ens = ensemble_checkpoint([load_checkpoint(p) for p in paths], paths)
+    atomic_save(dict(ens, init_from=args.init, cloned_from=list(args.steps), member_seeds=list(args.seeds)), out)
+    print(f"wrote {out}: {len(paths)} members")
+    print(_selection(args, PPOPolicy(policy_model_from_checkpoint(load_checkpoint(out), out))))
+
+
 def _eval_args(q: argparse.ArgumentParser) -> None:
     q.add_argument("--eval-seed", type=int, default=900_000, help="900000: selection seeds; 960000: validation")
     q.add_argument("--eval-episodes", type=int, default=60)
@@ -173,6 +200,14 @@ def main() -> None:
         if name == "pool":
             q.add_argument("--out", required=True)
         q.set_defaults(fn=fn)
+    q = sub.add_parser("ensemble")
+    q.add_argument("steps", nargs="+", help="labelled-steps files (a run's data/round_NNN.pt)")
+    q.add_argument("--init", required=True, help="warm-start checkpoint of every member")
+    q.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="one member per minibatch seed")
+    q.add_argument("--out", required=True)
+    q.add_argument("--task", default="R4")
+    _eval_args(q)
+    q.set_defaults(fn=ensemble)
     q = sub.add_parser("soup")
     q.add_argument("checkpoints", nargs="+")
     q.add_argument("--out", required=True)

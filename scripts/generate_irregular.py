@@ -17,17 +17,25 @@ import json
 import os
 import sys
 import time
+import types
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _load_irregular():
-    """Import dexsingrasp_ms.clutter.irregular without importing the simulator parts of the package."""
+    """Import dexsingrasp_ms.clutter.irregular without importing the simulator parts of the package
+    (``dexsingrasp_ms/__init__.py`` registers the envs): the module and the sibling it imports
+    (``clutter/geometry.py``, numpy only) load under a bare parent package of their own."""
     name = "dexsingrasp_ms.clutter.irregular"
     if name in sys.modules:
         return sys.modules[name]
+    package = "_dexsingrasp_clutter"
+    if package not in sys.modules:
+        parent = types.ModuleType(package)
+        parent.__path__ = [os.path.join(REPO_ROOT, "dexsingrasp_ms", "clutter")]
+        sys.modules[package] = parent
     path = os.path.join(REPO_ROOT, "dexsingrasp_ms", "clutter", "irregular.py")
-    spec = importlib.util.spec_from_file_location("_dexsingrasp_irregular", path)
+    spec = importlib.util.spec_from_file_location(f"{package}.irregular", path)
     module = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
     sys.modules[spec.name] = module  # dataclasses look their module up

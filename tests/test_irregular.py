@@ -6,6 +6,8 @@ in well under a minute on two cores.
 
 import filecmp
 import os
+import subprocess
+import sys
 import time
 
 import gymnasium as gym
@@ -205,6 +207,17 @@ def test_generate_script_uses_the_cache(inst, cache, capsys, monkeypatch):
     argv = ["--split", "train", "--count", "1", "--cache-dir", cache, "--quiet", "--params", json.dumps(FAST_DICT)]
     assert script.main(argv) == 0
     assert "train: 1 instances" in capsys.readouterr().out
+    # as users run it: a fresh interpreter, where the package is not imported yet (the instance is
+    # cached, so no CoACD runs); the simulator is never imported
+    code = (
+        f"import runpy, sys; sys.argv = [{path!r}] + {argv!r}\n"
+        f"try:\n    runpy.run_path({path!r}, run_name='__main__')\n"
+        "finally:\n    print('sapien imported:', 'sapien' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "sapien imported: False" in done.stdout
+    assert "train: 1 instances" in done.stdout
 
 
 # ----------------------------------------------------------------------------------- env

@@ -213,6 +213,22 @@ def test_random_presses_follow_the_side_pieces_distances():
     assert default.press_shift.abs().max() == 0.0
 
 
+def test_inner_random_spec_moves_only_the_plus_x_press_inwards():
+    """``scripted-random-inner`` is ``scripted-random`` with the +x press's palm 1 cm further in (0.058 m
+    from the target instead of 0.068); on the same observation its +x press goal is 1 cm short of
+    ``scripted-random``'s and every other phase's goal is the same."""
+    from dataclasses import asdict
+
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    inner, rnd = make_policy("scripted-random-inner", 1), make_policy("scripted-random", 1)
+    a, b = asdict(inner.p), asdict(rnd.p)
+    assert {k for k in a if a[k] != b[k]} == {"xp_x"} and inner.p.xp_x == pytest.approx(rnd.p.xp_x - 0.01)
+    dx = (inner.goal_x - rnd.goal_x).nan_to_num(0.0)
+    moved = {name for name, d in zip(inner.phase_names, dx.tolist(), strict=True) if d != 0}
+    assert moved == {"xp_approach", "xp_press"} and dx.min().item() == pytest.approx(-0.01)
+
+
 def test_a_drag_that_tipped_nothing_is_retried_once_with_the_press_raised():
     """``retry_press_dz``: a +x drag after which no neighbour's centre distance grew by 4 cm goes back to the
     +x approach (its press 3 cm higher), once; a drag that tipped its piece (its distance grew ~9 cm) goes on

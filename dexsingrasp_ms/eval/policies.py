@@ -20,6 +20,9 @@ spec                               policy
 ``scripted-random``                ``scripted-fast`` with presses made for the R-n pieces
                                    (``SingulateGraspParams.for_random``: the ±x presses follow the
                                    side pieces' distances, a harder +x press)
+``scripted-random-inner``          ``scripted-random`` with the +x press 1 cm further in (``xp_x``
+                                   0.058): a 2 cm margin to where an outward error makes it fail
+                                   (an R-4 probe, docs/teacher_training.md)
 ``zero``                           all-zero actions (the hand holds still; never succeeds)
 ``ckpt:PATH``                      a PPO checkpoint through ``dexsingrasp_ms.rl.load_policy``
 ``multistage:SING.pt,GRASP.pt``    ``dexsingrasp_ms.rl.MultiStagePolicy`` of two checkpoints
@@ -46,7 +49,7 @@ import torch
 
 BASELINE_SPECS = (
     "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "scripted-fast",
-    "scripted-random", "topdown", "zero",
+    "scripted-random", "scripted-random-inner", "topdown", "zero",
 )  # fmt: skip
 #: the singulate-and-grasp controller's specs: spec -> (``SingulateGraspParams`` class method building its
 #: parameters ("": the class itself), keyword arguments, the env options it is made for ({}: the default hand))
@@ -58,10 +61,11 @@ _SCRIPTED = {
     "scripted-locked": ("for_locked_palm", {}, {"action_config": {"lock_rotation": True}}),
     "scripted-fast": ("fast", {}, {}),
     "scripted-random": ("for_random", {}, {}),
+    "scripted-random-inner": ("for_random", {"xp_x": 0.058}, {}),
 }
 SPEC_HELP = (
     "scripted | scripted-singulation | scripted-low | scripted-xarm | scripted-locked | scripted-fast | "
-    "scripted-random | topdown | "
+    "scripted-random | scripted-random-inner | topdown | "
     "zero | ckpt:PATH | "
     "multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
     "student:PATH"
@@ -134,7 +138,7 @@ def policy_label(spec: str) -> str:
     if spec in BASELINE_SPECS:
         return {"scripted": "Scripted", "scripted-singulation": "ScriptedSingulation", "scripted-low": "ScriptedLow",
                 "scripted-xarm": "ScriptedXArm", "scripted-locked": "ScriptedLocked", "scripted-fast": "ScriptedFast",
-                "scripted-random": "ScriptedRandom",
+                "scripted-random": "ScriptedRandom", "scripted-random-inner": "ScriptedRandomInner",
                 "topdown": "TopDown",
                 "zero": "Zero"}[spec]  # fmt: skip
     kind, _, rest = spec.partition(":")
