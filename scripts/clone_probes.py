@@ -177,9 +177,10 @@ def ensemble(args) -> None:
             print(f"member seed {seed}: loss {loss:.5f}, {time.perf_counter() - t0:.0f} s -> {path}", flush=True)
         paths.append(path)
     ens = ensemble_checkpoint([load_checkpoint(p) for p in paths], paths)
-    atomic_save(dict(ens, init_from=args.init, cloned_from=list(args.steps), member_seeds=list(args.seeds)), out)
+    ens.update(init_from=args.init, cloned_from=list(args.steps), member_seeds=list(args.seeds))
+    atomic_save(ens, out)
     print(f"wrote {out}: {len(paths)} members")
-    print(_selection(args, PPOPolicy(policy_model_from_checkpoint(load_checkpoint(out), out))))
+    print(_selection(args, PPOPolicy(policy_model_from_checkpoint(ens, out))))
 
 
 def _eval_args(q: argparse.ArgumentParser) -> None:
