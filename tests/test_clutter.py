@@ -40,6 +40,7 @@ from dexsingrasp_ms.clutter import (
     sample_dense_cells,
     sat_separation,
     settle_check,
+    side_piece_types,
     to_array,
 )
 from dexsingrasp_ms.clutter.arrangements import DATA_FILE
@@ -175,6 +176,23 @@ def test_layout_array_round_trip_and_footprints():
         Layout(xy=[[0, 0]], yaw=[0], types=[1])  # the target must be a 1x1
     with pytest.raises(ValueError):
         from_array(np.array([[0, 0, 0, 0], [0, 0, 0, -1], [0.1, 0, 0, 0]]))
+
+
+def test_side_piece_types_pick_the_neighbours_nearest_the_plus_and_minus_x_bearings():
+    # layout 0: a 1x2 at +x (bearing 0.1 rad beats the 1x3 at 0.9 rad), a 1x1 at -x (bearing pi - 0.2);
+    # layout 1: the -x bearing's nearest is the 1x3 at -pi + 0.3 (across the branch cut), +x the 1x1 at -0.4;
+    # layout 2: no neighbour at all
+    def at(bearing, r=0.12):
+        return [r * np.cos(bearing), r * np.sin(bearing)]
+
+    xy = torch.tensor(
+        [[at(0.1), at(0.9), at(np.pi - 0.2), at(0)], [at(-0.4), at(-np.pi + 0.3), at(np.pi - 0.6), at(0)],
+         [at(0), at(1), at(2), at(3)]], dtype=torch.float32,
+    )  # fmt: skip
+    types = torch.tensor([[1, 2, 0, -1], [0, 2, 1, -1], [-1, -1, -1, -1]])
+    got = side_piece_types(xy, types)
+    assert got.tolist() == [[1, 0], [0, 2], [-1, -1]]
+    # unused slots never count, even when they sit exactly on the bearing (slot 3 of layouts 0 and 1)
 
 
 # -------------------------------------------------------------------------------------------- dense

@@ -383,3 +383,21 @@ def test_drive_targets_and_target_velocities_equal_what_physx_holds(kwargs):
         u.set_state(state)
         assert torch.equal(u.agent.drive_targets(), _physx_drive_targets(u))
     assert checked > 0  # the target moved in some steps: the velocities compared were not all zero
+
+
+def test_episode_layout_is_what_the_seeded_reset_places_without_touching_the_env():
+    """``episode_layout(seed)`` (the trainer's ``--layout-side-pieces`` reads layouts with it) equals the
+    layout that ``reset(seed=seed)`` places, pose noise included, and leaves torch's RNG as it was."""
+    env = get_env("DexSinGrasp-R4", domain_randomization=dict(object_pos_noise=0.01, object_yaw_noise=0.1))
+    u = env.unwrapped
+    env.reset(seed=0)
+    for seed in (5, 1_100_007, 5):
+        torch.manual_seed(123)
+        expected = torch.rand(1)
+        torch.manual_seed(123)
+        xy, _yaw, types = u.episode_layout(seed)
+        assert torch.equal(torch.rand(1), expected)  # the caller's torch RNG stream is untouched
+        env.reset(seed=seed)
+        assert torch.equal(xy, u._neigh_init[:, :, :2]) and torch.equal(types, u._slot_type)
+        active = types[0] >= 0
+        assert (xy[0, active].norm(dim=-1) > 0.09).all()  # neighbours, not the target at the origin

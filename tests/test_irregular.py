@@ -363,3 +363,34 @@ def test_env_block_randomisation_keeps_the_pieces_apart_and_state_round_trips(in
     second = [env.step(a)[0] for a in acts]
     for x, y in zip(first, second, strict=True):
         assert torch.allclose(x, y, atol=1e-3)
+
+
+def test_irregular_reach_tip_forces_and_faces_against_hand_computed_values():
+    """``scripts/irregular_reach.py`` on a made-up clutter: a 6 cm square target, a 8.7 x 10 cm slab 3 mm
+    off its +x face, two slabs against its -x face, nothing else. Tipping the +x slab over its far edge
+    by a push at its top takes m g d / h (hand-computed), and both -x slabs count against the -x face."""
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "irregular_reach.py")
+    spec = importlib.util.spec_from_file_location("_irregular_reach", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+
+    def rect(x0, x1, y0, y1):  # counter-clockwise
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+    target = rect(-0.03, 0.03, -0.03, 0.03)
+    plus = rect(0.033, 0.12, -0.05, 0.05)
+    minus_a, minus_b = rect(-0.12, -0.033, 0.0015, 0.05), rect(-0.10, -0.033, -0.05, -0.0015)
+    h, kerf = 0.08, 0.003
+    mass = 0.087 * 0.10 * h * 1000.0  # 0.696 kg at the neighbours' density
+    assert script.tip_force(plus, 1, h, 1000.0) == pytest.approx(mass * 9.81 * (0.12 - 0.0765) / h)  # 3.71 N
+    # towards -x the same slab tips about its near edge: the centroid is 4.35 cm from it as well
+    assert script.tip_force(plus, -1, h, 1000.0) == pytest.approx(mass * 9.81 * (0.0765 - 0.033) / h)
+    needs = script.x_pinch_needs([target, plus, minus_a, minus_b], h, kerf)
+    assert needs[1] == [pytest.approx(script.tip_force(plus, 1, h, 1000.0))]
+    assert sorted(needs[-1]) == pytest.approx(sorted(script.tip_force(q, -1, h, 1000.0) for q in (minus_a, minus_b)))
+    # a target whose faces all point more than 45 degrees away from x (a flat diamond, its points at
+    # +-x: normals 68 degrees off x) has no face to pinch on either side
+    diamond = np.array([[0.05, 0.0], [0.0, 0.02], [-0.05, 0.0], [0.0, -0.02]])
+    assert script.x_pinch_needs([diamond, plus], h, kerf) == {1: None, -1: None}

@@ -524,3 +524,33 @@ def test_obs_norm_min_var_only_centres_near_constant_features_and_travels_with_t
     assert out[1e-6][1].item() == pytest.approx(0.006 / math.sqrt(1.2e-5), rel=0.01)  # ~1.7: 1 / std
     assert out[1e-4][1].item() == pytest.approx(0.006, abs=1e-6)  # centred only
     assert out[1e-6][0].item() == pytest.approx(out[1e-4][0].item())  # a varying feature is scaled either way
+
+
+def test_layout_side_pieces_pick_the_first_seeds_whose_reset_places_those_side_pieces():
+    """``--layout-side-pieces``: round r's seeds are the first ones from its band whose layout, as a real
+    seeded reset places it, has a wanted (+x, -x) pair of side-piece types; the others are skipped."""
+    from dexsingrasp_ms.clutter import side_piece_types
+
+    cfg = TeacherConfig(env_id="DexSinGrasp-R4", demo_episodes=3, round_episodes=2, layout_side_pieces=("1x1/1x1",))
+    env = make_rollout_env("R4")
+    try:
+        seeds = cfg.round_seeds(0, env) + cfg.round_seeds(1, env)
+        u = env.unwrapped
+        first, last = seeds[0], seeds[2]
+        for seed in range(first, last + 1):  # every seed of round 0's span: kept iff its reset's side pieces match
+            env.reset(seed=seed)
+            sides = side_piece_types(u._neigh_init[:, :, :2], u._slot_type)[0].tolist()
+            assert (seed in seeds) == (sides == [0, 0]), seed
+        assert seeds[0] >= cfg.seed_offset and seeds[3] >= cfg.seed_offset + 10_000 and len(set(seeds)) == 5
+        plain = TeacherConfig(env_id="DexSinGrasp-R4", demo_episodes=3)
+        assert plain.round_seeds(0) == [1_000_000, 1_000_001, 1_000_002]  # no filter: the band's first seeds
+        with pytest.raises(ValueError, match="needs the task's env"):
+            cfg.round_seeds(0)
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="'1x1-1x2'"):
+        replace(cfg, layout_side_pieces=("1x1-1x2",)).validate()
+    with pytest.raises(ValueError, match="'1x4/1x1'"):
+        replace(cfg, layout_side_pieces=("1x4/1x1",)).validate()
+    with pytest.raises(ValueError, match="R-n layouts.*'dense'"):
+        replace(cfg, env_id="DexSinGrasp-D4").validate()

@@ -29,7 +29,16 @@ from .geometry import (
     ray_cast,
     sat_separation,
 )
-from .layout import Layout, footprints, footprints_torch, from_array, num_objects_in_array, rect_corners, to_array
+from .layout import (
+    Layout,
+    footprints,
+    footprints_torch,
+    from_array,
+    num_objects_in_array,
+    rect_corners,
+    side_piece_types,
+    to_array,
+)
 from .random_layout import (
     GENERATOR_VERSION,
     RandomLayoutParams,
@@ -58,7 +67,7 @@ from .specs import (
 __all__ = [
     "CUBE", "DENSE_SPACING", "FINGERTIP_WIDTH", "MAX_NEIGHBOURS", "MAX_OBJECTS", "NUM_TYPES",
     "TYPE_1X1", "TYPE_1X2", "TYPE_1X3", "TYPE_HALF_SIZES", "TYPE_NAMES", "TYPE_SIZES",
-    "Layout", "footprints", "footprints_torch", "from_array", "to_array", "rect_corners",
+    "Layout", "footprints", "footprints_torch", "from_array", "to_array", "rect_corners", "side_piece_types",
     "num_objects_in_array",
     "sat_separation", "polygons_intersect", "polygons_overlap", "polygon_distance", "polygon_distance_batch",
     "point_polygon_distance", "points_in_polygons", "ray_cast",

@@ -93,6 +93,25 @@ def footprints_torch(xy, yaw, half_xy):
     return torch.stack([x, y], dim=-1) + xy[..., None, :]
 
 
+def side_piece_types(xy, types):
+    """Batched torch: the type of each layout's +x and -x side piece, ``(B, 2)`` (column 0: +x).
+
+    ``xy`` (B, m, 2) neighbour centres relative to the target, ``types`` (B, m) with -1 on unused
+    slots. A side piece is the neighbour whose centre's bearing from the target is nearest the
+    direction (0 for +x, pi for -x); -1 where a layout has no neighbour. These are the pieces the
+    scripted controller's presses must tip before its grasp (``docs/teacher_training.md``, "The R-n
+    teachers: the demonstrator's reach")."""
+    import torch
+
+    bearing = torch.atan2(xy[..., 1], xy[..., 0])
+    out = []
+    for direction in (0.0, np.pi):
+        off = (torch.remainder(bearing - direction + np.pi, 2 * np.pi) - np.pi).abs()
+        off = off.masked_fill(types < 0, float("inf"))
+        out.append(types.gather(-1, off.argmin(-1, keepdim=True))[..., 0])
+    return torch.stack(out, dim=-1)
+
+
 def to_array(layout: Layout, pad_to: int = MAX_OBJECTS) -> np.ndarray:
     """``(pad_to, 4)`` float32 rows ``[x, y, yaw, type]``; padded rows are ``[0, 0, 0, -1]``."""
     k = layout.num_objects

@@ -379,6 +379,17 @@ class DexSinGraspEnv(BaseEnv):
             yaw = yaw + (torch.rand_like(yaw) * 2 - 1) * self.dr["object_yaw_noise"]
         return xy, yaw, types
 
+    def episode_layout(self, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The cuboid layout (xy (1, 8, 2), yaw (1, 8), types (1, 8)) that ``reset(seed=seed)`` of a
+        single env places, drawn without resetting or stepping: ManiSkill runs
+        ``_initialize_episode`` under ``torch.manual_seed(seed)``, and :meth:`sample_layout` is its
+        first draw. The env's own RNG state is left as it was."""
+        if self.num_envs != 1:
+            raise ValueError(f"episode_layout is the layout of a single env's seeded reset; num_envs={self.num_envs}")
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seed))
+            return self.sample_layout(1)
+
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         """Place the clutter (:meth:`_place_clutter`), restart the shared per-env buffers, reset the robot."""
         with torch.device(self.device):

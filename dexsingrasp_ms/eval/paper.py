@@ -101,8 +101,9 @@ ROWS: dict[str, list[Row]] = {
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
             "the R-n stages cloned from scripted-random, warm-started from D-8 (demonstrations + DAgger, RL off); "
-            "the demonstrator reaches 11 / 27 / 29 of these 100 episodes each; the R-6 file is the R-8 stage's "
-            "network, higher on R-6 validation (docs/teacher_training.md)"),
+            "the demonstrator reaches 11 / 27 / 29 of these 100 episodes each; the R-4 file is cloned on the "
+            "layouts in that reach only (--layout-side-pieces); the R-6 file is the R-8 stage's network, higher on "
+            "R-6 validation (docs/teacher_training.md)"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
             "checkpoints/student.pt (distilled from the D-n teachers only; the R-n teachers were not distilled)"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),

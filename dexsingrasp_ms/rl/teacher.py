@@ -148,6 +148,12 @@ class TeacherConfig:
     (``state_determined``; the scripted controller: its lift servo)"""
     post_success_steps: int = 10
     """an episode of labelled data stops this many steps after its first success"""
+    layout_side_pieces: tuple[str, ...] = ()
+    """R-n only: every round's episodes (demonstrations and DAgger) use only layouts whose +x and -x side
+    pieces are of one of these type pairs, written PLUS/MINUS (e.g. ``1x1/1x1 1x2/1x1``): round r's
+    episodes are the first matching seeds from seed_offset + 10000 r. Empty: every layout. The scripted
+    presses tip only 1x1 side pieces and a 1x2 along +x, so its episodes on other layouts fail whatever it
+    does; selection and evaluation still run on every layout"""
 
     # ------------------------------------------------------------------ behaviour cloning
     bc_steps: int = 8000
@@ -263,6 +269,7 @@ class TeacherConfig:
         if self.round_episodes >= 10_000 or self.demo_episodes >= 10_000:
             raise ValueError("at most 9999 episodes a round (round seeds are 10000 apart)")
         normalize_task(self.env_id)
+        self.side_piece_pairs()
         from dexsingrasp_ms.agents.leap_hand import DEFAULT_ROBOT_UID, resolve_robot_uid
         from dexsingrasp_ms.eval.policies import spec_env_kwargs, spec_robot_uids
 
@@ -290,9 +297,47 @@ class TeacherConfig:
         """Training seeds of self-imitation round k (disjoint from the rounds', RL's and selection's)."""
         return [self.seed_offset + 700_000 + 10_000 * k + i for i in range(self.sil_episodes)]
 
-    def round_seeds(self, r: int) -> list[int]:
+    def side_piece_pairs(self) -> list[tuple[int, int]]:
+        """``layout_side_pieces`` as (+x type, -x type) index pairs; a bad entry or task is a ValueError."""
+        if not self.layout_side_pieces:
+            return []
+        from dexsingrasp_ms.clutter.specs import TYPE_NAMES
+        from dexsingrasp_ms.tasks import TASK_SPECS
+
+        layout = TASK_SPECS[self.task].layout
+        if layout != "random":
+            raise ValueError(f"layout_side_pieces selects R-n layouts; {self.env_id}'s layout is {layout!r}")
+        pairs = []
+        for entry in self.layout_side_pieces:
+            names = entry.split("/")
+            if len(names) != 2 or any(n not in TYPE_NAMES for n in names):
+                raise ValueError(f"layout_side_pieces entry {entry!r} is not PLUS/MINUS with types in {TYPE_NAMES}")
+            pairs.append((TYPE_NAMES.index(names[0]), TYPE_NAMES.index(names[1])))
+        return pairs
+
+    def round_seeds(self, r: int, env=None) -> list[int]:
+        """Round r's episode seeds. With ``layout_side_pieces`` the first seeds from seed_offset + 10000 r
+        whose layout (``env.unwrapped.episode_layout``, ``env`` a single env of the task) matches."""
         n = self.demo_episodes if r == 0 else self.round_episodes
-        return [self.seed_offset + 10_000 * r + i for i in range(n)]
+        base = self.seed_offset + 10_000 * r
+        pairs = self.side_piece_pairs()
+        if not pairs:
+            return [base + i for i in range(n)]
+        if env is None:
+            raise ValueError("layout_side_pieces needs the task's env to read the seeds' layouts")
+        from dexsingrasp_ms.clutter.layout import side_piece_types
+
+        seeds = []
+        for seed in range(base, base + 10_000):
+            xy, _yaw, types = env.unwrapped.episode_layout(seed)
+            if tuple(side_piece_types(xy, types)[0].tolist()) in pairs:
+                seeds.append(seed)
+                if len(seeds) == n:
+                    return seeds
+        raise ValueError(
+            f"only {len(seeds)} of the 10000 seeds of round {r} ({base}+) have side pieces in "
+            f"{list(self.layout_side_pieces)}; {n} needed"
+        )
 
 
 def bc_fit(
@@ -441,7 +486,7 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
                 expert = _make_expert(cfg.expert)
                 beta = dapg.dagger_beta(r, cfg.beta0, cfg.beta_decay)
                 learner = PPOPolicy(model, "cpu") if r > 0 else None
-                seeds = cfg.round_seeds(r)
+                seeds = cfg.round_seeds(r, env)
                 t0 = time.perf_counter()
                 opts = dict(
                     beta=beta, action_noise=cfg.demo_noise if r == 0 else cfg.round_noise,

@@ -1,0 +1,114 @@
+"""How many irregular clutters a pinch along x could reach, by the force it takes to tip the pieces in its way.
+
+The scripted controller's strategy on D-n / R-n: tip the pieces against the target's +x and -x faces
+outward over their far edge, then pinch the target along x (the palm cannot turn: rotation is
+off). On an irregular instance (``dexsingrasp_ms.clutter.irregular``: the target a curved triangle
+enclosed by six pieces 3 mm away) this needs, for each of +x and -x:
+
+* a usable face: at least ``--min-face`` of the target's boundary whose outward normal lies within
+  45 degrees of that direction (friction 1.0: the pinch line must lie inside both contacts'
+  friction cones);
+* every neighbour touching that face tipped: tipping a piece of mass m about the line through its
+  farthest footprint point in that direction, by a horizontal push at its top (height h), takes at
+  least ``F = m g d / h`` with ``d`` the horizontal distance from its centroid to that line. This is
+  a lower bound: a press also resists with its own moment.
+
+The hand's budget for such a push (docs/teacher_training.md, "Strategies for the heavy pieces"): the
+palm's x spring gives ~9 N at the +x press, and the thumb's press at -x buckles at ~7 N.
+Pure 2D geometry (``generate_layout``, no CoACD, no simulator), ~0.4 s per instance:
+
+    python scripts/irregular_reach.py --instances 200          # the train split (seeds 0..199)
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from dexsingrasp_ms import scene_config as sc
+from dexsingrasp_ms.clutter import irregular as irr
+
+GRAVITY = 9.81
+FRICTION_CONE = np.radians(45.0)  # atan(friction 1.0)
+
+
+def boundary_samples(poly: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``step`` along a counter-clockwise polygon's boundary and their outward normals."""
+    pts, normals = [], []
+    for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
+        edge = b - a
+        length = float(np.linalg.norm(edge))
+        if length <= 0:
+            continue
+        n = max(1, int(round(length / step)))
+        pts.append(a + edge * (np.arange(n) / n)[:, None])
+        normals.append(np.repeat([[edge[1] / length, -edge[0] / length]], n, axis=0))
+    return np.concatenate(pts), np.concatenate(normals)
+
+
+def tip_force(poly: np.ndarray, sign: int, height: float, density: float) -> float:
+    """Least horizontal push (N) at the top that tips the prism ``poly`` x ``height`` over its
+    farthest footprint point in direction ``sign`` * x."""
+    mass = irr.polygon_area(poly) * height * density
+    c = irr.polygon_centroid(poly)
+    d = poly[:, 0].max() - c[0] if sign > 0 else c[0] - poly[:, 0].min()
+    return float(mass * GRAVITY * d / height)
+
+
+def x_pinch_needs(polygons: list[np.ndarray], height: float, kerf: float, min_face: float = 0.015,
+                  step: float = 0.002) -> dict[int, list[float] | None]:  # fmt: skip
+    """For +x (1) and -x (-1): the tip forces (N) of the neighbours touching the target's face in that
+    direction, or None where the target has less than ``min_face`` of such face. ``polygons[0]`` is
+    the target, the rest its neighbours (a layout's ``polygons``)."""
+    pts, normals = boundary_samples(polygons[0], step)
+    owner = np.full(len(pts), -1)
+    for k, q in enumerate(polygons[1:]):
+        owner[irr.points_polygon_distance(pts, q) <= kerf + 0.001] = k
+    out: dict[int, list[float] | None] = {}
+    for sign in (1, -1):
+        face = sign * normals[:, 0] >= np.cos(FRICTION_CONE)
+        if face.sum() * step < min_face:
+            out[sign] = None
+            continue
+        touching = np.unique(owner[face & (owner >= 0)])
+        out[sign] = [tip_force(polygons[1 + k], sign, height, sc.OBSTACLE_DENSITY) for k in touching]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--instances", type=int, default=200, help="layouts of seeds 0..N-1 (the train split)")
+    ap.add_argument("--first-seed", type=int, default=0, help="1000000: the test split")
+    ap.add_argument("--min-face", type=float, default=0.015, help="least usable face length (m)")
+    ap.add_argument("--budget", type=float, nargs=2, default=(9.0, 7.0), metavar=("PLUS_X", "MINUS_X"),
+                    help="the pushes the hand has at +x (palm spring) and -x (thumb), N")  # fmt: skip
+    args = ap.parse_args()
+    if args.instances < 1:
+        raise SystemExit(f"--instances must be >= 1, got {args.instances}")
+    p = irr.IrregularParams()
+    worst = {1: [], -1: []}
+    pinchable = within = 0
+    for seed in range(args.first_seed, args.first_seed + args.instances):
+        needs = x_pinch_needs(irr.generate_layout(seed, p).polygons, p.height, p.kerf, args.min_face)
+        if needs[1] is None or needs[-1] is None:
+            continue
+        pinchable += 1
+        w = {s: max(needs[s], default=0.0) for s in (1, -1)}
+        for s in (1, -1):
+            worst[s].append(w[s])
+        within += int(w[1] <= args.budget[0] and w[-1] <= args.budget[1])
+    n = args.instances
+    print(f"instances (seeds {args.first_seed}..{args.first_seed + n - 1}): {n}")
+    print(f"target faces within 45 deg of both +x and -x (>= {args.min_face * 100:.1f} cm each): {pinchable}")
+    for s, name in ((1, "+x"), (-1, "-x")):
+        if worst[s]:
+            q = np.percentile(worst[s], [0, 25, 50, 75, 100])
+            print(f"{name}: heaviest piece's tip force, N (min / 25% / median / 75% / max): "
+                  + " / ".join(f"{v:.1f}" for v in q))  # fmt: skip
+    print(f"both sides within the budget (+x <= {args.budget[0]:g} N, -x <= {args.budget[1]:g} N): "
+          f"{within} of {n} ({100.0 * within / n:.1f}%)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
