@@ -138,3 +138,13 @@ def test_teacher_algo_passes_teacher_configs_and_keeps_every_stage(tmp_path):
     for s in ("SO", "D4", "D8"):
         assert (tmp_path / f"teacher_{s}.pt").read_text() == f"DexSinGrasp-{s}"
         assert state["teachers"][s] == str(tmp_path / f"teacher_{s}.pt")
+
+
+def test_teacher_layout_side_pieces_reach_the_random_stages_only(tmp_path):
+    stub = StubTrainer()
+    teacher = TeacherConfig(layout_side_pieces=("1x1/1x1", "1x2/1x1"))
+    cfg = CurriculumConfig(run_dir=str(tmp_path), stages=("D8", "R4", "R6"), algo="teacher", teacher=teacher)
+    run_curriculum(cfg, train_fn=stub, require_random_data=False)
+    assert [c.layout_side_pieces for c in stub.calls] == [(), ("1x1/1x1", "1x2/1x1"), ("1x1/1x1", "1x2/1x1")]
+    for c in stub.calls:
+        c.validate()  # the dense stage's config no longer carries the R-n-only option

@@ -386,7 +386,8 @@ class DexSinGraspEnv(BaseEnv):
         first draw. The env's own RNG state is left as it was."""
         if self.num_envs != 1:
             raise ValueError(f"episode_layout is the layout of a single env's seeded reset; num_envs={self.num_envs}")
-        with torch.random.fork_rng(devices=[]):
+        dev = torch.device(self.device)
+        with torch.random.fork_rng(devices=[dev.index or 0] if dev.type == "cuda" else []):
             torch.manual_seed(int(seed))
             return self.sample_layout(1)
 

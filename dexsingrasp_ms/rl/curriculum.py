@@ -70,7 +70,8 @@ class CurriculumConfig:
     algo: Literal["ppo", "teacher"] = "ppo"
     """stage trainer: our PPO, or the CPU teacher trainer (demonstrations + DAgger + DAPG)"""
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
-    """teacher-trainer settings shared by all stages (with --algo teacher)"""
+    """teacher-trainer settings shared by all stages (with --algo teacher; --teacher.layout-side-pieces applies
+    to the R-n stages only)"""
 
     def stage_list(self) -> tuple[str, ...]:
         stages = tuple(self.stages) if self.stages else ORDERS[self.order]
@@ -146,7 +147,9 @@ def run_curriculum(
         )  # fmt: skip
         if teacher:
             budget = cfg.stage_iterations.get(stage, cfg.teacher.rl_iterations)
-            stage_cfg = replace(cfg.teacher, rl_iterations=budget, **common)
+            # --teacher.layout-side-pieces picks R-n layouts: the other stages run on every layout
+            sides = cfg.teacher.layout_side_pieces if TASK_SPECS[stage].layout == "random" else ()
+            stage_cfg = replace(cfg.teacher, rl_iterations=budget, layout_side_pieces=sides, **common)
         else:
             budget = cfg.stage_iterations.get(stage, cfg.iterations)
             stage_cfg = replace(cfg.ppo, iterations=budget, **common)
