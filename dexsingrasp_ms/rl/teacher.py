@@ -49,7 +49,8 @@ After every round (and every ``eval_every`` RL iterations) the deterministic pol
 with :func:`dexsingrasp_ms.eval.runner.evaluate_task` on ``eval_episodes`` seeds from
 ``eval_seed`` (train arrangements for R-n), and the best (SR, then AS) is kept as ``best.pt``.
 
-Seeds: round r's episode i resets with ``seed_offset + 10_000 r + i``; RL episodes start from seed
+Seeds: round r's episode i resets with ``seed_offset + 10_000 r + i`` (with ``layout_side_pieces``: the
+i-th seed from ``seed_offset + 10_000 r`` whose layout matches); RL episodes start from seed
 ``seed_offset + 500_000``; selection uses ``eval_seed``.. (900_000..); ``scripts/evaluate.py``'s
 default test seeds 0..99 are never trained on.
 
