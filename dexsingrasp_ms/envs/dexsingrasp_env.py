@@ -383,7 +383,7 @@ class DexSinGraspEnv(BaseEnv):
         """The cuboid layout (xy (1, 8, 2), yaw (1, 8), types (1, 8)) that ``reset(seed=seed)`` of a
         single env places, drawn without resetting or stepping: ManiSkill runs
         ``_initialize_episode`` under ``torch.manual_seed(seed)``, and :meth:`sample_layout` is its
-        first draw. The env's own RNG state is left as it was."""
+        first draw. Torch's RNG state (and the env's) is left as it was."""
         if self.num_envs != 1:
             raise ValueError(f"episode_layout is the layout of a single env's seeded reset; num_envs={self.num_envs}")
         dev = torch.device(self.device)
