@@ -125,7 +125,9 @@ ROWS: dict[str, list[Row]] = {
         Row("GraspReward-Only", "GraspReward-Only", {"Irregular": GRO}, "as in the dense table"),
         Row("Multi-Stage", "Multi-Stage", {"Irregular": MS}, "as in the dense table"),
         Row("Ours (Teacher, D-8, zero-shot)", "Ours (Teacher, D-8 Finetuned)",
-            {"Irregular": "ckpt:checkpoints/teacher_D8.pt"}, "not fine-tuned on the 200 train instances",
+            {"Irregular": "ckpt:checkpoints/teacher_D8.pt"},
+            "not fine-tuned on the 200 train instances (no demonstrator: the scripted x pinch is within the hand's "
+            "forces on at most 4 of these 50, scripts/irregular_reach.py)",
             missing="the fine-tuning on the 200 train instances"),
         Row("Ours (Student, zero-shot)", "Ours (Student, D-8 Finetuned)", {"Irregular": STUDENT},
             "checkpoints/student.pt, distilled from the D-n teachers, not fine-tuned on irregular clutter",
