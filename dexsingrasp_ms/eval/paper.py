@@ -83,6 +83,10 @@ _TEACHER_NOTE = (
     "per-task teachers checkpoints/teacher_<TASK>.pt (demonstrations + DAgger, RL off; D-4 / D-6 / D-8 cloned "
     "from scripted-fast, R-4 / R-6 / R-8 from scripted-random, SO from scripted)"
 )
+_XARM_NOTE = (
+    "no training; the hand on the xArm6 (robot_uids=xarm6_leap_hand, IK-driven palm), "
+    "SingulateGraspParams.for_arm(): the same strategy as scripted, a press and timing model for the stiff palm"
+)
 ROWS: dict[str, list[Row]] = {
     "dense": [
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in DENSE},
@@ -95,6 +99,7 @@ ROWS: dict[str, list[Row]] = {
         Row("Scripted controller (ours)", None, {t: "scripted" for t in DENSE}, "no training; the demonstrator"),
         Row("Scripted controller, fast (ours)", None, {t: "scripted-fast" for t in DENSE},
             "no training; SingulateGraspParams.fast(), the D-n teachers' demonstrator"),
+        Row("Scripted controller, xArm6 (ours)", None, {t: "scripted-xarm" for t in DENSE}, _XARM_NOTE),
     ],
     "random": [
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in RANDOM}, "as in the dense table"),
@@ -109,6 +114,9 @@ ROWS: dict[str, list[Row]] = {
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),
         Row("Scripted controller, random (ours)", None, {t: "scripted-random" for t in RANDOM},
             "no training; SingulateGraspParams.for_random(), presses made for the R-n pieces"),
+        Row("Scripted controller, xArm6 (ours)", None, {t: "scripted-xarm" for t in RANDOM},
+            _XARM_NOTE + "; its stiff palm tips pieces the floating palm's ~9 N spring cannot "
+            "(docs/teacher_training.md, \"The R-n pieces on the xArm6\")"),
     ],
     "curriculum": [
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
