@@ -106,3 +106,12 @@ def test_a_baseline_row_is_placed_beside_the_papers():
     assert lines == ["Evaluation on dense arrangements: D4 SR 25 (66) AS 240 (202)",
                      "Evaluation on random arrangements: R4 SR 0 (73) AS 300 (179)"]  # fmt: skip
     assert paper_numbers("Nobody", {"D4": dict(sr=1.0, **{"as": 1.0})}) == []
+
+
+def test_the_xarm_rows_run_the_hand_on_the_arm():
+    from dexsingrasp_ms.eval.policies import spec_env_kwargs
+
+    for table in ("dense", "random"):
+        (row,) = [r for r in ROWS[table] if "xArm6" in r.name]
+        assert row.paper is None and set(row.specs) == set(TABLES[table].tasks)
+        assert all(spec_env_kwargs(s) == {"robot_uids": "xarm6_leap_hand"} for s in row.specs.values())
