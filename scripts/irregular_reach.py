@@ -18,6 +18,7 @@ palm's x spring gives ~9 N at the +x press, and the thumb's press at -x buckles 
 Pure 2D geometry (``generate_layout``, no CoACD, no simulator), ~0.4 s per instance:
 
     python scripts/irregular_reach.py --instances 200          # the train split (seeds 0..199)
+    python scripts/irregular_reach.py --sweep 9 14 20 30       # the count at other budgets (N, both sides)
 """
 
 from __future__ import annotations
@@ -76,6 +77,13 @@ def x_pinch_needs(polygons: list[np.ndarray], height: float, kerf: float, min_fa
     return out
 
 
+def count_within(worst: list[tuple[float, float] | None], plus_x: float, minus_x: float) -> int:
+    """How many instances a pinch along x reaches with pushes of ``plus_x`` / ``minus_x`` N: ``worst`` has
+    per instance the heaviest tip force on the +x and -x faces (0 where no piece touches that face), or
+    None where the target lacks a usable face on either side."""
+    return sum(w is not None and w[0] <= plus_x and w[1] <= minus_x for w in worst)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--instances", type=int, default=200, help="layouts of seeds 0..N-1 (the train split)")
@@ -83,32 +91,36 @@ def main() -> None:
     ap.add_argument("--min-face", type=float, default=0.015, help="least usable face length (m)")
     ap.add_argument("--budget", type=float, nargs=2, default=(9.0, 7.0), metavar=("PLUS_X", "MINUS_X"),
                     help="the pushes the hand has at +x (palm spring) and -x (thumb), N")  # fmt: skip
+    ap.add_argument("--sweep", type=float, nargs="+", default=(), metavar="N",
+                    help="also count the instances within these budgets (N, the same on both sides)")  # fmt: skip
     args = ap.parse_args()
+    if any(b < 0 for b in (*args.budget, *args.sweep)):
+        raise SystemExit(f"budgets must be >= 0 N, got --budget {args.budget} --sweep {args.sweep}")
     if args.instances < 1:
         raise SystemExit(f"--instances must be >= 1, got {args.instances}")
     p = irr.IrregularParams()
-    worst = {1: [], -1: []}
-    pinchable = within = 0
+    worst: list[tuple[float, float] | None] = []
     for seed in range(args.first_seed, args.first_seed + args.instances):
         needs = x_pinch_needs(irr.generate_layout(seed, p).polygons, p.height, p.kerf, args.min_face)
         if needs[1] is None or needs[-1] is None:
+            worst.append(None)
             continue
-        pinchable += 1
-        w = {s: max(needs[s], default=0.0) for s in (1, -1)}
-        for s in (1, -1):
-            worst[s].append(w[s])
-        within += int(w[1] <= args.budget[0] and w[-1] <= args.budget[1])
+        worst.append((max(needs[1], default=0.0), max(needs[-1], default=0.0)))
     n = args.instances
+    pinchable = [w for w in worst if w is not None]
     print(f"instances (seeds {args.first_seed}..{args.first_seed + n - 1}): {n}")
-    print(f"target faces within 45 deg of both +x and -x (>= {args.min_face * 100:.1f} cm each): {pinchable}")
-    for s, name in ((1, "+x"), (-1, "-x")):
-        if worst[s]:
-            q = np.percentile(worst[s], [0, 25, 50, 75, 100])
+    print(f"target faces within 45 deg of both +x and -x (>= {args.min_face * 100:.1f} cm each): {len(pinchable)}")
+    for s, name in ((0, "+x"), (1, "-x")):
+        if pinchable:
+            q = np.percentile([w[s] for w in pinchable], [0, 25, 50, 75, 100])
             print(f"{name}: heaviest piece's tip force, N (min / 25% / median / 75% / max): "
                   + " / ".join(f"{v:.1f}" for v in q))  # fmt: skip
+    within = count_within(worst, *args.budget)
     print(f"both sides within the budget (+x <= {args.budget[0]:g} N, -x <= {args.budget[1]:g} N): "
           f"{within} of {n} ({100.0 * within / n:.1f}%)")  # fmt: skip
-
+    for b in args.sweep:
+        k = count_within(worst, b, b)
+        print(f"both sides within {b:g} N: {k} of {n} ({100.0 * k / n:.1f}%)")
 
 if __name__ == "__main__":
     main()

@@ -394,3 +394,9 @@ def test_irregular_reach_tip_forces_and_faces_against_hand_computed_values():
     # +-x: normals 68 degrees off x) has no face to pinch on either side
     diamond = np.array([[0.05, 0.0], [0.0, 0.02], [-0.05, 0.0], [0.0, -0.02]])
     assert script.x_pinch_needs([diamond, plus], h, kerf) == {1: None, -1: None}
+    # the count within a budget: both sides' heaviest pieces at most the push, unpinchable instances never
+    worst = [(3.7, 6.0), None, (9.5, 2.0), (0.0, 0.0), (14.0, 14.0)]
+    assert script.count_within(worst, 9.0, 7.0) == 2
+    assert script.count_within(worst, 14.0, 14.0) == 4
+    assert script.count_within(worst, 1e9, 1e9) == 4
+    assert script.count_within(worst, 0.0, 0.0) == 1
