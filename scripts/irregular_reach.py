@@ -19,6 +19,7 @@ Pure 2D geometry (``generate_layout``, no CoACD, no simulator), ~0.4 s per insta
 
     python scripts/irregular_reach.py --instances 200          # the train split (seeds 0..199)
     python scripts/irregular_reach.py --sweep 9 14 20 30       # the count at other budgets (N, both sides)
+    python scripts/irregular_reach.py --axes 12                # best of 12 pinch axes (a palm free to turn)
 """
 
 from __future__ import annotations
@@ -77,11 +78,19 @@ def x_pinch_needs(polygons: list[np.ndarray], height: float, kerf: float, min_fa
     return out
 
 
-def count_within(worst: list[tuple[float, float] | None], plus_x: float, minus_x: float) -> int:
-    """How many instances a pinch along x reaches with pushes of ``plus_x`` / ``minus_x`` N: ``worst`` has
-    per instance the heaviest tip force on the +x and -x faces (0 where no piece touches that face), or
-    None where the target lacks a usable face on either side."""
-    return sum(w is not None and w[0] <= plus_x and w[1] <= minus_x for w in worst)
+def rotated(polygons: list[np.ndarray], angle: float) -> list[np.ndarray]:
+    """The polygons turned by ``-angle`` about the origin: a pinch along ``(cos angle, sin angle)``
+    becomes a pinch along x."""
+    c, s = np.cos(angle), np.sin(angle)
+    turn = np.array([[c, -s], [s, c]])  # row vectors times turn = rotation by -angle
+    return [q @ turn for q in polygons]
+
+
+def count_within(candidates: list[list[tuple[float, float]]], plus_x: float, minus_x: float) -> int:
+    """How many instances a pinch reaches with pushes of ``plus_x`` / ``minus_x`` N: ``candidates`` has per
+    instance one (+x, -x) pair per pinch axis with a usable face on both sides, each the heaviest tip
+    force on that side's face (0 where no piece touches it); an instance counts if any pair fits."""
+    return sum(any(w[0] <= plus_x and w[1] <= minus_x for w in pairs) for pairs in candidates)
 
 
 def main() -> None:
@@ -91,35 +100,44 @@ def main() -> None:
     ap.add_argument("--min-face", type=float, default=0.015, help="least usable face length (m)")
     ap.add_argument("--budget", type=float, nargs=2, default=(9.0, 7.0), metavar=("PLUS_X", "MINUS_X"),
                     help="the pushes the hand has at +x (palm spring) and -x (thumb), N")  # fmt: skip
+    ap.add_argument("--axes", type=int, default=1,
+                    help="pinch axes tried per instance, 180/N degrees apart from x; an instance counts if one of "
+                         "them is within the budget (1: along x only, the palm cannot turn)")  # fmt: skip
     ap.add_argument("--sweep", type=float, nargs="+", default=(), metavar="N",
                     help="also count the instances within these budgets (N, the same on both sides)")  # fmt: skip
     args = ap.parse_args()
     if any(b < 0 for b in (*args.budget, *args.sweep)):
         raise SystemExit(f"budgets must be >= 0 N, got --budget {args.budget} --sweep {args.sweep}")
+    if args.axes < 1:
+        raise SystemExit(f"--axes must be >= 1, got {args.axes}")
     if args.instances < 1:
         raise SystemExit(f"--instances must be >= 1, got {args.instances}")
     p = irr.IrregularParams()
-    worst: list[tuple[float, float] | None] = []
+    candidates: list[list[tuple[float, float]]] = []
     for seed in range(args.first_seed, args.first_seed + args.instances):
-        needs = x_pinch_needs(irr.generate_layout(seed, p).polygons, p.height, p.kerf, args.min_face)
-        if needs[1] is None or needs[-1] is None:
-            worst.append(None)
-            continue
-        worst.append((max(needs[1], default=0.0), max(needs[-1], default=0.0)))
+        polygons = irr.generate_layout(seed, p).polygons
+        pairs = []
+        for k in range(args.axes):
+            needs = x_pinch_needs(rotated(polygons, np.pi * k / args.axes), p.height, p.kerf, args.min_face)
+            if needs[1] is not None and needs[-1] is not None:
+                pairs.append((max(needs[1], default=0.0), max(needs[-1], default=0.0)))
+        candidates.append(pairs)
     n = args.instances
-    pinchable = [w for w in worst if w is not None]
+    # per pinchable instance, its easiest axis (the least push on its heavier side)
+    easiest = [min(pairs, key=max) for pairs in candidates if pairs]
     print(f"instances (seeds {args.first_seed}..{args.first_seed + n - 1}): {n}")
-    print(f"target faces within 45 deg of both +x and -x (>= {args.min_face * 100:.1f} cm each): {len(pinchable)}")
+    axes = "" if args.axes == 1 else f", on one of {args.axes} pinch axes"
+    print(f"target faces within 45 deg of both sides (>= {args.min_face * 100:.1f} cm each){axes}: {len(easiest)}")
     for s, name in ((0, "+x"), (1, "-x")):
-        if pinchable:
-            q = np.percentile([w[s] for w in pinchable], [0, 25, 50, 75, 100])
+        if easiest:
+            q = np.percentile([w[s] for w in easiest], [0, 25, 50, 75, 100])
             print(f"{name}: heaviest piece's tip force, N (min / 25% / median / 75% / max): "
                   + " / ".join(f"{v:.1f}" for v in q))  # fmt: skip
-    within = count_within(worst, *args.budget)
+    within = count_within(candidates, *args.budget)
     print(f"both sides within the budget (+x <= {args.budget[0]:g} N, -x <= {args.budget[1]:g} N): "
           f"{within} of {n} ({100.0 * within / n:.1f}%)")  # fmt: skip
     for b in args.sweep:
-        k = count_within(worst, b, b)
+        k = count_within(candidates, b, b)
         print(f"both sides within {b:g} N: {k} of {n} ({100.0 * k / n:.1f}%)")
 
 if __name__ == "__main__":

@@ -395,8 +395,12 @@ def test_irregular_reach_tip_forces_and_faces_against_hand_computed_values():
     diamond = np.array([[0.05, 0.0], [0.0, 0.02], [-0.05, 0.0], [0.0, -0.02]])
     assert script.x_pinch_needs([diamond, plus], h, kerf) == {1: None, -1: None}
     # the count within a budget: both sides' heaviest pieces at most the push, unpinchable instances never
-    worst = [(3.7, 6.0), None, (9.5, 2.0), (0.0, 0.0), (14.0, 14.0)]
-    assert script.count_within(worst, 9.0, 7.0) == 2
-    assert script.count_within(worst, 14.0, 14.0) == 4
-    assert script.count_within(worst, 1e9, 1e9) == 4
-    assert script.count_within(worst, 0.0, 0.0) == 1
+    candidates = [[(3.7, 6.0)], [], [(9.5, 2.0)], [(0.0, 0.0)], [(14.0, 14.0)], [(20.0, 1.0), (1.0, 8.0)]]
+    assert script.count_within(candidates, 9.0, 7.0) == 2
+    assert script.count_within(candidates, 9.0, 8.0) == 3  # the second axis of the last instance fits
+    assert script.count_within(candidates, 14.0, 14.0) == 5
+    assert script.count_within(candidates, 1e9, 1e9) == 5
+    assert script.count_within(candidates, 0.0, 0.0) == 1
+    # a turned pinch axis: along -x (a half turn) the +x slab is the far side's piece and tips the other way
+    turned = script.x_pinch_needs(script.rotated([target, plus], np.pi), h, kerf)
+    assert turned[1] == [] and turned[-1] == [pytest.approx(script.tip_force(plus, 1, h, 1000.0))]
