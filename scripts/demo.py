@@ -62,11 +62,14 @@ def main():
     out.mkdir(parents=True, exist_ok=True)
     env_id = f"DexSinGrasp-{args.task}"
 
-    env = gym.make(env_id, obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_mode="rgb_array")
+    policy = make_policy(args.policy, 1)
+    # the env options the policy was made for (its hand, the rotation action, the student's point clouds)
+    env_kwargs = dict(obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_mode="rgb_array")
+    env_kwargs.update(getattr(policy, "env_kwargs", None) or {})
+    env = gym.make(env_id, **env_kwargs)
     name = f"{env_id}_seed{args.seed}"
     env = RecordEpisode(env, str(out), save_trajectory=True, save_video=True, trajectory_name=name, video_fps=30)
     obs, _ = env.reset(seed=args.seed)
-    policy = make_policy(args.policy, 1)
     policy.reset()
     steps = 0
     while True:

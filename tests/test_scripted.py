@@ -1,5 +1,7 @@
 """The scripted singulate-and-grasp controller (``SingulateGraspPolicy``) on the CPU simulator."""
 
+import math
+
 import gymnasium as gym
 import pytest
 import torch
@@ -256,3 +258,57 @@ def test_a_drag_that_tipped_nothing_is_retried_once_with_the_press_raised():
             assert policy.phase() == ["xm_raise", "xm_raise"]
     policy.reset()
     assert not policy.retried.any() and policy.press_dz.abs().max() == 0.0
+
+
+def test_quarter_turn_tips_the_y_pieces_where_an_x_piece_lies_radially():
+    """``turn_to_y`` (``scripted-random-turn``), batched over three layouts: env 0 has a radial +x piece
+    (centre 0.145 m away) and both ±y pieces along the target (0.10 m): it starts in the ``turn`` phase,
+    turns its yaw target at the full rate towards +pi/2, its palm heads for the +x press point turned onto
+    +y, and its press shift reads the ±y slots. Env 1 (every piece along the target) and env 2 (radial
+    pieces on both axes) go straight to ``xp_approach`` with exactly the actions of ``scripted-random``."""
+    from dexsingrasp_ms.control import PALM_STEP
+
+    sings = [(0.145, 0.10, 0.09, 0.11), (0.10, 0.10, 0.10, 0.10), (0.145, 0.145, 0.10, 0.10)]
+    obs = torch.cat([_obs_at(1, sing=s) for s in sings])
+    turn = SingulateGraspPolicy(3, SingulateGraspParams.for_random(turn_to_y=True))
+    plain = SingulateGraspPolicy(3, SingulateGraspParams.for_random())
+    assert turn.phase_names == ["turn"] + plain.phase_names
+    a_turn, a_plain = turn(obs), plain(obs)
+    assert turn.turned.tolist() == [True, False, False]
+    assert turn.phase() == ["turn", "xp_approach", "xp_approach"]
+    torch.testing.assert_close(a_turn[1:], a_plain[1:], rtol=0, atol=0)
+    assert a_turn[0, 5] == 1.0 and a_turn[0, 3:5].abs().max() == 0 and a_turn[1:, 3:6].abs().max() == 0
+    assert turn.yaw_target[0] == pytest.approx(3.0 / 60)
+    # env 0 aims at (target x - palm_y, target y + xp_x): the palm moves +y, the plain palm +x
+    palm = a_turn[0, :2] * PALM_STEP
+    assert palm[1] > 0.2 and palm[1] > 3 * palm[0].abs() and a_plain[0, 0] > 0.5
+    xp = turn.phase_names.index("xp_press")
+    # env 0's +x press follows slot 1 (+y, 0.10 m: no shift), not slot 0 (0.145 m: the 1.5 cm cap)
+    assert turn.press_shift[:, xp].tolist() == pytest.approx([0.0, 0.0, 0.015])
+    # the executed yaw action is re-integrated like the palm's: half the rate executed, half the step
+    turn.executed(torch.cat([a_turn[:1] * torch.tensor([1.0] * 5 + [0.5] + [1.0] * 16), a_turn[1:]]))
+    assert turn.yaw_target[0] == pytest.approx(0.5 * 3.0 / 60)
+
+
+def test_the_turn_spec_runs_with_the_rotation_action_and_turns_the_palm():
+    """``scripted-random-turn`` asks for the rotation action (its env options), and on an R-4 layout with a
+    radial ±x piece (train split, seed 7005) the palm's yaw joint reaches a quarter turn before the +x press
+    and holds it."""
+    from dexsingrasp_ms.eval.policies import make_policy, spec_env_kwargs
+
+    kwargs = spec_env_kwargs("scripted-random-turn")
+    assert kwargs == {"action_config": {"enable_rotation": True}}
+    env = gym.make("DexSinGrasp-R4", obs_mode="state", split="train", reward_mode="sparse", **kwargs)
+    try:
+        obs, _ = env.reset(seed=7005)
+        policy = make_policy("scripted-random-turn", 1)
+        yaws = {}
+        for _ in range(90):
+            action = policy(obs)
+            phase = policy.phase()[0]
+            obs, *_ = env.step(action)
+            yaws.setdefault(phase, []).append(float(env.unwrapped.agent.robot.get_qpos()[0, 5]))
+        assert bool(policy.turned[0])
+        assert min(yaws["xp_press"]) > 1.3 and max(abs(y - math.pi / 2) for y in yaws["xp_drag"]) < 0.1
+    finally:
+        env.close()

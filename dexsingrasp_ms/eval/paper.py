@@ -81,7 +81,7 @@ MS = "multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.16"
 STUDENT = "student:checkpoints/student.pt"
 _TEACHER_NOTE = (
     "per-task teachers checkpoints/teacher_<TASK>.pt (demonstrations + DAgger, RL off; D-4 / D-6 / D-8 cloned "
-    "from scripted-fast, R-4 / R-6 / R-8 from scripted-random, SO from scripted)"
+    "from scripted-fast, R-4 / R-6 / R-8 from scripted-random-turn with the rotation action on, SO from scripted)"
 )
 _XARM_NOTE = (
     "no training; the hand on the xArm6 (robot_uids=xarm6_leap_hand, IK-driven palm), "
@@ -105,15 +105,18 @@ ROWS: dict[str, list[Row]] = {
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in RANDOM}, "as in the dense table"),
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
-            "the R-n stages cloned from scripted-random, warm-started from D-8 (demonstrations + DAgger, RL off); "
-            "the demonstrator reaches 11 / 27 / 29 of these 100 episodes each; the R-4 file is cloned on the "
-            "layouts in that reach only (--layout-side-pieces); the R-6 file is the R-8 stage's network, higher on "
-            "R-6 validation (docs/teacher_training.md)"),
+            "the R-n stages cloned from scripted-random-turn (rotation action on; 400 demonstrations, RL off), "
+            "R-8 warm-started from the R-8 stage before, R-6 and R-4 from the new R-8 stage; the demonstrator "
+            "solves 19 / 32 / 33 of these 100 episodes (docs/teacher_training.md, \"A quarter turn\")"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
             "checkpoints/student.pt (distilled from the D-n teachers only; the R-n teachers were not distilled)"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),
         Row("Scripted controller, random (ours)", None, {t: "scripted-random" for t in RANDOM},
             "no training; SingulateGraspParams.for_random(), presses made for the R-n pieces"),
+        Row("Scripted controller, quarter turn (ours)", None, {t: "scripted-random-turn" for t in RANDOM},
+            "no training; for_random(turn_to_y=True), rotation action on: where a ±x piece lies radially and "
+            "both ±y pieces along the target, the palm turns a quarter turn and tips the ±y pieces "
+            "(docs/teacher_training.md, \"A quarter turn\")"),
         Row("Scripted controller, xArm6 (ours)", None, {t: "scripted-xarm" for t in RANDOM},
             _XARM_NOTE + "; its stiff palm tips pieces the floating palm's ~9 N spring cannot "
             "(docs/teacher_training.md, \"The R-n pieces on the xArm6\")"),
@@ -122,7 +125,7 @@ ROWS: dict[str, list[Row]] = {
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
             {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE + RANDOM},
             "the shipped curriculum stages (D-4 / D-6 / D-8 cloned from scripted-fast, R-4 / R-6 / R-8 from "
-            "scripted-random, the R-6 file being the R-8 stage's network; the other rows' stages from scripted)"),
+            "scripted-random-turn; the other rows' stages from scripted)"),
         Row("Training from scratch", "Training from scratch",
             {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE + RANDOM},
             "each task by the same trainer and per-stage budget, no warm start"),

@@ -23,6 +23,10 @@ spec                               policy
 ``scripted-random-inner``          ``scripted-random`` with the +x press 1 cm further in (``xp_x``
                                    0.058): a 2 cm margin to where an outward error makes it fail
                                    (an R-4 probe, docs/teacher_training.md)
+``scripted-random-turn``           ``scripted-random`` that turns the palm a quarter turn and tips
+                                   the ±y pieces where a ±x piece lies radially and both ±y pieces
+                                   along the target (``turn_to_y``); runs with the palm's rotation
+                                   action on (``action_config={"enable_rotation": True}``)
 ``zero``                           all-zero actions (the hand holds still; never succeeds)
 ``ckpt:PATH``                      a PPO checkpoint through ``dexsingrasp_ms.rl.load_policy``
 ``multistage:SING.pt,GRASP.pt``    ``dexsingrasp_ms.rl.MultiStagePolicy`` of two checkpoints
@@ -49,7 +53,7 @@ import torch
 
 BASELINE_SPECS = (
     "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "scripted-fast",
-    "scripted-random", "scripted-random-inner", "topdown", "zero",
+    "scripted-random", "scripted-random-inner", "scripted-random-turn", "topdown", "zero",
 )  # fmt: skip
 #: the singulate-and-grasp controller's specs: spec -> (``SingulateGraspParams`` class method building its
 #: parameters ("": the class itself), keyword arguments, the env options it is made for ({}: the default hand))
@@ -62,10 +66,11 @@ _SCRIPTED = {
     "scripted-fast": ("fast", {}, {}),
     "scripted-random": ("for_random", {}, {}),
     "scripted-random-inner": ("for_random", {"xp_x": 0.058}, {}),
+    "scripted-random-turn": ("for_random", {"turn_to_y": True}, {"action_config": {"enable_rotation": True}}),
 }
 SPEC_HELP = (
     "scripted | scripted-singulation | scripted-low | scripted-xarm | scripted-locked | scripted-fast | "
-    "scripted-random | scripted-random-inner | topdown | "
+    "scripted-random | scripted-random-inner | scripted-random-turn | topdown | "
     "zero | ckpt:PATH | "
     "multistage:SING.pt,GRASP.pt[,THRESHOLD] | "
     "student:PATH"
@@ -139,7 +144,7 @@ def policy_label(spec: str) -> str:
         return {"scripted": "Scripted", "scripted-singulation": "ScriptedSingulation", "scripted-low": "ScriptedLow",
                 "scripted-xarm": "ScriptedXArm", "scripted-locked": "ScriptedLocked", "scripted-fast": "ScriptedFast",
                 "scripted-random": "ScriptedRandom", "scripted-random-inner": "ScriptedRandomInner",
-                "topdown": "TopDown",
+                "scripted-random-turn": "ScriptedRandomTurn", "topdown": "TopDown",
                 "zero": "Zero"}[spec]  # fmt: skip
     kind, _, rest = spec.partition(":")
     if kind == "ckpt":

@@ -54,9 +54,13 @@ from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms.envs.observation import OBS_SLICES, unscale_joint_pos
 from dexsingrasp_ms.policies.scripted import PALM_POINT_OFFSET, finger_action
 from dexsingrasp_ms.robot_description import HAND_JOINT_LIMITS, ROOT_JOINT_NAMES, ROOT_JOINT_TABLE
+from dexsingrasp_ms.scene_config import CONTROL_FREQ
 
 _FINGER_LIMITS = torch.tensor(HAND_JOINT_LIMITS, dtype=torch.float32)
 _ROOT_LIMITS = torch.tensor([ROOT_JOINT_TABLE[n][2:4] for n in ROOT_JOINT_NAMES[:3]], dtype=torch.float32)
+
+_ROT_STEP = ctl.ROT_STEP_SCALE / CONTROL_FREQ  # rad of yaw target per unit action
+_YAW_LIMIT = ROOT_JOINT_TABLE["root_yaw_joint"][3]  # the yaw joint's limits are +-pi: obs value 1 is pi
 
 #: palm modes
 MOVE, PRESS = 0, 1
@@ -97,6 +101,19 @@ class SingulateGraspParams:
     side_slots: tuple = (0, 2)
     """``singulation_dist`` slots of the +x and -x side pieces (R-n: the sides are slots 0..3, +x first)."""
     side_ref: float = 0.10
+    turn_to_y: bool = False
+    """R-n: where a ±x side piece's centre lies farther than ``turn_radius`` from the target's (a piece
+    lying radially, too heavy to tip) and both ±y side pieces' nearer, turn the palm a quarter turn
+    first (yaw +pi/2, in a ``turn`` phase) and tip the ±y pieces instead: the fingers take +y, the thumb
+    -y, and every x offset of the phases runs along +y. Needs the palm's rotation action
+    (``action_config={"enable_rotation": True}``); off: the phases, and every action, as without it."""
+    turn_radius: float = 0.12
+    side_slots_y: tuple = (1, 3)
+    """``singulation_dist`` slots of the +y and -y side pieces (R-n: slots 0..3 are +x, +y, -x, -y)."""
+    turn_steps: int = 45
+    turn_tol: float = 0.05
+    """the ``turn`` phase ends once the palm's yaw is within this many radians of the goal and the palm
+    has arrived above the +x press (or after ``turn_steps``)."""
     retry_press_dz: tuple | None = None
     """if set, (+x, -x): a drag after which no neighbour's centre distance grew by ``tipped_rise`` (nothing
     tipped: the tips stuck or slid over the top) is tried once more from its approach, that side's press
@@ -360,8 +377,10 @@ class SingulateGraspPolicy:
         rest = p.rest_fingers
         # name, duration, palm goal x (None: hold) and z, mode, fingers, rate, exit when palm z below;
         # MOVE phases listed in ``arrive`` also end once the palm has arrived
-        arrive = ("xp_approach", "xm_raise", "xm_approach", "grasp_raise", "grasp_approach", "xp_press", "xm_press")
-        phases = [
+        arrive = ("xp_approach", "xm_raise", "xm_approach", "grasp_raise", "grasp_approach", "xp_press", "xm_press",
+                  "turn")  # fmt: skip
+        turn = [("turn", p.turn_steps, p.xp_x, p.xp_hover_z, MOVE, p.xp_fingers, 0.0, nan)] if p.turn_to_y else []
+        phases = turn + [
             ("xp_approach", p.xp_approach, p.xp_x, p.xp_hover_z, MOVE, p.xp_fingers, 0.0, nan),
             ("xp_press", p.xp_press, p.xp_x, p.xp_press_z, PRESS, p.xp_fingers, p.press_rate, nan),
             ("xp_drag", p.xp_drag, p.xp_drag_x, p.xp_press_z, PRESS, p.xp_fingers, p.drag_rate,
@@ -400,6 +419,9 @@ class SingulateGraspPolicy:
         self.palm_target = torch.zeros(b, 3, device=dev)  # joint space (root x, y, z)
         self.finger_target = torch.zeros(b, 16, device=dev)
         self.hold_x = torch.zeros(b, device=dev)  # palm x when the phase began
+        self.hold_xy = torch.zeros(b, 2, device=dev)  # palm x, y when the phase began (turned envs)
+        self.turned = torch.zeros(b, dtype=torch.bool, device=dev)  # this episode tips the ±y pieces
+        self.yaw_target = torch.zeros(b, device=dev)  # the palm's yaw joint target
         self.press_shift = torch.zeros(b, len(phases), device=dev)  # per-env x shift of each phase's goal
         self._xp_phases = torch.tensor([ph[0] in ("xp_approach", "xp_press") for ph in phases], device=dev)
         self._xm_phases = torch.tensor([ph[0] in ("xm_approach", "xm_press") for ph in phases], device=dev)
@@ -426,6 +448,8 @@ class SingulateGraspPolicy:
         palm_before, finger_before = self._targets_before
         a = torch.as_tensor(action).to(self.device, torch.float32).reshape(palm_before.shape[0], -1)
         self.palm_target = ctl.step_palm_target(palm_before, a[:, :3], self.rlim[:, 0], self.rlim[:, 1])
+        if self.p.turn_to_y:
+            self.yaw_target = (self._yaw_before + a[:, 5].clamp(-1.0, 1.0) * _ROT_STEP).clamp(-_YAW_LIMIT, _YAW_LIMIT)
         lam = ctl.FINGER_SMOOTHING
         self.finger_target = lam * self._denorm(a[:, 6:22].clamp(-1.0, 1.0), self.flim) + (1.0 - lam) * finger_before
 
@@ -471,8 +495,19 @@ class SingulateGraspPolicy:
             no_side = ~((d > 0) & (d < p.side_radius)).any(-1)
             skip_to = "grasp_raise" if p.singulation_only else "grasp_approach"
             self.t = torch.where(first & no_side, self.start[self._idx[skip_to]], self.t)
+            if p.turn_to_y:  # a radial ±x piece and two ±y pieces along the target's sides: tip those
+                dy = d[:, list(p.side_slots_y)]
+                turned = (d[:, list(p.side_slots)].amax(-1) > p.turn_radius) & (dy > 0).all(-1)
+                turned = turned & (dy.amax(-1) < p.turn_radius)
+                self.turned = torch.where(first, turned, self.turned)
+                self.yaw_target = torch.where(first, jp[:, 5] * _YAW_LIMIT, self.yaw_target)
+                straight = first & ~no_side & ~turned
+                self.t = torch.where(straight, self.start[self._idx["xp_approach"]], self.t)
             if p.press_shift_max > 0:  # the ±x side pieces' distances beyond a D-n cell's
-                sp, sm = ((d[:, list(p.side_slots)] - p.side_ref).clamp(0.0, p.press_shift_max)).unbind(-1)
+                side = d[:, list(p.side_slots)]
+                if p.turn_to_y:
+                    side = torch.where(self.turned[:, None], d[:, list(p.side_slots_y)], side)
+                sp, sm = ((side - p.side_ref).clamp(0.0, p.press_shift_max)).unbind(-1)
                 shift = sp[:, None] * self._xp_phases - sm[:, None] * self._xm_phases
                 self.press_shift = torch.where(f, shift, self.press_shift)
         pos = q_palm + self.root  # palm_lower origin, table frame
@@ -484,14 +519,20 @@ class SingulateGraspPolicy:
         aim = first | (k == self._idx["grasp_raise"]) | (k == self._idx["grasp_approach"])
         self.target_xy = torch.where(aim[:, None], target[:, :2], self.target_xy)
         self.hold_x = torch.where(entering, pos[:, 0], self.hold_x)
+        self.hold_xy = torch.where(entering[:, None], pos[:, :2], self.hold_xy)
         self.phase_target = torch.where(entering[:, None], target, self.phase_target)
         sing = obs[:, OBS_SLICES["singulation_dist"]]
         pressing = entering & ((k == self._idx["xp_press"]) | (k == self._idx["xm_press"]))
         self.press_sing = torch.where(pressing[:, None], sing, self.press_sing)
         gx = self.goal_x[k]
         shift_x, shift_z = self.press_shift.gather(1, k[:, None])[:, 0], self.press_dz.gather(1, k[:, None])[:, 0]
-        gx = torch.where(torch.isnan(gx), self.hold_x, gx + self.target_xy[:, 0] + shift_x)
-        goal = torch.stack([gx, self.target_xy[:, 1] + self.palm_y, self.goal_z[k] + shift_z], dim=1)
+        hold = torch.isnan(gx)
+        goal = torch.stack([torch.where(hold, self.hold_x, gx + self.target_xy[:, 0] + shift_x),
+                            self.target_xy[:, 1] + self.palm_y, self.goal_z[k] + shift_z], dim=1)  # fmt: skip
+        if p.turn_to_y:  # the same offsets with the hand's x along +y (turned envs): (hx, hy) -> (-hy, hx)
+            hx = torch.where(hold, self.hold_xy[:, 1] - self.target_xy[:, 1], gx + shift_x)
+            turned_goal = torch.stack([self.target_xy[:, 0] - self.palm_y, self.target_xy[:, 1] + hx, goal[:, 2]], 1)
+            goal = torch.where(self.turned[:, None], turned_goal, goal)
         # lift: servo the palm so that the held target goes to the goal (the grasp holds it off-centre)
         lifting = (k == self._idx["lift"])[:, None]
         goal = torch.where(lifting, pos + obs[:, OBS_SLICES["goal_rel"]], goal)
@@ -512,6 +553,12 @@ class SingulateGraspPolicy:
         mapped = ((want - (1.0 - lam) * self.finger_target) / lam).clamp(self.flim[:, 0], self.flim[:, 1])
         self.finger_target = lam * mapped + (1.0 - lam) * self.finger_target
         a_fingers = finger_action(mapped)
+        a_rot = torch.zeros(b, 3, device=self.device)
+        if p.turn_to_y:  # the yaw target walks to the goal (+pi/2 turned, else 0) at the action's full rate
+            yaw_goal = self.turned.float() * (torch.pi / 2)
+            a_rot[:, 2] = ((yaw_goal - self.yaw_target) / _ROT_STEP).clamp(-1.0, 1.0)
+            self._yaw_before = self.yaw_target.clone()
+            self.yaw_target = self.yaw_target + a_rot[:, 2] * _ROT_STEP
         # events: a press that sinks too deep found an empty cell and skips its drag; a drag ends
         # once its block fell
         t_next = self.t + 1
@@ -528,9 +575,14 @@ class SingulateGraspPolicy:
         arrived = torch.where(self.mode[k] == PRESS, pressed, arrived)
         if p.finger_settle_tol is not None:
             arrived = arrived & ((self.finger_target - want).abs().amax(-1) < p.finger_settle_tol)
+        if p.turn_to_y:
+            yaw_err = (jp[:, 5] * _YAW_LIMIT - self.turned.float() * (torch.pi / 2)).abs()
+            arrived = arrived & ((k != self._idx["turn"]) | (yaw_err < p.turn_tol))
         t_next = torch.where(self.arrive[k] & arrived & ~entering, self.end[k], t_next)
         exit_z = self.exit_z[k]
         dragged = (pos[:, 0] - self.hold_x).abs()
+        if p.turn_to_y:
+            dragged = torch.where(self.turned, (pos[:, 1] - self.hold_xy[:, 1]).abs(), dragged)
         travelled = dragged > p.fallen_travel
         dragging_target = (target - self.phase_target).norm(dim=-1) > p.target_moved
         ended = ((pos[:, 2] < exit_z) & travelled) | dragging_target
@@ -552,4 +604,4 @@ class SingulateGraspPolicy:
         if p.singulation_only:  # hover in grasp_raise: never start the grasp
             t_next = torch.minimum(t_next, self.end[self._idx["grasp_raise"]] - 1)
         self.t = t_next
-        return torch.cat([a_palm, torch.zeros(b, 3, device=self.device), a_fingers], dim=1)
+        return torch.cat([a_palm, a_rot, a_fingers], dim=1)
