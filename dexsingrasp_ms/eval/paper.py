@@ -106,7 +106,7 @@ ROWS: dict[str, list[Row]] = {
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
             "the R-n stages cloned from scripted-random-turn (rotation action on; 400 demonstrations, RL off), "
-            "R-8 warm-started from the R-8 stage before, R-6 and R-4 from the new R-8 stage; the demonstrator "
+            "R-8 warm-started twice from the R-8 stage before, R-6 and R-4 from the first of these; the demonstrator "
             "solves 19 / 32 / 33 of these 100 episodes (docs/teacher_training.md, \"A quarter turn\")"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
             "checkpoints/student.pt (distilled from the D-n teachers only; the R-n teachers were not distilled)"),
