@@ -22,6 +22,8 @@ PALM_STEP = PALM_STEP_SCALE / CONTROL_FREQ
 
 #: Rotation target step per unit action is ``ROT_STEP_SCALE / control_freq`` radians (rotation is off by default).
 ROT_STEP_SCALE = 3.0
+#: ... which at the tasks' 60 Hz is 0.05 rad per unit action.
+ROT_STEP = ROT_STEP_SCALE / CONTROL_FREQ
 #: lambda of the finger target smoothing ``target = lambda * new + (1 - lambda) * previous``.
 FINGER_SMOOTHING = 0.1
 

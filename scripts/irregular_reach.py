@@ -140,5 +140,6 @@ def main() -> None:
         k = count_within(candidates, b, b)
         print(f"both sides within {b:g} N: {k} of {n} ({100.0 * k / n:.1f}%)")
 
+
 if __name__ == "__main__":
     main()

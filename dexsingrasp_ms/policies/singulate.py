@@ -54,13 +54,11 @@ from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms.envs.observation import OBS_SLICES, unscale_joint_pos
 from dexsingrasp_ms.policies.scripted import PALM_POINT_OFFSET, finger_action
 from dexsingrasp_ms.robot_description import HAND_JOINT_LIMITS, ROOT_JOINT_NAMES, ROOT_JOINT_TABLE
-from dexsingrasp_ms.scene_config import CONTROL_FREQ
 
 _FINGER_LIMITS = torch.tensor(HAND_JOINT_LIMITS, dtype=torch.float32)
 _ROOT_LIMITS = torch.tensor([ROOT_JOINT_TABLE[n][2:4] for n in ROOT_JOINT_NAMES[:3]], dtype=torch.float32)
 
-_ROT_STEP = ctl.ROT_STEP_SCALE / CONTROL_FREQ  # rad of yaw target per unit action
-_YAW_LIMIT = ROOT_JOINT_TABLE["root_yaw_joint"][3]  # the yaw joint's limits are +-pi: obs value 1 is pi
+_YAW_LIMITS = torch.tensor([ROOT_JOINT_TABLE["root_yaw_joint"][2:4]], dtype=torch.float32)
 
 #: palm modes
 MOVE, PRESS = 0, 1
@@ -410,6 +408,7 @@ class SingulateGraspPolicy:
         self.arrive = torch.tensor([ph[0] in arrive for ph in phases], device=dev)
         self.palm_y = p.palm_y
         self.flim = _FINGER_LIMITS.to(dev)
+        self.ylim = _YAW_LIMITS.to(dev)  # (1, 2): the yaw joint's (lower, upper)
         self.rlim = _ROOT_LIMITS.to(dev) if p.palm_limits is None else torch.tensor(p.palm_limits, device=dev).T
         b = num_envs
         self.t = torch.zeros(b, dtype=torch.long, device=dev)
@@ -418,8 +417,7 @@ class SingulateGraspPolicy:
         self.root = torch.zeros(b, 3, device=dev)
         self.palm_target = torch.zeros(b, 3, device=dev)  # joint space (root x, y, z)
         self.finger_target = torch.zeros(b, 16, device=dev)
-        self.hold_x = torch.zeros(b, device=dev)  # palm x when the phase began
-        self.hold_xy = torch.zeros(b, 2, device=dev)  # palm x, y when the phase began (turned envs)
+        self.hold_xy = torch.zeros(b, 2, device=dev)  # palm x, y when the phase began
         self.turned = torch.zeros(b, dtype=torch.bool, device=dev)  # this episode tips the ±y pieces
         self.yaw_target = torch.zeros(b, device=dev)  # the palm's yaw joint target
         self.press_shift = torch.zeros(b, len(phases), device=dev)  # per-env x shift of each phase's goal
@@ -449,7 +447,8 @@ class SingulateGraspPolicy:
         a = torch.as_tensor(action).to(self.device, torch.float32).reshape(palm_before.shape[0], -1)
         self.palm_target = ctl.step_palm_target(palm_before, a[:, :3], self.rlim[:, 0], self.rlim[:, 1])
         if self.p.turn_to_y:
-            self.yaw_target = (self._yaw_before + a[:, 5].clamp(-1.0, 1.0) * _ROT_STEP).clamp(-_YAW_LIMIT, _YAW_LIMIT)
+            yaw = self._yaw_before + a[:, 5].clamp(-1.0, 1.0) * ctl.ROT_STEP
+            self.yaw_target = torch.maximum(torch.minimum(yaw, self.ylim[0, 1]), self.ylim[0, 0])
         lam = ctl.FINGER_SMOOTHING
         self.finger_target = lam * self._denorm(a[:, 6:22].clamp(-1.0, 1.0), self.flim) + (1.0 - lam) * finger_before
 
@@ -478,6 +477,7 @@ class SingulateGraspPolicy:
         obs = torch.as_tensor(obs).to(self.device, torch.float32)
         p, b = self.p, obs.shape[0]
         jp = obs[:, OBS_SLICES["joint_pos"]]
+        yaw = self._denorm(jp[:, 5:6], self.ylim)[:, 0] if p.turn_to_y else None  # the palm's yaw joint
         if p.palm_from_joints:
             q_palm = self._denorm(jp[:, :3], self.rlim)
         else:  # the palm's own position is the controlled coordinate (root offset 0)
@@ -500,7 +500,7 @@ class SingulateGraspPolicy:
                 turned = (d[:, list(p.side_slots)].amax(-1) > p.turn_radius) & (dy > 0).all(-1)
                 turned = turned & (dy.amax(-1) < p.turn_radius)
                 self.turned = torch.where(first, turned, self.turned)
-                self.yaw_target = torch.where(first, jp[:, 5] * _YAW_LIMIT, self.yaw_target)
+                self.yaw_target = torch.where(first, yaw, self.yaw_target)
                 straight = first & ~no_side & ~turned
                 self.t = torch.where(straight, self.start[self._idx["xp_approach"]], self.t)
             if p.press_shift_max > 0:  # the ±x side pieces' distances beyond a D-n cell's
@@ -511,6 +511,7 @@ class SingulateGraspPolicy:
                 shift = sp[:, None] * self._xp_phases - sm[:, None] * self._xm_phases
                 self.press_shift = torch.where(f, shift, self.press_shift)
         pos = q_palm + self.root  # palm_lower origin, table frame
+        yaw_goal = self.turned.float() * (torch.pi / 2) if p.turn_to_y else None  # +pi/2 turned, else 0
         target = obs[:, OBS_SLICES["object_pos"]]
         k = self._phase_index()
         self._last_phase = k
@@ -518,7 +519,6 @@ class SingulateGraspPolicy:
         # the grasp aims at the target where it is until the descent (tipping may have nudged it)
         aim = first | (k == self._idx["grasp_raise"]) | (k == self._idx["grasp_approach"])
         self.target_xy = torch.where(aim[:, None], target[:, :2], self.target_xy)
-        self.hold_x = torch.where(entering, pos[:, 0], self.hold_x)
         self.hold_xy = torch.where(entering[:, None], pos[:, :2], self.hold_xy)
         self.phase_target = torch.where(entering[:, None], target, self.phase_target)
         sing = obs[:, OBS_SLICES["singulation_dist"]]
@@ -527,7 +527,7 @@ class SingulateGraspPolicy:
         gx = self.goal_x[k]
         shift_x, shift_z = self.press_shift.gather(1, k[:, None])[:, 0], self.press_dz.gather(1, k[:, None])[:, 0]
         hold = torch.isnan(gx)
-        goal = torch.stack([torch.where(hold, self.hold_x, gx + self.target_xy[:, 0] + shift_x),
+        goal = torch.stack([torch.where(hold, self.hold_xy[:, 0], gx + self.target_xy[:, 0] + shift_x),
                             self.target_xy[:, 1] + self.palm_y, self.goal_z[k] + shift_z], dim=1)  # fmt: skip
         if p.turn_to_y:  # the same offsets with the hand's x along +y (turned envs): (hx, hy) -> (-hy, hx)
             hx = torch.where(hold, self.hold_xy[:, 1] - self.target_xy[:, 1], gx + shift_x)
@@ -555,10 +555,9 @@ class SingulateGraspPolicy:
         a_fingers = finger_action(mapped)
         a_rot = torch.zeros(b, 3, device=self.device)
         if p.turn_to_y:  # the yaw target walks to the goal (+pi/2 turned, else 0) at the action's full rate
-            yaw_goal = self.turned.float() * (torch.pi / 2)
-            a_rot[:, 2] = ((yaw_goal - self.yaw_target) / _ROT_STEP).clamp(-1.0, 1.0)
+            a_rot[:, 2] = ((yaw_goal - self.yaw_target) / ctl.ROT_STEP).clamp(-1.0, 1.0)
             self._yaw_before = self.yaw_target.clone()
-            self.yaw_target = self.yaw_target + a_rot[:, 2] * _ROT_STEP
+            self.yaw_target = self.yaw_target + a_rot[:, 2] * ctl.ROT_STEP
         # events: a press that sinks too deep found an empty cell and skips its drag; a drag ends
         # once its block fell
         t_next = self.t + 1
@@ -576,11 +575,11 @@ class SingulateGraspPolicy:
         if p.finger_settle_tol is not None:
             arrived = arrived & ((self.finger_target - want).abs().amax(-1) < p.finger_settle_tol)
         if p.turn_to_y:
-            yaw_err = (jp[:, 5] * _YAW_LIMIT - self.turned.float() * (torch.pi / 2)).abs()
+            yaw_err = (yaw - yaw_goal).abs()
             arrived = arrived & ((k != self._idx["turn"]) | (yaw_err < p.turn_tol))
         t_next = torch.where(self.arrive[k] & arrived & ~entering, self.end[k], t_next)
         exit_z = self.exit_z[k]
-        dragged = (pos[:, 0] - self.hold_x).abs()
+        dragged = (pos[:, 0] - self.hold_xy[:, 0]).abs()
         if p.turn_to_y:
             dragged = torch.where(self.turned, (pos[:, 1] - self.hold_xy[:, 1]).abs(), dragged)
         travelled = dragged > p.fallen_travel
