@@ -185,3 +185,29 @@ def test_finetune_trains_the_encoder_end_to_end_or_keeps_it_frozen(run, tmp_path
     assert not enc_changed(arms[False]) and pol_changed(arms[False])
     with pytest.raises(ValueError, match="data"):
         finetune_student(FinetuneConfig(student=result["student"], data=()), log=lambda *_: None)
+
+
+def test_a_student_of_the_rotation_teachers_records_and_runs_their_palm(tmp_path):
+    """The R-n teachers run with the rotation action on (their checkpoints record ``action_config``): the
+    collection runs them on that palm, the student records it, and ``student:PATH`` applies it. A mix
+    whose teachers need different palms is refused, naming them."""
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.distill.collect import check_learner_hand
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    rot = {"action_config": {"enable_rotation": True}}
+    r4 = f"ckpt:{os.path.join(ROOT, 'checkpoints', 'teacher_R4.pt')}"
+    enc = os.path.join(ROOT, "checkpoints", "student.pt")
+    cfg = tiny(str(tmp_path / "r"), mix={"R4": 1.0}, teachers={"R4": r4}, rounds=0, round0_episodes=1, encoder=enc)
+    result = train_dagger(cfg, log=lambda *_: None)
+    (chunk,) = tj.find_chunks(os.path.join(cfg.round_dir(0), "R4"))
+    assert tj.read_chunk_meta(chunk)["env_info"]["env_kwargs"]["action_config"] == rot["action_config"]
+    assert load_student_checkpoint(result["student"])["hand_env_kwargs"] == rot
+    student = make_policy(f"student:{result['student']}", 1)
+    assert student.env_kwargs["action_config"] == rot["action_config"]
+    # the D-n student (default palm) may not drive an R-n teacher's episodes, nor one student learn both palms
+    with pytest.raises(ValueError, match="hand options"):
+        check_learner_hand(make_policy(f"student:{enc}", 1), rot, "R4")
+    mixed = tiny(str(tmp_path / "m"), mix={"D4": 1.0, "R4": 1.0}, teachers={"D4": f"ckpt:{TEACHER}", "R4": r4})
+    with pytest.raises(ValueError, match="different hand options"):
+        train_dagger(mixed, log=lambda *_: None)

@@ -99,8 +99,27 @@ def episode_targets(total: int, mix: dict) -> dict[str, int]:
     return {k: n for k, n in out.items() if n > 0}
 
 
-def make_collection_env(task: str, cfg: CollectConfig):
-    """The task's point-cloud env for collection (with ``student_encoder=cfg.learner`` when a learner drives)."""
+def hand_kwargs_of(policy) -> dict:
+    """The env options that choose a policy's hand and control (``robot_uids``, ``dexterity``, ``action_config``:
+    e.g. the R-n teachers' rotation action), from its ``env_kwargs``; {} for a policy made for the default hand."""
+    from dexsingrasp_ms.rl.policy import HAND_KWARGS
+
+    kwargs = getattr(policy, "env_kwargs", None) or {}
+    return {k: kwargs[k] for k in HAND_KWARGS if k in kwargs}
+
+
+def check_learner_hand(learner, teacher_hand: dict, task: str) -> None:
+    """A learner must drive the hand its teacher labels on: ValueError naming both where they differ."""
+    if learner is not None and hand_kwargs_of(learner) != teacher_hand:
+        raise ValueError(
+            f"{task}: the learner {learner.path} was trained on the hand options {hand_kwargs_of(learner)}, "
+            f"its teacher runs on {teacher_hand}"
+        )
+
+
+def make_collection_env(task: str, cfg: CollectConfig, hand_kwargs: dict | None = None):
+    """The task's point-cloud env for collection (with ``student_encoder=cfg.learner`` when a learner drives),
+    on the hand and control the teacher needs (``hand_kwargs``, :func:`hand_kwargs_of`)."""
     import gymnasium as gym
     from mani_skill.utils.gym_utils import find_max_episode_steps_value
 
@@ -115,6 +134,7 @@ def make_collection_env(task: str, cfg: CollectConfig):
         reconfiguration_freq=1,
         sim_backend="physx_cpu",
         control_mode="dexsingrasp",
+        **(hand_kwargs or {}),
     )
     if not torch.cuda.is_available():
         kwargs["render_backend"] = "cpu"
@@ -268,11 +288,13 @@ def collect(cfg: CollectConfig, log=print) -> dict:
                 bar.update(min(kept, target))
             max_attempts = math.ceil(cfg.max_attempts_factor * target)
             spec = teacher_spec(cfg, task)
+            hand = hand_kwargs_of(teachers[task])
+            check_learner_hand(learner, hand, task)
             env = None
             successes = attempts_run = 0
             while kept < target and attempt < max_attempts:
                 if env is None:
-                    env, env_info = make_collection_env(task, cfg)
+                    env, env_info = make_collection_env(task, cfg, hand)
                 first, episodes = attempt, []
                 while attempt < first + cfg.chunk_size and kept + len(episodes) < target and attempt < max_attempts:
                     seed = cfg.seed_offset + attempt
@@ -333,7 +355,9 @@ def _collect_attempts(job: tuple[str, list[int]], cfg: CollectConfig, cwd: str):
         from dexsingrasp_ms.distill.policy import StudentPolicy
 
         learner = StudentPolicy(cfg.learner)
-    env, env_info = make_collection_env(task, cfg)
+    hand = hand_kwargs_of(teacher)
+    check_learner_hand(learner, hand, task)
+    env, env_info = make_collection_env(task, cfg, hand)
     out = []
     try:
         for a in attempts:

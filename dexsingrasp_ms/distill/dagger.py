@@ -39,7 +39,14 @@ import torch
 
 from dexsingrasp_ms.distill import trajectories as tj
 from dexsingrasp_ms.distill.bc import student_checkpoint
-from dexsingrasp_ms.distill.collect import CollectConfig, collect, episode_targets, task_progress
+from dexsingrasp_ms.distill.collect import (
+    CollectConfig,
+    collect,
+    episode_targets,
+    hand_kwargs_of,
+    task_progress,
+    teacher_spec,
+)
 from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset, load_clouds
 from dexsingrasp_ms.distill.networks import build_student
 from dexsingrasp_ms.distill.pretrain import PretrainConfig, load_encoder, pretrain_autoencoder
@@ -136,6 +143,38 @@ class DaggerConfig:
         )
 
 
+#: ``scripts/train_dagger.py --preset NAME``: the D-n student (the default, ``checkpoints/student.pt``) and the
+#: R-n student (``checkpoints/student_R.pt``): R-4 / R-6 / R-8 in the paper's shares (1 : 2 : 2), each labelled by
+#: its shipped teacher, which runs with the rotation action on, so this student runs on that palm too; it starts
+#: from the D-n student's encoder (end-to-end fine-tuned on D-n clouds) instead of pre-training one.
+PRESETS = {
+    "dense": DaggerConfig(),
+    "random": DaggerConfig(
+        out_dir=os.path.join("runs", "student_R"),
+        mix={"R4": 1.0, "R6": 2.0, "R8": 2.0},
+        teachers={t: f"ckpt:checkpoints/teacher_{t}.pt" for t in ("R4", "R6", "R8")},
+        round0_episodes=150,
+        round_episodes=120,
+        seed_offset=300_000,
+        encoder=os.path.join("checkpoints", "student.pt"),
+    ),
+}
+
+
+def mix_hand_kwargs(cfg: DaggerConfig) -> dict:
+    """The hand options (:func:`~dexsingrasp_ms.distill.collect.hand_kwargs_of`) the mix's teachers share: the
+    student is collected, recorded and evaluated on them. ValueError where two tasks' teachers need different
+    ones (the D-n teachers' palm without rotation, the R-n teachers' with it): distil those into two students."""
+    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.tasks import normalize_task
+
+    ccfg = cfg.collect_config(0)
+    hands = {t: hand_kwargs_of(make_policy(teacher_spec(ccfg, normalize_task(t)), 1)) for t in cfg.mix}
+    if len({repr(sorted(h.items())) for h in hands.values()}) > 1:
+        raise ValueError(f"the mix's teachers run on different hand options {hands}: one student needs one hand")
+    return next(iter(hands.values()))
+
+
 def round_outcome(round_dir: str) -> dict:
     """Episodes, labelled steps and rollout success (overall and per task) of a collected round."""
     out = dict(episodes=0, steps=0, successes=0, per_task={})
@@ -193,6 +232,7 @@ def _encoder(cfg: DaggerConfig, encoder_path: str, log):
 def train_dagger(cfg: DaggerConfig, log=print) -> dict:
     """Run (or resume) round 0 .. ``cfg.rounds``; returns the history and the final student's path."""
     cfg.validate()
+    hand = mix_hand_kwargs(cfg)
     os.makedirs(os.path.join(cfg.out_dir, "students"), exist_ok=True)
     hist_path = os.path.join(cfg.out_dir, "history.json")
     history = {h["round"]: h for h in _history(hist_path)}
@@ -217,6 +257,8 @@ def train_dagger(cfg: DaggerConfig, log=print) -> dict:
             t1 = time.time()
             outcome = round_outcome(cfg.round_dir(r))
             extra = dict(dagger=dict(round=r, config=asdict(cfg), rounds=[cfg.round_dir(i) for i in range(r + 1)]))
+            if hand:
+                extra["hand_env_kwargs"] = hand
             ckpt, loss = fit_student(datasets, encoder, encoder_path, cfg, extra)
             torch_save_atomic(ckpt, path)
             history[r] = dict(

@@ -87,6 +87,8 @@ def finetune_student(cfg: FinetuneConfig, log=print) -> dict:
     extra = dict(finetune=asdict(cfg), bc_loss=loss, steps=int(len(state)), finetuned_from=cfg.student)
     if "dagger" in ckpt:  # the provenance of the student it continues
         extra["dagger"] = ckpt["dagger"]
+    if "hand_env_kwargs" in ckpt:
+        extra["hand_env_kwargs"] = ckpt["hand_env_kwargs"]  # the hand it runs on stays with it
     out = student_checkpoint(model, ckpt["network"], encoder, cfg.student, extra)
     os.makedirs(os.path.dirname(os.path.abspath(cfg.out)), exist_ok=True)
     torch_save_atomic(out, cfg.out)

@@ -3,7 +3,9 @@
 The student acts on the 275-D vector the env builds itself (``obs["student"]``, from
 ``obs_mode="pointcloud"`` with ``student_encoder=PATH``: the checkpoint embeds its frozen encoder),
 so evaluation, data collection and deployment share one observation code path. ``env_kwargs``
-tells the evaluator which env options the policy needs.
+tells the evaluator which env options the policy needs: the point clouds, and the hand options
+(``hand_env_kwargs``) that a student distilled from teachers on another control (the R-n teachers'
+rotation action) records.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ class StudentPolicy:
         self.device = torch.device(device)
         self.model = model_from_checkpoint(ckpt, path).to(self.device).eval()
         self.network = ckpt["network"]
-        self.env_kwargs = dict(obs_mode="pointcloud", student_encoder=self.path)
+        # the hand and control its teachers ran on (e.g. the R-n teachers' rotation action); none: the default
+        self.env_kwargs = dict(obs_mode="pointcloud", student_encoder=self.path, **ckpt.get("hand_env_kwargs", {}))
 
     def reset(self, env_idx=None) -> None:
         pass
