@@ -102,10 +102,9 @@ def episode_targets(total: int, mix: dict) -> dict[str, int]:
 def hand_kwargs_of(policy) -> dict:
     """The env options that choose a policy's hand and control (``robot_uids``, ``dexterity``, ``action_config``:
     e.g. the R-n teachers' rotation action), from its ``env_kwargs``; {} for a policy made for the default hand."""
-    from dexsingrasp_ms.rl.policy import HAND_KWARGS
+    from dexsingrasp_ms.rl.policy import hand_kwargs
 
-    kwargs = getattr(policy, "env_kwargs", None) or {}
-    return {k: kwargs[k] for k in HAND_KWARGS if k in kwargs}
+    return hand_kwargs(getattr(policy, "env_kwargs", None) or {})
 
 
 def check_learner_hand(learner, teacher_hand: dict, task: str) -> None:

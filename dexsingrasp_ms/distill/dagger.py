@@ -143,10 +143,10 @@ class DaggerConfig:
         )
 
 
-#: ``scripts/train_dagger.py --preset NAME``: the D-n student (the default, ``checkpoints/student.pt``) and the
-#: R-n student (``checkpoints/student_R.pt``): R-4 / R-6 / R-8 in the paper's shares (1 : 2 : 2), each labelled by
-#: its shipped teacher, which runs with the rotation action on, so this student runs on that palm too; it starts
-#: from the D-n student's encoder (end-to-end fine-tuned on D-n clouds) instead of pre-training one.
+#: ``scripts/train_dagger.py --preset NAME``: the D-n student (the default, ``checkpoints/student.pt``) and an
+#: R-n student (not shipped: docs/student_dagger.md): R-4 / R-6 / R-8 in the paper's shares (1 : 2 : 2), each
+#: labelled by its shipped teacher, which runs with the rotation action on, so this student runs on that palm too;
+#: it starts from the D-n student's encoder (end-to-end fine-tuned on D-n clouds) instead of pre-training one.
 PRESETS = {
     "dense": DaggerConfig(),
     "random": DaggerConfig(
@@ -170,9 +170,10 @@ def mix_hand_kwargs(cfg: DaggerConfig) -> dict:
 
     ccfg = cfg.collect_config(0)
     hands = {t: hand_kwargs_of(make_policy(teacher_spec(ccfg, normalize_task(t)), 1)) for t in cfg.mix}
-    if len({repr(sorted(h.items())) for h in hands.values()}) > 1:
+    first = next(iter(hands.values()))
+    if any(h != first for h in hands.values()):
         raise ValueError(f"the mix's teachers run on different hand options {hands}: one student needs one hand")
-    return next(iter(hands.values()))
+    return first
 
 
 def round_outcome(round_dir: str) -> dict:

@@ -156,5 +156,9 @@ def hand_env_kwargs(ckpt: dict) -> dict:
     another than the tasks' default one (the dexterity table's mid / low hands), and the hand's ``action_config``
     when it was trained with one (a locked palm), else none."""
     raw = ckpt.get("config", {}).get("env_kwargs") or {}
-    kwargs = parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw)
-    return {k: kwargs[k] for k in HAND_KWARGS if k in kwargs}
+    return hand_kwargs(parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw))
+
+
+def hand_kwargs(env_kwargs: dict) -> dict:
+    """The :data:`HAND_KWARGS` entries of a dict of env options (the ones that choose the hand and its control)."""
+    return {k: env_kwargs[k] for k in HAND_KWARGS if k in env_kwargs}
