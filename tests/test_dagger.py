@@ -211,3 +211,33 @@ def test_a_student_of_the_rotation_teachers_records_and_runs_their_palm(tmp_path
     mixed = tiny(str(tmp_path / "m"), mix={"D4": 1.0, "R4": 1.0}, teachers={"D4": f"ckpt:{TEACHER}", "R4": r4})
     with pytest.raises(ValueError, match="different hand options"):
         train_dagger(mixed, log=lambda *_: None)
+
+
+def test_a_given_encoder_is_copied_into_the_run_and_a_resume_keeps_the_copy(tmp_path):
+    """``encoder=PATH`` (the random preset reads checkpoints/student.pt): the first fit copies the encoder into
+    RUN/encoder.pt, and a resume encodes with that copy even after PATH changed, so every round of a run is
+    encoded by the same weights. A file without an encoder is refused before anything is written."""
+    from dexsingrasp_ms.distill.dagger import _encoder
+    from dexsingrasp_ms.distill.pretrain import load_encoder
+    from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
+
+    src = str(tmp_path / "enc.pt")
+    shutil.copyfile(os.path.join(ROOT, "checkpoints", "student.pt"), src)
+    cfg = tiny(str(tmp_path / "run"), encoder=src)
+    first = _encoder(cfg, os.path.join(cfg.out_dir, "encoder.pt"), log=lambda *_: None)
+    assert os.path.isfile(os.path.join(cfg.out_dir, "encoder.pt"))
+    ck = load_torch_file(src)
+    ck["encoder"] = {k: v + 1.0 if v.is_floating_point() else v for k, v in ck["encoder"].items()}
+    torch_save_atomic(ck, src)  # the source changes between two sessions of the run
+    again = _encoder(cfg, os.path.join(cfg.out_dir, "encoder.pt"), log=lambda *_: None)
+    kept = again.state_dict()
+    for k, v in first.state_dict().items():
+        assert torch.equal(v, kept[k]), k
+    changed = load_encoder(src).state_dict()
+    assert any(not torch.equal(v, changed[k]) for k, v in first.state_dict().items())
+    bad = str(tmp_path / "bad.pt")
+    torch_save_atomic({"policy": {}}, bad)
+    other = tiny(str(tmp_path / "run2"), encoder=bad)
+    with pytest.raises(ValueError, match="bad.pt"):
+        _encoder(other, os.path.join(other.out_dir, "encoder.pt"), log=lambda *_: None)
+    assert not os.path.exists(os.path.join(other.out_dir, "encoder.pt"))

@@ -16,8 +16,8 @@ Run layout (``out_dir``)::
 
     rounds/round_NNN/      one collection folder per round (scripts/collect_teacher_data.py's
                            format: <task>/<task>_<first>.h5/.json chunks, collection.json)
-    encoder.pt             the point-cloud autoencoder, pre-trained on round 0's clouds (or
-                           ``encoder`` given), then frozen
+    encoder.pt             the point-cloud encoder, then frozen: pre-trained on round 0's clouds, or
+                           a copy of ``encoder`` taken when the first fit needs it (a resume keeps it)
     students/round_NNN.pt  the student fitted on rounds 0..NNN (student checkpoint format)
     student.pt             the last round's student
     history.json           per round: beta, episodes, labelled steps, rollout SR, wall clock
@@ -51,7 +51,7 @@ from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset
 from dexsingrasp_ms.distill.networks import build_student
 from dexsingrasp_ms.distill.pretrain import PretrainConfig, load_encoder, pretrain_autoencoder
 from dexsingrasp_ms.envs.observation import STUDENT_DIM
-from dexsingrasp_ms.io_utils import copy_atomic, torch_save_atomic, write_json_atomic
+from dexsingrasp_ms.io_utils import copy_atomic, load_torch_file, torch_save_atomic, write_json_atomic
 from dexsingrasp_ms.rl import dapg
 
 
@@ -218,15 +218,26 @@ def _history(path: str) -> list[dict]:
 
 
 def _encoder(cfg: DaggerConfig, encoder_path: str, log):
-    """The frozen encoder: ``cfg.encoder``, or the run's own, pre-trained on round 0's clouds if missing."""
+    """The frozen encoder, kept in the run as ``encoder_path``: a copy of ``cfg.encoder`` (taken the first time,
+    so a resumed run encodes every round with the same weights even if that file changed since), or the run's
+    own, pre-trained on round 0's clouds."""
     if not os.path.isfile(encoder_path):
         if cfg.encoder is not None:
-            raise FileNotFoundError(f"encoder checkpoint {cfg.encoder} does not exist")
-        clouds = load_clouds(cfg.round_dir(0), cfg.encoder_max_clouds, cfg.encoder_stride, cfg.seed)
-        log(f"[dagger] pre-training the encoder on {len(clouds)} round-0 clouds")
-        pretrain_autoencoder(
-            clouds, encoder_path, PretrainConfig(epochs=cfg.encoder_epochs, seed=cfg.seed), progress=cfg.progress
-        )
+            if not os.path.isfile(cfg.encoder):
+                raise FileNotFoundError(f"encoder checkpoint {cfg.encoder} does not exist")
+            load_encoder(cfg.encoder)  # refuses a file without a valid encoder before anything is copied
+            ckpt = load_torch_file(cfg.encoder, weights_only=True)
+            keep = dict(encoder=ckpt["encoder"], encoder_config=ckpt["encoder_config"], source=str(cfg.encoder))
+            torch_save_atomic(keep, encoder_path)
+            log(f"[dagger] encoder: a copy of {cfg.encoder} -> {encoder_path}")
+        else:
+            clouds = load_clouds(cfg.round_dir(0), cfg.encoder_max_clouds, cfg.encoder_stride, cfg.seed)
+            log(f"[dagger] pre-training the encoder on {len(clouds)} round-0 clouds")
+            pretrain_autoencoder(
+                clouds, encoder_path, PretrainConfig(epochs=cfg.encoder_epochs, seed=cfg.seed), progress=cfg.progress
+            )
+    elif cfg.encoder is not None:
+        log(f"[dagger] encoder: the run's copy {encoder_path} (of {cfg.encoder})")
     return load_encoder(encoder_path)
 
 
@@ -237,7 +248,7 @@ def train_dagger(cfg: DaggerConfig, log=print) -> dict:
     os.makedirs(os.path.join(cfg.out_dir, "students"), exist_ok=True)
     hist_path = os.path.join(cfg.out_dir, "history.json")
     history = {h["round"]: h for h in _history(hist_path)}
-    encoder_path = cfg.encoder or os.path.join(cfg.out_dir, "encoder.pt")
+    encoder_path = os.path.join(cfg.out_dir, "encoder.pt")
     datasets: list = []
     encoder = None
     for r in range(cfg.rounds + 1):

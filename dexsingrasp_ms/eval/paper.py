@@ -109,8 +109,8 @@ ROWS: dict[str, list[Row]] = {
             "R-8 warm-started twice from the R-8 stage before, R-6 and R-4 from the first of these; the demonstrator "
             "solves 19 / 32 / 33 of these 100 episodes (docs/teacher_training.md, \"A quarter turn\")"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
-            "checkpoints/student.pt (distilled from the D-n teachers only; a student of the R-n teachers, "
-            "train_dagger.py --preset random, tied it on selection and was not shipped)"),
+            "checkpoints/student.pt (distilled from the D-n teachers only; students of the R-n teachers, "
+            "train_dagger.py --preset random, selected at or below it and were not shipped)"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),
         Row("Scripted controller, random (ours)", None, {t: "scripted-random" for t in RANDOM},
             "no training; SingulateGraspParams.for_random(), presses made for the R-n pieces"),
