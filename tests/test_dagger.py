@@ -175,7 +175,10 @@ def test_finetune_trains_the_encoder_end_to_end_or_keeps_it_frozen(run, tmp_path
     for e2e in (True, False):
         cfg = FinetuneConfig(student=result["student"], data=rounds, out=str(tmp_path / f"{e2e}.pt"), end_to_end=e2e,
                              steps=4, batch=8, stride=5, encoder_lr=3e-4, ema=0.0)  # fmt: skip
-        finetune_student(cfg, log=lambda *_: None)
+        lines: list[str] = []
+        finetune_student(cfg, log=lines.append)
+        progress = [ln.split(":")[0] for ln in lines if ln.startswith("[finetune] step ")]
+        assert progress == [f"[finetune] step {k}/4" for k in (1, 2, 3, 4)]  # a long fit shows its progress
         arms[e2e] = load_student_checkpoint(cfg.out)
         assert arms[e2e]["finetune"]["end_to_end"] is e2e
         make_policy(f"student:{cfg.out}", 1)  # loads like any student (its embedded encoder)

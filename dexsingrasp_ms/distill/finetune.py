@@ -17,6 +17,7 @@ the env's ``student_encoder=PATH`` use it unchanged. ``scripts/finetune_student.
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import asdict, dataclass
 
 import torch
@@ -81,7 +82,13 @@ def finetune_student(cfg: FinetuneConfig, log=print) -> dict:
     model.train()
     encoder.train(cfg.end_to_end)
     gen = torch.Generator().manual_seed(cfg.seed)
-    loss = dapg.fit_bc(both, predict, index, labels, cfg.steps, opt, cfg.batch, cfg.lr, cfg.ema, gen)
+    t0, every = time.time(), max(1, cfg.steps // 10)
+
+    def report(step: int, loss: torch.Tensor) -> None:  # ten progress lines a run
+        if (step + 1) % every == 0 or step + 1 == cfg.steps:
+            log(f"[finetune] step {step + 1}/{cfg.steps}: loss {float(loss):.4f}, {time.time() - t0:.0f} s")
+
+    loss = dapg.fit_bc(both, predict, index, labels, cfg.steps, opt, cfg.batch, cfg.lr, cfg.ema, gen, on_step=report)
     model.eval()
     encoder.eval().requires_grad_(False)
     extra = dict(finetune=asdict(cfg), bc_loss=loss, steps=int(len(state)), finetuned_from=cfg.student)

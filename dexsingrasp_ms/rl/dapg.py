@@ -75,13 +75,15 @@ def fit_bc(
     ema: float,
     generator: torch.Generator,
     sample: Callable[[int, torch.Generator], tuple[torch.Tensor, torch.Tensor]] | None = None,
+    on_step: Callable[[int, torch.Tensor], None] | None = None,
 ) -> float:
     """``steps`` optimiser steps of :func:`bc_loss` (``predict(obs_batch)`` against ``label``) on
     minibatches of :func:`sample_demo_batch`, lr on a cosine from ``lr`` to ``lr / 10`` (times a
     param group's ``lr_scale``, if it has one); with ``ema``
     > 0 the weights of ``averaged`` end as their exponential moving average (torch's
     ``AveragedModel``, decay ``ema``). ``sample(batch_size, generator) -> (obs, label)`` replaces the
-    uniform minibatches of ``obs`` / ``label`` (e.g. a fixed mixture of two datasets). Returns the
+    uniform minibatches of ``obs`` / ``label`` (e.g. a fixed mixture of two datasets).
+    ``on_step(step, loss)`` is called after each optimiser step (progress reports). Returns the
     mean loss of the last 10% of steps.
 
     Turns on flushing of denormal floats to zero (process-wide; it stays on): a trained network's
@@ -108,6 +110,8 @@ def fit_bc(
             avg.update_parameters(averaged)
         if s >= int(0.9 * steps):
             tail.append(loss.item())
+        if on_step is not None:
+            on_step(s, loss.detach())
     if avg is not None and steps > 0:
         with torch.no_grad():
             for p, q in zip(averaged.parameters(), avg.module.parameters(), strict=True):
