@@ -51,7 +51,7 @@ from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset
 from dexsingrasp_ms.distill.networks import build_student
 from dexsingrasp_ms.distill.pretrain import PretrainConfig, load_encoder, pretrain_autoencoder
 from dexsingrasp_ms.envs.observation import STUDENT_DIM
-from dexsingrasp_ms.io_utils import copy_atomic, load_torch_file, torch_save_atomic, write_json_atomic
+from dexsingrasp_ms.io_utils import copy_atomic, torch_save_atomic, write_json_atomic
 from dexsingrasp_ms.rl import dapg
 
 
@@ -225,11 +225,11 @@ def _encoder(cfg: DaggerConfig, encoder_path: str, log):
         if cfg.encoder is not None:
             if not os.path.isfile(cfg.encoder):
                 raise FileNotFoundError(f"encoder checkpoint {cfg.encoder} does not exist")
-            load_encoder(cfg.encoder)  # refuses a file without a valid encoder before anything is copied
-            ckpt = load_torch_file(cfg.encoder, weights_only=True)
-            keep = dict(encoder=ckpt["encoder"], encoder_config=ckpt["encoder_config"], source=str(cfg.encoder))
+            encoder = load_encoder(cfg.encoder)  # refuses a file without a valid encoder before anything is copied
+            keep = dict(encoder=encoder.state_dict(), encoder_config=encoder.config, source=str(cfg.encoder))
             torch_save_atomic(keep, encoder_path)
             log(f"[dagger] encoder: a copy of {cfg.encoder} -> {encoder_path}")
+            return encoder
         else:
             clouds = load_clouds(cfg.round_dir(0), cfg.encoder_max_clouds, cfg.encoder_stride, cfg.seed)
             log(f"[dagger] pre-training the encoder on {len(clouds)} round-0 clouds")
