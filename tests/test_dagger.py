@@ -244,3 +244,35 @@ def test_a_given_encoder_is_copied_into_the_run_and_a_resume_keeps_the_copy(tmp_
     with pytest.raises(ValueError, match="bad.pt"):
         _encoder(other, os.path.join(other.out_dir, "encoder.pt"), log=lambda *_: None)
     assert not os.path.exists(os.path.join(other.out_dir, "encoder.pt"))
+
+
+def test_episode_weights_set_how_often_each_episode_is_drawn(tmp_path):
+    """``fit_student(..., episode_weights)``: an episode of weight 0 is never drawn (its labels do not pull the
+    fit), a heavier one pulls it towards its labels; bad weights are refused naming the count."""
+    from dexsingrasp_ms.distill.dagger import fit_student
+    from dexsingrasp_ms.distill.dataset import StudentDataset
+    from dexsingrasp_ms.distill.encoder import PointNetEncoder
+    from dexsingrasp_ms.distill.networks import STUDENT_DIM
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(50, STUDENT_DIM, generator=g)
+    obs = [x, x.clone()]  # the same states ...
+    acts = [torch.full((50, 22), 0.5), torch.full((50, 22), -0.5)]  # ... with opposite labels: the weighted mean fits
+    ds = StudentDataset(obs, acts, ["D4", "D4"], [0, 1])
+    cfg = tiny(str(tmp_path), hidden=(32,), bc_steps=300, bc_lr=1e-2, bc_ema=0.0)
+    enc = PointNetEncoder()
+
+    def mean_action(weights):
+        ckpt, _ = fit_student([ds], enc, "enc.pt", cfg, {}, weights)
+        from dexsingrasp_ms.distill.bc import model_from_checkpoint
+
+        with torch.no_grad():
+            return float(model_from_checkpoint(ckpt)(torch.cat(obs)).mean())
+
+    assert mean_action([1.0, 0.0]) == pytest.approx(0.5, abs=0.05)
+    assert mean_action([0.0, 1.0]) == pytest.approx(-0.5, abs=0.05)
+    assert mean_action([3.0, 1.0]) == pytest.approx(0.25, abs=0.1)  # drawn 3 : 1 -> mean 0.25
+    assert abs(mean_action(None)) < 0.1
+    for bad in ([1.0], [1.0, -1.0], [0.0, 0.0], [1.0, float("nan")]):
+        with pytest.raises(ValueError, match="episode_weights must be 2"):
+            fit_student([ds], enc, "enc.pt", cfg, {}, bad)

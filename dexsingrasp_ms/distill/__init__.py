@@ -9,7 +9,8 @@
 * :mod:`.dataset`: trajectory batches of 275-D student observations and teacher mean actions.
 * :mod:`.bc`: behaviour cloning (MSE, AdamW), checkpoints, resume.
 * :mod:`.dagger`: DAgger rounds (student-driven episodes labelled by the teacher), aggregation, resume.
-* :mod:`.policy`: a trained student as an evaluation policy (``student:PATH``).
+* :mod:`.turn_router`: the quarter turn as a decision: a classifier on the first cloud routes between two students.
+* :mod:`.policy`: a trained student (plain or routed) as an evaluation policy (``student:PATH``).
 
 Submodules are imported on use (``from dexsingrasp_ms.distill import bc``), so importing the task
 package stays light.

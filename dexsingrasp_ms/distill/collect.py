@@ -194,9 +194,12 @@ def run_episode(
         a = mean
         if action_noise > 0:
             a = (mean + action_noise * torch.randn(mean.shape, generator=noise_rng)).clamp(-1.0, 1.0)
-        if learner is not None and float(torch.rand((), generator=coin_rng)) >= beta:
+        if learner is not None:
+            # the learner sees every step (a routed student counts its steps), its action runs where the coin says
             with torch.no_grad():
-                a = torch.as_tensor(learner(obs)).reshape(1, -1).float().cpu().clamp(-1.0, 1.0)
+                own = torch.as_tensor(learner(obs)).reshape(1, -1).float().cpu().clamp(-1.0, 1.0)
+            if float(torch.rand((), generator=coin_rng)) >= beta:
+                a = own
         if (action_noise > 0 or learner is not None) and hasattr(policy, "executed"):
             policy.executed(a)  # a policy that integrates its own commands follows the real ones
         obs, r, te, tr, info = env.step(a)

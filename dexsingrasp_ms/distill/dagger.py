@@ -194,12 +194,27 @@ def round_outcome(round_dir: str) -> dict:
     return out
 
 
-def fit_student(datasets, encoder, encoder_path: str, cfg: DaggerConfig, extra: dict) -> tuple[dict, float]:
-    """A fresh student fitted on the steps of ``datasets`` (StudentDatasets): its checkpoint and last loss."""
+def fit_student(
+    datasets, encoder, encoder_path: str, cfg: DaggerConfig, extra: dict, episode_weights=None
+) -> tuple[dict, float]:
+    """A fresh student fitted on the steps of ``datasets`` (StudentDatasets): its checkpoint and last loss.
+    ``episode_weights`` (one per episode, in the datasets' order; None: uniform) sets how often each
+    episode's steps are drawn into the minibatches."""
     merged = StudentDataset(
         *(sum((getattr(ds, k) for ds in datasets), []) for k in ("obs", "actions", "tasks", "seeds"))
     )
     obs, label = torch.cat(merged.obs), torch.cat(merged.actions)
+    sample = None
+    if episode_weights is not None:
+        w = torch.as_tensor(episode_weights, dtype=torch.float64)
+        if w.shape != (len(merged),) or not bool(torch.isfinite(w).all()) or bool((w < 0).any()) or not w.sum() > 0:
+            raise ValueError(f"episode_weights must be {len(merged)} finite weights >= 0, not all 0; got {w.shape}")
+        step_w = torch.repeat_interleave(w, torch.tensor([len(o) for o in merged.obs]))
+
+        def sample(n: int, gen: torch.Generator):
+            idx = torch.multinomial(step_w, n, replacement=True, generator=gen)
+            return obs[idx], label[idx]
+
     with torch.random.fork_rng():
         torch.manual_seed(cfg.seed)
         model = build_student("mlp", obs_dim=STUDENT_DIM, hidden=cfg.hidden)
@@ -207,7 +222,7 @@ def fit_student(datasets, encoder, encoder_path: str, cfg: DaggerConfig, extra: 
     opt = torch.optim.Adam(model.parameters(), lr=cfg.bc_lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     model.train()
-    loss = dapg.fit_bc(model, model, obs, label, cfg.bc_steps, opt, cfg.bc_batch, cfg.bc_lr, cfg.bc_ema, gen)
+    loss = dapg.fit_bc(model, model, obs, label, cfg.bc_steps, opt, cfg.bc_batch, cfg.bc_lr, cfg.bc_ema, gen, sample)
     model.eval()
     ckpt = student_checkpoint(model, "mlp", encoder, encoder_path, dict(extra, bc_loss=loss, steps=int(len(obs))))
     return ckpt, loss

@@ -65,6 +65,21 @@ def load_cloud_steps(root, stride: int = 1) -> tuple[torch.Tensor, torch.Tensor,
     return torch.cat(states), torch.cat(clouds), torch.cat(labels)
 
 
+def load_first_steps(root) -> tuple[torch.Tensor, list[torch.Tensor], list[torch.Tensor], list[str], list[int]]:
+    """Every episode's first cloud (M, N, 3; float32, z from the table top), its teacher labels and executed
+    actions (lists of (T_i, 22)), task and seed: the data of a routed student's turn classifier
+    (:mod:`dexsingrasp_ms.distill.turn_router`)."""
+    clouds, labels, executed, tasks, seeds = [], [], [], [], []
+    for task, ep in _episodes(root, obs_keys=("pointcloud",)):
+        clouds.append(torch.from_numpy(ep.obs["pointcloud"][0].astype(np.float32)))
+        labels.append(torch.from_numpy(ep.teacher_mean_action.astype(np.float32)))
+        executed.append(torch.from_numpy(ep.actions.astype(np.float32)))
+        tasks.append(task)
+        seeds.append(ep.seed)
+    xyz = torch.stack(clouds)
+    return xyz - xyz.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT]), labels, executed, tasks, seeds
+
+
 @dataclass
 class StudentDataset:
     """Per-trajectory tensors: ``obs[i]`` (T_i, 275), ``actions[i]`` (T_i, 22)."""

@@ -6,34 +6,71 @@ so evaluation, data collection and deployment share one observation code path. `
 tells the evaluator which env options the policy needs: the point clouds, and the hand options
 (``hand_env_kwargs``) that a student distilled from teachers on another control (the R-n teachers'
 rotation action) records.
+
+A routed student (a checkpoint with a ``turn_router`` entry, :mod:`dexsingrasp_ms.distill.turn_router`)
+decides each env's route on the cloud of its first call after :meth:`StudentPolicy.reset`, and counts
+the env's steps from there: it must see every step of an episode, as the evaluator calls it.
 """
 
 from __future__ import annotations
 
 import torch
 
+from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.distill.bc import load_student_checkpoint, model_from_checkpoint
+
+
+def _build(network: str, network_config: dict, state: dict, path: str):
+    return model_from_checkpoint(dict(network=network, network_config=network_config, model=state), path)
 
 
 class StudentPolicy:
     """``reset(env_idx=None)`` / ``__call__(obs) -> action (B, 22)`` in [-1, 1], deterministic.
 
-    ``obs`` is the env's observation dict (its ``"student"`` entry is used) or a (B, 275) tensor."""
+    ``obs`` is the env's observation dict (its ``"student"`` entry is used; a routed student also reads
+    ``"pointcloud"`` on each episode's first step) or, for a plain student, a (B, 275) tensor."""
 
     def __init__(self, path: str, device="cpu"):
         ckpt = load_student_checkpoint(path)
         self.path = str(path)
         self.device = torch.device(device)
-        self.model = model_from_checkpoint(ckpt, path).to(self.device).eval()
+        model = model_from_checkpoint(ckpt, path)
+        self.routed = ckpt.get("turn_router") is not None
+        if self.routed:
+            from dexsingrasp_ms.distill.turn_router import routed_model
+
+            model = routed_model(model, ckpt["turn_router"], lambda *a: _build(*a, path), path)
+        self.model = model.to(self.device).eval()
         self.network = ckpt["network"]
         # the hand and control its teachers ran on (e.g. the R-n teachers' rotation action); none: the default
         self.env_kwargs = dict(obs_mode="pointcloud", student_encoder=self.path, **ckpt.get("hand_env_kwargs", {}))
+        self.turned = self._step = self._decided = None  # routed: per-env route, step and whether decided
 
     def reset(self, env_idx=None) -> None:
-        pass
+        if self._step is None:
+            return
+        idx = slice(None) if env_idx is None else torch.as_tensor(env_idx, device=self.device)
+        self._step[idx] = 0
+        self._decided[idx] = False
+        self.turned[idx] = False
+
+    def _route(self, obs: dict, n: int) -> None:
+        if self._step is None or len(self._step) != n:
+            self._step = torch.zeros(n, dtype=torch.long, device=self.device)
+            self._decided = torch.zeros(n, dtype=torch.bool, device=self.device)
+            self.turned = torch.zeros(n, dtype=torch.bool, device=self.device)
+        pending = ~self._decided
+        if bool(pending.any()):
+            if "pointcloud" not in obs:
+                raise KeyError(f"the routed student {self.path} needs obs['pointcloud'] on an episode's first step")
+            xyzw = torch.as_tensor(obs["pointcloud"]["xyzw"]).to(self.device, torch.float32)
+            xyz = xyzw[..., :3] - xyzw.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT])
+            self.turned = torch.where(pending, self.model.route(xyz, xyzw[..., 3] > 0.5), self.turned)
+            self._decided |= pending
 
     @torch.no_grad()
     def __call__(self, obs) -> torch.Tensor:
+        raw = obs
         if isinstance(obs, dict):
             if "student" not in obs:
                 raise KeyError(
@@ -41,11 +78,19 @@ class StudentPolicy:
                     f"student_encoder={self.path!r}"
                 )
             obs = obs["student"]
+        elif self.routed:
+            raise TypeError(f"the routed student {self.path} needs the env's observation dict, not a tensor")
         x = torch.as_tensor(obs)
         out_device = x.device
         x = x.to(self.device, torch.float32)
         squeeze = x.ndim == 1
         if squeeze:
             x = x[None]
-        a = self.model(x).clamp(-1.0, 1.0).to(out_device)
+        if self.routed:
+            self._route(raw, len(x))
+            a = self.model(x, self.turned, self._step)
+            self._step += 1
+        else:
+            a = self.model(x)
+        a = a.clamp(-1.0, 1.0).to(out_device)
         return a[0] if squeeze else a

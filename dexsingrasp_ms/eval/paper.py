@@ -79,6 +79,7 @@ class Row:
 GRO = "ckpt:checkpoints/teacher_SO.pt"
 MS = "multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.16"
 STUDENT = "student:checkpoints/student.pt"
+STUDENT_R = "student:checkpoints/student_R.pt"
 _TEACHER_NOTE = (
     "per-task teachers checkpoints/teacher_<TASK>.pt (demonstrations + DAgger, RL off; D-4 / D-6 / D-8 cloned "
     "from scripted-fast, R-4 / R-6 / R-8 from scripted-random-turn with the rotation action on, SO from scripted)"
@@ -108,9 +109,10 @@ ROWS: dict[str, list[Row]] = {
             "the R-n stages cloned from scripted-random-turn (rotation action on; 400 demonstrations, RL off), "
             "R-8 warm-started twice from the R-8 stage before, R-6 and R-4 from the first of these; the demonstrator "
             "solves 19 / 32 / 33 of these 100 episodes (docs/teacher_training.md, \"A quarter turn\")"),
-        Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
-            "checkpoints/student.pt (distilled from the D-n teachers only; students of the R-n teachers, "
-            "train_dagger.py --preset random, selected at or below it and were not shipped)"),
+        Row("Ours (Student)", "Ours (Student)", {t: STUDENT_R for t in RANDOM},
+            "checkpoints/student_R.pt (point clouds): a turn classifier on the first cloud routes each episode "
+            "to the teachers' quarter turn and a student distilled from the R-n teachers, or to "
+            "checkpoints/student.pt (docs/student_dagger.md, \"The routed student\")"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),
         Row("Scripted controller, random (ours)", None, {t: "scripted-random" for t in RANDOM},
             "no training; SingulateGraspParams.for_random(), presses made for the R-n pieces"),

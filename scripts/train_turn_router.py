@@ -1,0 +1,162 @@
+"""A routed student (dexsingrasp_ms/distill/turn_router.py): a turn classifier on the first point cloud sends
+each episode to one of two students. Where it says the teachers turn, the palm makes the teachers' quarter
+turn and the turn student acts; elsewhere the ``--straight`` student acts.
+
+    A=runs/student_R/rounds; B=runs/student_R0/rounds     # the two R-n DAgger runs (docs/student_dagger.md)
+    DATA="$A/round_000 $A/round_001 $A/round_002 $A/round_003 $A/round_004 $B/round_000 $B/round_001 $B/round_002"
+    # checkpoints/student_R.pt: the turn student fitted here on DATA, the turned episodes drawn 3x as often
+    python scripts/train_turn_router.py --straight checkpoints/student.pt --data $DATA --turn-weight 3 \\
+        --cache runs/router/encoded.pt --out checkpoints/student_R.pt
+    # or route to a student trained before
+    python scripts/train_turn_router.py --straight checkpoints/student.pt --data $DATA \\
+        --turn runs/student_R/students/round_003.pt --out runs/router/student.pt
+    python scripts/evaluate.py --policy student:checkpoints/student_R.pt --tasks R4 R6 R8 --split train \\
+        --seed-offset 950000 --episodes 30                                         # selection seeds
+
+The classifier learns from every episode's first cloud and its teacher's first label (whoever drove the
+episode, the teacher labelled its first state); its threshold comes from held-out episodes of that data. The
+turn student is fitted like a DAgger round's student (the ``random`` preset's settings) on every step of
+``--data``, encoded with the straight student's encoder; ``--cache`` keeps those encoded steps for a rerun.
+"""
+
+import os
+import sys
+from dataclasses import dataclass, field
+
+import torch
+import tyro
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from dexsingrasp_ms.distill import trajectories as tj  # noqa: E402
+from dexsingrasp_ms.distill.bc import load_student_checkpoint  # noqa: E402
+from dexsingrasp_ms.distill.dagger import PRESETS, fit_student  # noqa: E402
+from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset, load_first_steps  # noqa: E402
+from dexsingrasp_ms.distill.encoder import PointNetEncoder  # noqa: E402
+from dexsingrasp_ms.distill.turn_router import (  # noqa: E402
+    RouterConfig,
+    fit_turn_classifier,
+    router_entry,
+    turn_length,
+    turned_episodes,
+)
+from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic  # noqa: E402
+from dexsingrasp_ms.rl.policy import hand_kwargs  # noqa: E402
+
+
+@dataclass
+class Args:
+    straight: str
+    """the student that acts where the router does not turn; its encoder reads every observation"""
+    data: tuple[str, ...]
+    """labelled collection folders (e.g. DAgger rounds rounds/round_NNN) of the teachers that turn"""
+    out: str
+    """the routed student checkpoint to write"""
+    turn: str | None = None
+    """a trained student to act after a turn (same encoder as --straight); or fit one with --turn-weight"""
+    turn_weight: float | None = None
+    """fit the turn student on --data, the episodes that ran the teachers' turn drawn this many times as often"""
+    cache: str | None = None
+    """with --turn-weight: a file keeping the encoded steps (reused for the same folders and encoder)"""
+    seed: int = 0
+    """seed of the turn student's fit"""
+    router: RouterConfig = field(default_factory=RouterConfig)
+
+
+def same_encoder(a: dict, b: dict) -> bool:
+    ea, eb = a["encoder"], b["encoder"]
+    return (
+        a["encoder_config"] == b["encoder_config"]
+        and ea.keys() == eb.keys()
+        and all(torch.equal(ea[k], eb[k]) for k in ea)
+    )
+
+
+def data_hand(data) -> dict:
+    """The hand options every chunk of ``data`` was collected on (ValueError naming two that differ)."""
+    hands = {}
+    for d in data:
+        for path in tj.find_chunks(d):
+            hands[path] = hand_kwargs(tj.read_chunk_meta(path)["env_info"]["env_kwargs"])
+    first = next(iter(hands.items()))
+    for path, h in hands.items():
+        if h != first[1]:
+            raise ValueError(f"{first[0]} was collected on the hand options {first[1]}, {path} on {h}")
+    return first[1]
+
+
+def encoder_of(ckpt: dict) -> PointNetEncoder:
+    encoder = PointNetEncoder(**ckpt["encoder_config"])
+    encoder.load_state_dict(ckpt["encoder"])
+    return encoder.eval().requires_grad_(False)
+
+
+def encoded(args: Args, ckpt: dict) -> list[StudentDataset]:
+    key = dict(data=[os.path.normpath(d) for d in args.data], encoder={k: v for k, v in ckpt["encoder"].items()})
+    if args.cache and os.path.isfile(args.cache):
+        cached = load_torch_file(args.cache)
+        same = cached.get("data") == key["data"] and same_encoder(dict(cached, encoder_config=None),
+                                                                  dict(ckpt, encoder_config=None))  # fmt: skip
+        if same:
+            print(f"[router] encoded steps from {args.cache}")
+            return [StudentDataset(**ds) for ds in cached["datasets"]]
+        print(f"[router] {args.cache} holds other folders or another encoder: encoding again")
+    encoder = encoder_of(ckpt)
+    datasets = [build_student_dataset(d, encoder) for d in args.data]
+    if args.cache:
+        plain = [dict(obs=ds.obs, actions=ds.actions, tasks=ds.tasks, seeds=ds.seeds) for ds in datasets]
+        torch_save_atomic(dict(data=key["data"], encoder=key["encoder"], datasets=plain), args.cache)
+    return datasets
+
+
+def main(args: Args) -> None:
+    if not args.data:
+        raise SystemExit("--data: name at least one collection folder")
+    if (args.turn is None) == (args.turn_weight is None):
+        raise SystemExit("give exactly one of --turn (a trained turn student) and --turn-weight (fit one here)")
+    if args.turn_weight is not None and not args.turn_weight > 0:
+        raise SystemExit(f"--turn-weight must be > 0, got {args.turn_weight}")
+    straight = load_student_checkpoint(args.straight)
+    if straight.get("turn_router") is not None:
+        raise SystemExit(f"{args.straight} is a routed student already: route its students instead")
+    turn = None
+    if args.turn is not None:
+        turn = load_student_checkpoint(args.turn)
+        if turn.get("turn_router") is not None:
+            raise SystemExit(f"{args.turn} is a routed student already: route its students instead")
+        if not same_encoder(turn, straight):
+            raise SystemExit(f"{args.turn} and {args.straight} embed different encoders: they would read different "
+                             "observations")  # fmt: skip
+    clouds, labels, executed, tasks, _ = load_first_steps(list(args.data))
+    print(f"[router] {len(clouds)} episodes from {len(args.data)} folders")
+    clf, threshold, value, report = fit_turn_classifier(clouds, torch.stack([a[0] for a in labels]), args.router)
+    steps = turn_length(labels, executed, value, args.router.label_threshold)
+    first_turns = [t for t, a in zip(tasks, labels, strict=True) if value * a[0, 5] > args.router.label_threshold]
+    report.update(data=list(args.data), straight_student=args.straight, turn_steps=steps,
+                  turn_episodes_per_task={t: first_turns.count(t) for t in sorted(set(tasks))})  # fmt: skip
+    if turn is not None:
+        report.update(turn_student=args.turn)
+    else:
+        turned = turned_episodes(labels, executed, value, steps, args.router.label_threshold)
+        weights = 1.0 + (args.turn_weight - 1.0) * turned.double()
+        datasets = encoded(args, straight)
+        if sum(len(ds) for ds in datasets) != len(weights):
+            raise SystemExit(f"{args.cache}: its encoded episodes do not match --data; delete it to encode again")
+        cfg = PRESETS["random"]
+        cfg.seed = args.seed
+        cfg.progress = False
+        fit = dict(weight=args.turn_weight, turned_episodes=int(turned.sum()), data=list(args.data), seed=args.seed)
+        extra = dict(hand_env_kwargs=data_hand(args.data), turn_student_fit=fit)
+        print(f"[router] fitting the turn student: {int(turned.sum())} turned episodes drawn {args.turn_weight:g}x")
+        turn, loss = fit_student(datasets, encoder_of(straight), args.straight, cfg, extra, weights.tolist())
+        report.update(turn_student=dict(fit, bc_loss=loss))
+    out = dict(turn, turn_router=router_entry(clf, threshold, value, steps, straight, report))
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    torch_save_atomic(out, args.out)
+    print(f"[router] threshold {threshold:g}, turn a[5] = {value:+g} for {steps} steps -> {args.out}")
+
+
+if __name__ == "__main__":
+    if (os.cpu_count() or 1) <= 2:
+        torch.set_num_threads(1)
+    main(tyro.cli(Args, description=__doc__))

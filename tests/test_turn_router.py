@@ -1,0 +1,267 @@
+"""The routed student (dexsingrasp_ms/distill/turn_router.py): a turn classifier on the first cloud picks the
+student; a turned episode starts with the teachers' quarter turn."""
+
+import pytest
+import torch
+
+from dexsingrasp_ms.distill.networks import ACT_DIM, STUDENT_DIM, StudentMLP
+from dexsingrasp_ms.distill.turn_router import (
+    ROTATION_ACTIONS,
+    YAW_ACTION,
+    RoutedStudent,
+    RouterConfig,
+    TurnClassifier,
+    best_threshold,
+    bev_image,
+    classification_report,
+    episode_split,
+    fit_turn_classifier,
+    turn_length,
+    turn_value,
+)
+
+
+def test_bev_image_marks_occupied_cells_and_top_heights_on_a_batch():
+    xyz = torch.tensor([[[-0.25, -0.25, 0.01], [-0.24, -0.24, 0.03], [0.0, 0.0, 0.05], [0.3, 0.0, 0.2]],
+                        [[0.2499, 0.2499, 0.02], [0.0, 0.0, 0.04], [0.0, 0.0, 0.09], [0.1, -0.1, 0.5]]])  # fmt: skip
+    valid = torch.tensor([[True, True, True, True], [True, True, True, False]])
+    img = bev_image(xyz, valid, cells=40, half=0.25, height_scale=0.05)
+    assert img.shape == (2, 2, 40, 40)
+    # env 0: two points in cell (0, 0) (top 0.03), one in (20, 20); the point at x = 0.3 lies outside
+    assert img[0, 0].sum() == 2 and img[0, 0, 0, 0] == 1 and img[0, 0, 20, 20] == 1
+    assert img[0, 1, 0, 0] == pytest.approx(0.6) and img[0, 1, 20, 20] == pytest.approx(1.0)
+    # env 1: the top of two points, the last corner cell; the invalid point is left out
+    assert img[1, 0].sum() == 2 and img[1, 0, 39, 39] == 1
+    assert img[1, 1, 20, 20] == pytest.approx(1.8) and img[1, 1, 16, 24] == 0
+
+
+def _layouts(n: int, seed: int, sign: float = 1.0):
+    """Clouds of a 3 cm target block at the centre and four side blocks; on a turn layout (~1 in 4) the +x piece
+    is a long bar reaching 0.2 m out (the R-n piece that lies radially). First-step labels turn on those."""
+    g = torch.Generator().manual_seed(seed)
+    clouds, first = [], torch.zeros(n, ACT_DIM)
+    for i in range(n):
+        turn = float(torch.rand(1, generator=g)) < 0.25
+        parts = [torch.tensor([0.0, 0.0]), torch.tensor([0.0, 0.08]), torch.tensor([-0.08, 0.0]),
+                 torch.tensor([0.0, -0.08])]  # fmt: skip
+        pts = [c + (torch.rand(200, 2, generator=g) - 0.5) * 0.03 for c in parts]
+        lo, hi = (0.05, 0.2) if turn else (0.065, 0.095)
+        bar = torch.rand(224, 2, generator=g) * torch.tensor([hi - lo, 0.03]) + torch.tensor([lo, -0.015])
+        xy = torch.cat([*pts, bar]) + (torch.rand(2, generator=g) - 0.5) * 0.02
+        clouds.append(torch.cat([xy, torch.rand(len(xy), 1, generator=g) * 0.03], 1))
+        first[i, YAW_ACTION] = sign if turn else float(torch.rand(1, generator=g)) * 0.2
+    return torch.stack(clouds), first
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_classifier_learns_the_turn_layouts_and_picks_its_threshold_on_held_out_episodes(sign):
+    clouds, first = _layouts(120, seed=1, sign=sign)
+    lines = []
+    clf, thr, value, report = fit_turn_classifier(clouds, first, RouterConfig(steps=200, seed=0), log=lines.append)
+    assert value == sign and 0 < thr < 1 and len(lines) == 3
+    held = report["held_out"]
+    assert held["episodes"] == 24 and held["turn_episodes"] > 0
+    assert held["precision"] == 1.0 and held["recall"] == 1.0 and held["auc"] == 1.0
+    test, test_first = _layouts(60, seed=2, sign=sign)
+    routed = RoutedStudent(StudentMLP(hidden=(8,)), StudentMLP(hidden=(8,)), clf, thr, value, 5)
+    assert torch.equal(routed.route(test), test_first[:, YAW_ACTION] == sign)
+
+
+def test_turn_value_and_length_read_the_teachers_turns():
+    lab = torch.zeros(40, ACT_DIM)
+    lab[:32, YAW_ACTION] = 1.0
+    with pytest.raises(ValueError, match="no turn"):
+        turn_value(torch.zeros(3, ACT_DIM))
+    both = torch.zeros(2, ACT_DIM)
+    both[0, YAW_ACTION], both[1, YAW_ACTION] = 1.0, -1.0
+    with pytest.raises(ValueError, match="both signs"):
+        turn_value(both)
+    assert turn_value(lab[:1]) == 1.0
+    # a learner that did not turn: the label turns at step 0 only; that episode does not count
+    learner = torch.zeros(40, ACT_DIM)
+    short = torch.zeros(40, ACT_DIM)
+    short[0, YAW_ACTION] = 1.0
+    assert turn_length([lab, lab, short], [lab, lab.clone(), learner], 1.0) == 32
+    shorter = lab.clone()
+    shorter[20:, YAW_ACTION] = 0.0
+    assert turn_length([lab, shorter, shorter], [lab, shorter, shorter], 1.0) == 20
+    with pytest.raises(ValueError, match="no episode starts"):
+        turn_length([short], [learner], 1.0)
+
+
+def test_split_threshold_and_report():
+    tr, va = episode_split(50, 0.2, 3)
+    assert (tr, va) == episode_split(50, 0.2, 3) and len(va) == 10
+    assert not set(tr) & set(va) and sorted(tr + va) == list(range(50))
+    prob = torch.tensor([0.9, 0.7, 0.6, 0.2, 0.1])
+    label = torch.tensor([True, True, False, False, False])
+    assert best_threshold(prob, label) == 0.6  # 0.6 < t < 0.7 separates them; the lowest such grid point
+    r = classification_report(prob, label, 0.5)
+    assert (r["true_turns"], r["false_turns"], r["precision"], r["recall"], r["auc"]) == (2, 1, 2 / 3, 1.0, 1.0)
+
+
+def test_routed_actions_on_a_batch():
+    torch.manual_seed(0)
+    turn, straight = StudentMLP(hidden=(16,)), StudentMLP(hidden=(16,))
+    routed = RoutedStudent(turn, straight, TurnClassifier(cells=8), 0.5, -1.0, turn_steps=3)
+    obs = torch.randn(64, STUDENT_DIM)
+    turned = torch.arange(64) % 2 == 0
+    step = torch.arange(64) % 6
+    with torch.no_grad():
+        a, at, ast = routed(obs, turned, step), turn(obs), straight(obs)
+    keep = [i for i in range(ACT_DIM) if i != YAW_ACTION]
+    assert torch.equal(a[turned][:, keep], at[turned][:, keep])
+    turning = turned & (step < 3)
+    assert torch.all(a[turning, YAW_ACTION] == -1.0)
+    assert torch.equal(a[turned & ~turning, YAW_ACTION], at[turned & ~turning, YAW_ACTION])
+    assert torch.all(a[~turned][:, ROTATION_ACTIONS] == 0)
+    assert torch.equal(a[~turned][:, 6:], ast[~turned][:, 6:]) and torch.equal(a[~turned][:, :3], ast[~turned][:, :3])
+    with pytest.raises(ValueError, match="turn_steps"):
+        RoutedStudent(turn, straight, TurnClassifier(cells=8), 0.5, 1.0, turn_steps=0)
+
+
+def _routed_checkpoint(path, bias: float, turn_steps: int = 32):
+    """A routed checkpoint of two small random students (one encoder) whose classifier always (bias > 0) or never
+    turns; the turn student carries the R-n teachers' rotation palm."""
+    from dexsingrasp_ms.distill.bc import student_checkpoint
+    from dexsingrasp_ms.distill.encoder import PointNetEncoder
+    from dexsingrasp_ms.distill.turn_router import router_entry
+    from dexsingrasp_ms.io_utils import torch_save_atomic
+
+    torch.manual_seed(0)
+    enc = PointNetEncoder()
+    turn, straight = StudentMLP(hidden=(16,)), StudentMLP(hidden=(16,))
+    for m in (turn, straight):
+        torch.nn.init.zeros_(m.net[-1].weight)
+        torch.nn.init.zeros_(m.net[-1].bias)  # both students hold still: only the turn moves the palm
+    clf = TurnClassifier()
+    torch.nn.init.zeros_(clf.net[-1].weight)
+    torch.nn.init.constant_(clf.net[-1].bias, bias)
+    hand = dict(action_config={"enable_rotation": True})
+    straight_ckpt = student_checkpoint(straight, "mlp", enc, "enc.pt")
+    ckpt = student_checkpoint(turn, "mlp", enc, "enc.pt", dict(hand_env_kwargs=hand))
+    torch_save_atomic(dict(ckpt, turn_router=router_entry(clf, 0.5, 1.0, turn_steps, straight_ckpt, {})), path)
+    return str(path)
+
+
+def test_the_policy_decides_once_per_episode_and_counts_its_steps(tmp_path):
+    from dexsingrasp_ms.distill.policy import StudentPolicy
+
+    policy = StudentPolicy(_routed_checkpoint(tmp_path / "r.pt", bias=5.0, turn_steps=2))
+    assert policy.routed and policy.env_kwargs["action_config"] == {"enable_rotation": True}
+    obs = dict(student=torch.randn(3, STUDENT_DIM), pointcloud=dict(xyzw=torch.rand(3, 64, 4)))
+    yaws = [policy(obs)[:, YAW_ACTION] for _ in range(3)]
+    assert torch.all(yaws[0] == 1) and torch.all(yaws[1] == 1) and torch.all(yaws[2] == 0)
+    assert policy.turned.tolist() == [True] * 3 and policy._step.tolist() == [3] * 3
+    policy.model.classifier.net[-1].bias.data.fill_(-5.0)  # a decided route stays for the episode
+    assert torch.all(policy(obs)[:, YAW_ACTION] == 0) and policy.turned.all()
+    policy.reset(torch.tensor([1]))  # env 1 starts again: decided anew (now: straight), from step 0
+    policy(obs)
+    assert policy.turned.tolist() == [True, False, True] and policy._step.tolist() == [5, 1, 5]
+    with pytest.raises(KeyError, match="pointcloud"):
+        policy.reset()
+        policy(dict(student=obs["student"]))
+    with pytest.raises(TypeError, match="observation dict"):
+        policy(obs["student"])
+
+
+def test_a_bad_router_entry_names_the_file(tmp_path):
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.distill.policy import StudentPolicy
+    from dexsingrasp_ms.io_utils import torch_save_atomic
+
+    ckpt = load_student_checkpoint(_routed_checkpoint(tmp_path / "r.pt", bias=1.0))
+    ckpt["turn_router"]["classifier_config"] = dict(cells=3)
+    torch_save_atomic(ckpt, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="bad.pt: bad turn_router"):
+        StudentPolicy(str(tmp_path / "bad.pt"))
+
+
+@pytest.mark.parametrize("bias", [5.0, -5.0])
+def test_a_routed_episode_turns_the_palm_a_quarter_turn_only_where_routed(tmp_path, bias):
+    """End to end on R-4 (physx_cpu, point clouds, the rotation palm): a turned route ends its 32 turn steps with
+    the palm's yaw near the teachers' (~1 rad then, still moving); a straight one keeps it at 0."""
+    import gymnasium as gym
+
+    import dexsingrasp_ms  # noqa: F401
+    from dexsingrasp_ms.distill.policy import StudentPolicy
+
+    policy = StudentPolicy(_routed_checkpoint(tmp_path / "r.pt", bias=bias))
+    env = gym.make("DexSinGrasp-R4", num_envs=1, **policy.env_kwargs)
+    try:
+        obs, _ = env.reset(seed=5)
+        policy.reset()
+        for _ in range(33):
+            obs, *_ = env.step(policy(obs))
+        yaw = float(obs["student"][0, 71])  # palm_euler z
+    finally:
+        env.close()
+    assert policy.turned.tolist() == [bias > 0]
+    if bias > 0:
+        assert 0.8 < yaw < 1.7
+    else:
+        assert abs(yaw) < 0.02
+
+
+def test_the_script_refuses_bad_arguments_before_reading_data(tmp_path):
+    import importlib.util
+    import os
+
+    from dexsingrasp_ms.distill.bc import student_checkpoint
+    from dexsingrasp_ms.distill.encoder import PointNetEncoder
+    from dexsingrasp_ms.io_utils import torch_save_atomic
+
+    spec = importlib.util.spec_from_file_location(
+        "train_turn_router", os.path.join(os.path.dirname(__file__), "..", "scripts", "train_turn_router.py")
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    for name, seed in (("a", 0), ("b", 1)):
+        torch.manual_seed(seed)
+        torch_save_atomic(student_checkpoint(StudentMLP(hidden=(8,)), "mlp", PointNetEncoder(), "e"), tmp_path / name)
+    base = dict(straight=str(tmp_path / "a"), data=(str(tmp_path / "none"),), out=str(tmp_path / "o.pt"))
+    cases = [
+        (dict(), "exactly one"),
+        (dict(turn="x", turn_weight=2.0), "exactly one"),
+        (dict(turn_weight=0.0), "must be > 0"),
+        (dict(turn=str(tmp_path / "b")), "different encoders"),
+    ]
+    for kw, msg in cases:
+        with pytest.raises(SystemExit, match=msg):
+            script.main(script.Args(**base, **kw))
+    with pytest.raises(SystemExit, match="name at least one"):
+        script.main(script.Args(**dict(base, data=()), turn_weight=2.0))
+    assert not (tmp_path / "o.pt").exists()
+
+
+def test_the_shipped_routed_student_acts_from_its_checkpoint_alone():
+    """checkpoints/student_R.pt: the turn student (on the R-n teachers' rotation palm), the straight student
+    (checkpoints/student.pt's network) and the router, loaded without unpickling code; it routes and acts."""
+    import os
+
+    import gymnasium as gym
+
+    import dexsingrasp_ms  # noqa: F401
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
+    ckpt = load_student_checkpoint(os.path.join(root, "student_R.pt"))
+    straight = load_student_checkpoint(os.path.join(root, "student.pt"))
+    entry = ckpt["turn_router"]
+    assert entry["turn_steps"] == 32 and entry["value"] == 1.0 and entry["report"]["turn_student"]["weight"] == 3.0
+    assert all(torch.equal(entry["straight"]["model"][k], v) for k, v in straight["model"].items())
+    assert all(torch.equal(ckpt["encoder"][k], v) for k, v in straight["encoder"].items())
+    policy = make_policy(f"student:{os.path.join(root, 'student_R.pt')}", 1)
+    assert policy.routed and policy.env_kwargs["action_config"] == {"enable_rotation": True}
+    env = gym.make("DexSinGrasp-R8", num_envs=1, sim_backend="physx_cpu", render_backend="cpu", **policy.env_kwargs)
+    try:
+        obs, _ = env.reset(seed=0)
+        policy.reset()
+        for _ in range(3):
+            a = policy(obs)
+            assert a.shape == (1, 22) and bool(torch.isfinite(a).all()) and float(a.abs().max()) <= 1.0
+            obs, *_ = env.step(a)
+        assert policy._step.tolist() == [3] and policy.turned.dtype == torch.bool
+    finally:
+        env.close()
