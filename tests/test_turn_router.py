@@ -6,6 +6,7 @@ import torch
 
 from dexsingrasp_ms.distill.networks import ACT_DIM, STUDENT_DIM, StudentMLP
 from dexsingrasp_ms.distill.turn_router import (
+    PREV_ROTATION,
     ROTATION_ACTIONS,
     YAW_ACTION,
     RoutedStudent,
@@ -107,8 +108,13 @@ def test_routed_actions_on_a_batch():
     obs = torch.randn(64, STUDENT_DIM)
     turned = torch.arange(64) % 2 == 0
     step = torch.arange(64) % 6
+    prev = torch.rand(64, 3) * 2 - 1
     with torch.no_grad():
-        a, at, ast = routed(obs, turned, step), turn(obs), straight(obs)
+        a, own = routed(obs, turned, step, prev)
+        at = turn(obs)
+        x = obs.clone()
+        x[:, PREV_ROTATION] = prev  # the straight student reads its own previous rotation action
+        ast = straight(x)
     keep = [i for i in range(ACT_DIM) if i != YAW_ACTION]
     assert torch.equal(a[turned][:, keep], at[turned][:, keep])
     turning = turned & (step < 3)
@@ -116,6 +122,8 @@ def test_routed_actions_on_a_batch():
     assert torch.equal(a[turned & ~turning, YAW_ACTION], at[turned & ~turning, YAW_ACTION])
     assert torch.all(a[~turned][:, ROTATION_ACTIONS] == 0)
     assert torch.equal(a[~turned][:, 6:], ast[~turned][:, 6:]) and torch.equal(a[~turned][:, :3], ast[~turned][:, :3])
+    assert torch.equal(own, ast[:, ROTATION_ACTIONS].clamp(-1, 1))
+    assert not torch.equal(straight(obs)[~turned], ast[~turned])  # the substitution matters
     with pytest.raises(ValueError, match="turn_steps"):
         RoutedStudent(turn, straight, TurnClassifier(cells=8), 0.5, 1.0, turn_steps=0)
 
@@ -265,3 +273,34 @@ def test_the_shipped_routed_student_acts_from_its_checkpoint_alone():
         assert policy._step.tolist() == [3] and policy.turned.dtype == torch.bool
     finally:
         env.close()
+
+
+def test_the_straight_route_on_the_rotation_palm_is_the_straight_student_on_its_own_palm():
+    """The routed student's straight route (rotation actions at 0, its own previous rotation in its input) acts
+    exactly as checkpoints/student.pt does on the palm without rotation: the same actions, bit for bit."""
+    import os
+
+    from dexsingrasp_ms.distill.policy import StudentPolicy
+    from dexsingrasp_ms.eval.runner import EvalConfig, make_env
+
+    root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
+    runs = []
+    for name in ("student.pt", "student_R.pt"):
+        policy = StudentPolicy(os.path.join(root, name))
+        if policy.routed:
+            policy.model.threshold = 1.0  # never turn: the straight route on every layout
+        env = make_env("R6", EvalConfig(split="test"), policy_env_kwargs=policy.env_kwargs)
+        try:
+            obs, _ = env.reset(seed=1, options=dict(reconfigure=True))
+            policy.reset()
+            actions = []
+            for _ in range(40):
+                actions.append(policy(obs))
+                obs, *_ = env.step(actions[-1])
+        finally:
+            env.close()
+        runs.append(torch.cat(actions))
+    plain, routed = runs
+    keep = [i for i in range(ACT_DIM) if i not in (3, 4, 5)]
+    assert torch.equal(plain[:, keep], routed[:, keep])
+    assert torch.all(routed[:, ROTATION_ACTIONS] == 0) and plain[:, ROTATION_ACTIONS].abs().max() > 0

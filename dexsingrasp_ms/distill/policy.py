@@ -44,7 +44,8 @@ class StudentPolicy:
         self.network = ckpt["network"]
         # the hand and control its teachers ran on (e.g. the R-n teachers' rotation action); none: the default
         self.env_kwargs = dict(obs_mode="pointcloud", student_encoder=self.path, **ckpt.get("hand_env_kwargs", {}))
-        self.turned = self._step = self._decided = None  # routed: per-env route, step and whether decided
+        # routed: per-env route, step, whether decided, and the straight student's last rotation action
+        self.turned = self._step = self._decided = self._prev_rotation = None
 
     def reset(self, env_idx=None) -> None:
         if self._step is None:
@@ -53,12 +54,14 @@ class StudentPolicy:
         self._step[idx] = 0
         self._decided[idx] = False
         self.turned[idx] = False
+        self._prev_rotation[idx] = 0.0
 
     def _route(self, obs: dict, n: int) -> None:
         if self._step is None or len(self._step) != n:
             self._step = torch.zeros(n, dtype=torch.long, device=self.device)
             self._decided = torch.zeros(n, dtype=torch.bool, device=self.device)
             self.turned = torch.zeros(n, dtype=torch.bool, device=self.device)
+            self._prev_rotation = torch.zeros(n, 3, device=self.device)
         pending = ~self._decided
         if bool(pending.any()):
             if "pointcloud" not in obs:
@@ -88,7 +91,7 @@ class StudentPolicy:
             x = x[None]
         if self.routed:
             self._route(raw, len(x))
-            a = self.model(x, self.turned, self._step)
+            a, self._prev_rotation = self.model(x, self.turned, self._step, self._prev_rotation)
             self._step += 1
         else:
             a = self.model(x)

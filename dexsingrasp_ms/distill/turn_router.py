@@ -16,7 +16,9 @@ The choice is made once, on the first observation, so the router learns it as on
 * **the students**: where the router turns, the ``turn`` student (distilled from the R-n teachers, on their
   palm with the rotation action) acts on every other dimension; elsewhere the ``straight`` student does, with
   its rotation actions held at 0 (a student distilled on the palm without rotation, e.g. the D-n student:
-  on the rotation palm, a zero rotation action holds the palm's orientation, as that palm does).
+  on the rotation palm, a zero rotation action holds the palm's orientation, as that palm does). It reads
+  its own previous rotation actions in its input, as its own palm's env records them, so it acts there
+  exactly as on its own palm.
 
 Both students read the same 275-D observation, so they must share the encoder. A routed student is a student
 checkpoint (the ``turn`` student's) with a ``turn_router`` entry; :class:`~dexsingrasp_ms.distill.policy.
@@ -32,9 +34,13 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
+from dexsingrasp_ms.distill.networks import STUDENT_GROUPS
+
 #: the palm's rotation actions (roll, pitch, yaw) and the yaw's index in the 22-D action
 ROTATION_ACTIONS = slice(3, 6)
 YAW_ACTION = 5
+#: where the previous action's rotation lies in the 275-D student observation
+PREV_ROTATION = slice(STUDENT_GROUPS["prev_action"].start + 3, STUDENT_GROUPS["prev_action"].start + 6)
 
 
 def bev_image(xyz: Tensor, valid: Tensor | None = None, cells: int = 40, half: float = 0.25,
@@ -230,16 +236,25 @@ class RoutedStudent(nn.Module):
         """(B,) bool: the envs whose first cloud ``xyz`` (B, N, 3; z above the table) the router turns on."""
         return torch.sigmoid(self.classifier(xyz, valid)) > self.threshold
 
-    def forward(self, obs: Tensor, turned: Tensor, step: Tensor) -> Tensor:
-        """Actions (B, 22) for student observations (B, 275), routes (B,) and episode steps (B,)."""
+    def forward(self, obs: Tensor, turned: Tensor, step: Tensor, prev_rotation: Tensor | None = None):
+        """Actions (B, 22) for student observations (B, 275), routes (B,) and episode steps (B,), and the straight
+        student's own rotation actions (B, 3; clamped to [-1, 1]).
+
+        The straight student sees ``prev_rotation`` (B, 3) as its previous rotation action: what it commanded
+        one step before (0 at an episode's first step). On its own palm the env ignores those actions and records
+        them as given, so with them the straight student reads exactly what it read there."""
         a_turn = self.turn(obs)
         turning = (step < self.turn_steps) & turned
-        a_turn = torch.cat([a_turn[:, :YAW_ACTION],
-                            torch.where(turning, torch.full_like(a_turn[:, YAW_ACTION], self.value),
-                                        a_turn[:, YAW_ACTION])[:, None], a_turn[:, YAW_ACTION + 1 :]], 1)  # fmt: skip
-        a_straight = self.straight(obs).clone()
+        yaw = torch.where(turning, torch.full_like(a_turn[:, YAW_ACTION], self.value), a_turn[:, YAW_ACTION])
+        a_turn = torch.cat([a_turn[:, :YAW_ACTION], yaw[:, None], a_turn[:, YAW_ACTION + 1 :]], 1)
+        x = obs
+        if prev_rotation is not None:
+            x = obs.clone()
+            x[:, PREV_ROTATION] = prev_rotation
+        a_straight = self.straight(x).clone()
+        own_rotation = a_straight[:, ROTATION_ACTIONS].clamp(-1.0, 1.0)
         a_straight[:, ROTATION_ACTIONS] = 0.0
-        return torch.where(turned[:, None], a_turn, a_straight)
+        return torch.where(turned[:, None], a_turn, a_straight), own_rotation
 
 
 def router_entry(classifier: TurnClassifier, threshold: float, value: float, turn_steps: int, straight_ckpt: dict,
