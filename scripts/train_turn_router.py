@@ -19,6 +19,7 @@ turn student is fitted like a DAgger round's student (the ``random`` preset's se
 ``--data``, encoded with the straight student's encoder; ``--cache`` keeps those encoded steps for a rerun.
 """
 
+import dataclasses
 import os
 import sys
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from dexsingrasp_ms.distill.dagger import PRESETS, fit_student  # noqa: E402
 from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset, load_first_steps  # noqa: E402
 from dexsingrasp_ms.distill.encoder import PointNetEncoder  # noqa: E402
 from dexsingrasp_ms.distill.turn_router import (  # noqa: E402
+    YAW_ACTION,
     RouterConfig,
     fit_turn_classifier,
     router_entry,
@@ -63,13 +65,12 @@ class Args:
     router: RouterConfig = field(default_factory=RouterConfig)
 
 
+def same_tensors(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
 def same_encoder(a: dict, b: dict) -> bool:
-    ea, eb = a["encoder"], b["encoder"]
-    return (
-        a["encoder_config"] == b["encoder_config"]
-        and ea.keys() == eb.keys()
-        and all(torch.equal(ea[k], eb[k]) for k in ea)
-    )
+    return a["encoder_config"] == b["encoder_config"] and same_tensors(a["encoder"], b["encoder"])
 
 
 def data_hand(data) -> dict:
@@ -92,12 +93,10 @@ def encoder_of(ckpt: dict) -> PointNetEncoder:
 
 
 def encoded(args: Args, ckpt: dict) -> list[StudentDataset]:
-    key = dict(data=[os.path.normpath(d) for d in args.data], encoder={k: v for k, v in ckpt["encoder"].items()})
+    data = [os.path.normpath(d) for d in args.data]
     if args.cache and os.path.isfile(args.cache):
         cached = load_torch_file(args.cache)
-        same = cached.get("data") == key["data"] and same_encoder(dict(cached, encoder_config=None),
-                                                                  dict(ckpt, encoder_config=None))  # fmt: skip
-        if same:
+        if cached.get("data") == data and same_tensors(cached["encoder"], ckpt["encoder"]):
             print(f"[router] encoded steps from {args.cache}")
             return [StudentDataset(**ds) for ds in cached["datasets"]]
         print(f"[router] {args.cache} holds other folders or another encoder: encoding again")
@@ -105,7 +104,7 @@ def encoded(args: Args, ckpt: dict) -> list[StudentDataset]:
     datasets = [build_student_dataset(d, encoder) for d in args.data]
     if args.cache:
         plain = [dict(obs=ds.obs, actions=ds.actions, tasks=ds.tasks, seeds=ds.seeds) for ds in datasets]
-        torch_save_atomic(dict(data=key["data"], encoder=key["encoder"], datasets=plain), args.cache)
+        torch_save_atomic(dict(data=data, encoder=ckpt["encoder"], datasets=plain), args.cache)
     return datasets
 
 
@@ -131,7 +130,8 @@ def main(args: Args) -> None:
     print(f"[router] {len(clouds)} episodes from {len(args.data)} folders")
     clf, threshold, value, report = fit_turn_classifier(clouds, torch.stack([a[0] for a in labels]), args.router)
     steps = turn_length(labels, executed, value, args.router.label_threshold)
-    first_turns = [t for t, a in zip(tasks, labels, strict=True) if value * a[0, 5] > args.router.label_threshold]
+    thr = args.router.label_threshold
+    first_turns = [t for t, a in zip(tasks, labels, strict=True) if value * a[0, YAW_ACTION] > thr]
     report.update(data=list(args.data), straight_student=args.straight, turn_steps=steps,
                   turn_episodes_per_task={t: first_turns.count(t) for t in sorted(set(tasks))})  # fmt: skip
     if turn is not None:
@@ -142,9 +142,7 @@ def main(args: Args) -> None:
         datasets = encoded(args, straight)
         if sum(len(ds) for ds in datasets) != len(weights):
             raise SystemExit(f"{args.cache}: its encoded episodes do not match --data; delete it to encode again")
-        cfg = PRESETS["random"]
-        cfg.seed = args.seed
-        cfg.progress = False
+        cfg = dataclasses.replace(PRESETS["random"], seed=args.seed, progress=False)  # the preset stays as it is
         fit = dict(weight=args.turn_weight, turned_episodes=int(turned.sum()), data=list(args.data), seed=args.seed)
         extra = dict(hand_env_kwargs=data_hand(args.data), turn_student_fit=fit)
         print(f"[router] fitting the turn student: {int(turned.sum())} turned episodes drawn {args.turn_weight:g}x")

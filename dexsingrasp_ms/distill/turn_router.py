@@ -40,7 +40,8 @@ from dexsingrasp_ms.distill.networks import STUDENT_GROUPS
 ROTATION_ACTIONS = slice(3, 6)
 YAW_ACTION = 5
 #: where the previous action's rotation lies in the 275-D student observation
-PREV_ROTATION = slice(STUDENT_GROUPS["prev_action"].start + 3, STUDENT_GROUPS["prev_action"].start + 6)
+_PREV = STUDENT_GROUPS["prev_action"].start
+PREV_ROTATION = slice(_PREV + ROTATION_ACTIONS.start, _PREV + ROTATION_ACTIONS.stop)
 
 
 def bev_image(xyz: Tensor, valid: Tensor | None = None, cells: int = 40, half: float = 0.25,
