@@ -8,6 +8,12 @@
     # interrupted? run the same command again: it resumes without duplicating episodes
     # on a Ray cluster (one Ray task per chunk; the same files as the local run)
     python scripts/collect_teacher_data.py --mix D4=1 --episodes 200 --out outputs/teacher_data_d4 --ray auto
+    # a DAgger round for a routed student's turn student: it drives (beta 0), its R-n teachers label,
+    # only on the layouts its router turns (see docs/student_dagger.md)
+    python scripts/collect_teacher_data.py --mix R4=1 R6=2 R8=2 --teacher R4=ckpt:checkpoints/teacher_R4.pt \
+        R6=ckpt:checkpoints/teacher_R6.pt R8=ckpt:checkpoints/teacher_R8.pt --keep-failures \
+        --learner checkpoints/student_R.pt --beta 0 --learner-route turned --episodes 100 \
+        --max-attempts-factor 30 --seed-offset 500000 --out runs/student_R_turned/round_000
 
 Files (ManiSkill's trajectory format, replayable with
 ``python -m mani_skill.trajectory.replay_trajectory --traj-path OUT/D4/D4_000000.h5``):
@@ -65,6 +71,11 @@ def main(argv=None) -> int:
     p.add_argument("--num-points", type=int, default=1024)
     p.add_argument("--sampler", default="voxel", choices=["voxel", "fps"])
     p.add_argument("--action-noise", type=float, default=0.0, help="std of noise on executed actions (DART)")
+    p.add_argument("--learner", default=None, help="a student checkpoint that drives the episodes (DAgger)")
+    p.add_argument("--beta", type=float, default=CollectConfig.beta,
+                   help="with --learner: probability that a step executes the teacher's action")
+    p.add_argument("--learner-route", default=None, choices=["turned", "straight"],
+                   help="with a routed --learner: run only the attempts it routes this way")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the chunks as Ray tasks (no ADDRESS: a local instance or $RAY_ADDRESS; auto: the cluster)")
@@ -75,7 +86,8 @@ def main(argv=None) -> int:
         random_teacher=a.random_teacher, teachers=parse_teachers(a.teacher), keep_failures=a.keep_failures,
         seed_offset=a.seed_offset,
         chunk_size=a.chunk_size, max_attempts_factor=a.max_attempts_factor, num_points=a.num_points,
-        sampler=a.sampler, action_noise=a.action_noise, progress=not a.no_progress,
+        sampler=a.sampler, action_noise=a.action_noise, learner=a.learner, beta=a.beta, learner_route=a.learner_route,
+        progress=not a.no_progress,
     )  # fmt: skip
     try:
         if a.ray is not None:

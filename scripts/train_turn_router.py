@@ -4,8 +4,14 @@ turn and the turn student acts; elsewhere the ``--straight`` student acts.
 
     A=runs/student_R/rounds; B=runs/student_R0/rounds     # the two R-n DAgger runs (docs/student_dagger.md)
     DATA="$A/round_000 $A/round_001 $A/round_002 $A/round_003 $A/round_004 $B/round_000 $B/round_001 $B/round_002"
-    # checkpoints/student_R.pt: the turn student fitted here on DATA, the turned episodes drawn 3x as often
+    # the first routed student: the turn student fitted here on DATA, the turned episodes drawn 3x as often
     python scripts/train_turn_router.py --straight checkpoints/student.pt --data $DATA --turn-weight 3 \\
+        --cache runs/router/encoded.pt --out runs/student_R_v1.pt
+    # checkpoints/student_R.pt: the classifier on DATA, the turn student on DATA and a DAgger round that the first
+    # routed student drove on the layouts it turns (collect_teacher_data.py --learner-route turned), uniform
+    # weights; the threshold 0.2 chosen on selection seeds
+    python scripts/train_turn_router.py --straight checkpoints/student.pt \\
+        --data $DATA runs/student_R_turned/round_000 --router-data $DATA --turn-weight 1 --router.threshold 0.2 \\
         --cache runs/router/encoded.pt --out checkpoints/student_R.pt
     # or route to a student trained before
     python scripts/train_turn_router.py --straight checkpoints/student.pt --data $DATA \\
@@ -16,7 +22,7 @@ turn and the turn student acts; elsewhere the ``--straight`` student acts.
 The classifier learns from every episode's first cloud and its teacher's first label (whoever drove the
 episode, the teacher labelled its first state); its threshold comes from held-out episodes of that data. The
 turn student is fitted like a DAgger round's student (the ``random`` preset's settings) on every step of
-``--data``, encoded with the straight student's encoder; ``--cache`` keeps those encoded steps for a rerun.
+``--data``, encoded with the straight student's encoder; ``--cache`` keeps each folder's encoded steps for a rerun.
 """
 
 import dataclasses
@@ -59,7 +65,11 @@ class Args:
     turn_weight: float | None = None
     """fit the turn student on --data, the episodes that ran the teachers' turn drawn this many times as often"""
     cache: str | None = None
-    """with --turn-weight: a file keeping the encoded steps (reused for the same folders and encoder)"""
+    """with --turn-weight: a file keeping each folder's encoded steps (reused for the same encoder and chunk files)"""
+    router_data: tuple[str, ...] = ()
+    """the folders whose first steps the classifier learns from (default: --data). A folder collected only on the
+    layouts a router already turns (``collect_teacher_data.py --learner-route turned``) is for the turn student:
+    it would teach the classifier a share of turns no layout draw has"""
     seed: int = 0
     """seed of the turn student's fit"""
     router: RouterConfig = field(default_factory=RouterConfig)
@@ -92,20 +102,33 @@ def encoder_of(ckpt: dict) -> PointNetEncoder:
     return encoder.eval().requires_grad_(False)
 
 
+def fingerprint(folder: str) -> list:
+    """The chunk files of a collection folder with their sizes: a folder collected further reads differently."""
+    return [[os.path.relpath(p, folder), os.path.getsize(p)] for p in tj.find_chunks(folder)]
+
+
 def encoded(args: Args, ckpt: dict) -> list[StudentDataset]:
+    """The steps of each ``--data`` folder, encoded with ``ckpt``'s encoder. ``--cache`` keeps them per folder, so a
+    run that adds folders encodes only the new ones (a folder whose chunk files changed is encoded again)."""
     data = [os.path.normpath(d) for d in args.data]
+    folders = {}  # every folder the cache holds, kept for later runs
     if args.cache and os.path.isfile(args.cache):
         cached = load_torch_file(args.cache)
-        if cached.get("data") == data and same_tensors(cached["encoder"], ckpt["encoder"]):
-            print(f"[router] encoded steps from {args.cache}")
-            return [StudentDataset(**ds) for ds in cached["datasets"]]
-        print(f"[router] {args.cache} holds other folders or another encoder: encoding again")
-    encoder = encoder_of(ckpt)
-    datasets = [build_student_dataset(d, encoder) for d in args.data]
+        if same_tensors(cached["encoder"], ckpt["encoder"]):
+            folders = cached["folders"]
+        else:
+            print(f"[router] {args.cache} holds another encoder's steps: encoding again")
+    missing = [d for d in data if d not in folders or folders[d]["chunks"] != fingerprint(d)]
     if args.cache:
-        plain = [dict(obs=ds.obs, actions=ds.actions, tasks=ds.tasks, seeds=ds.seeds) for ds in datasets]
-        torch_save_atomic(dict(data=data, encoder=ckpt["encoder"], datasets=plain), args.cache)
-    return datasets
+        print(f"[router] encoded steps of {len(data) - len(missing)} of {len(data)} folders from {args.cache}")
+    if missing:
+        encoder = encoder_of(ckpt)
+        for d in missing:
+            ds = build_student_dataset(d, encoder)
+            folders[d] = dict(chunks=fingerprint(d), obs=ds.obs, actions=ds.actions, tasks=ds.tasks, seeds=ds.seeds)
+        if args.cache:
+            torch_save_atomic(dict(encoder=ckpt["encoder"], folders=folders), args.cache)
+    return [StudentDataset(**{k: v for k, v in folders[d].items() if k != "chunks"}) for d in data]
 
 
 def main(args: Args) -> None:
@@ -126,14 +149,18 @@ def main(args: Args) -> None:
         if not same_encoder(turn, straight):
             raise SystemExit(f"{args.turn} and {args.straight} embed different encoders: they would read different "
                              "observations")  # fmt: skip
-    clouds, labels, executed, tasks, _ = load_first_steps(list(args.data))
-    print(f"[router] {len(clouds)} episodes from {len(args.data)} folders")
+    router_data = list(args.router_data or args.data)
+    clouds, labels, executed, tasks, _ = load_first_steps(router_data)
+    print(f"[router] classifier: {len(clouds)} episodes from {len(router_data)} folders")
     clf, threshold, value, report = fit_turn_classifier(clouds, torch.stack([a[0] for a in labels]), args.router)
-    steps = turn_length(labels, executed, value, args.router.label_threshold)
+    steps = turn_length(labels, executed, value, args.router.label_threshold)  # the teachers' turns in that data
     thr = args.router.label_threshold
     first_turns = [t for t, a in zip(tasks, labels, strict=True) if value * a[0, YAW_ACTION] > thr]
     report.update(data=list(args.data), straight_student=args.straight, turn_steps=steps,
                   turn_episodes_per_task={t: first_turns.count(t) for t in sorted(set(tasks))})  # fmt: skip
+    if router_data != list(args.data):
+        report.update(router_data=router_data)
+        _, labels, executed, _, _ = load_first_steps(list(args.data))  # the turn student's episodes
     if turn is not None:
         report.update(turn_student=args.turn)
     else:

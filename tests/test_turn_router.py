@@ -66,6 +66,13 @@ def test_the_classifier_learns_the_turn_layouts_and_picks_its_threshold_on_held_
     test, test_first = _layouts(60, seed=2, sign=sign)
     routed = RoutedStudent(StudentMLP(hidden=(8,)), StudentMLP(hidden=(8,)), clf, thr, value, 5)
     assert torch.equal(routed.route(test), test_first[:, YAW_ACTION] == sign)
+    assert report["best_f1_threshold"] == thr
+    # a threshold given in the config is the router's; the held-out report is read at it
+    _, fixed, _, rep = fit_turn_classifier(clouds, first, RouterConfig(steps=200, threshold=0.999), log=lines.append)
+    assert fixed == 0.999 and rep["best_f1_threshold"] == thr and rep["held_out"]["threshold"] == 0.999
+    assert rep["held_out"]["recall"] < 1.0
+    with pytest.raises(ValueError, match="threshold must be in"):
+        RouterConfig(threshold=1.0).validate()
 
 
 def test_turn_value_and_length_read_the_teachers_turns():
@@ -257,7 +264,11 @@ def test_the_shipped_routed_student_acts_from_its_checkpoint_alone():
     ckpt = load_student_checkpoint(os.path.join(root, "student_R.pt"))
     straight = load_student_checkpoint(os.path.join(root, "student.pt"))
     entry = ckpt["turn_router"]
-    assert entry["turn_steps"] == 32 and entry["value"] == 1.0 and entry["report"]["turn_student"]["weight"] == 3.0
+    assert entry["turn_steps"] == 32 and entry["value"] == 1.0 and entry["report"]["turn_student"]["weight"] == 1.0
+    # the threshold chosen on selection seeds; the classifier learnt from the 8 DAgger rounds, the turn student
+    # from those and the round collected on the turned layouts
+    assert entry["threshold"] == 0.2 and entry["report"]["best_f1_threshold"] == 0.5
+    assert len(entry["report"]["router_data"]) == 8 and len(entry["report"]["data"]) == 9
     assert all(torch.equal(entry["straight"]["model"][k], v) for k, v in straight["model"].items())
     assert all(torch.equal(ckpt["encoder"][k], v) for k, v in straight["encoder"].items())
     policy = make_policy(f"student:{os.path.join(root, 'student_R.pt')}", 1)
@@ -304,3 +315,145 @@ def test_the_straight_route_on_the_rotation_palm_is_the_straight_student_on_its_
     keep = [i for i in range(ACT_DIM) if i not in (3, 4, 5)]
     assert torch.equal(plain[:, keep], routed[:, keep])
     assert torch.all(routed[:, ROTATION_ACTIONS] == 0) and plain[:, ROTATION_ACTIONS].abs().max() > 0
+
+
+def _route_collection(tmp_path, bias: float, out: str) -> dict:
+    """One R-4 attempt (seed 5) collected with a routed learner that always (bias > 0) or never turns, for the
+    ``turned`` route, into ``tmp_path / out``."""
+    from dexsingrasp_ms.distill.collect import CollectConfig, collect
+
+    cfg = CollectConfig(out_dir=str(tmp_path / out), episodes=1, mix={"R4": 1}, keep_failures=True,
+                        teachers={"R4": "scripted-random-turn"}, max_attempts_factor=2, seed_offset=5,
+                        learner=_routed_checkpoint(tmp_path / f"{out}.pt", bias=bias), beta=0.0,
+                        learner_route="turned", progress=False)  # fmt: skip
+    return collect(cfg, log=None)["R4"]
+
+
+@pytest.fixture(scope="module")
+def turned_folder(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("turned")
+    return tmp / "always", _route_collection(tmp, 5.0, "always")
+
+
+def test_a_collection_for_one_route_runs_only_the_attempts_routed_that_way(tmp_path, turned_folder):
+    """``learner_route``: the attempts a routed learner sends the other way end after its first call and are
+    counted but kept nowhere; the ones it sends this way run and are labelled as usual. It needs a routed
+    learner."""
+    from dexsingrasp_ms.distill import trajectories as tj
+    from dexsingrasp_ms.distill.collect import check_route
+    from dexsingrasp_ms.distill.policy import StudentPolicy
+
+    never = _route_collection(tmp_path, -5.0, "never")
+    assert never["kept"] == 0 and never["attempts"] == 2 and never["attempts_this_run"] == 0
+    assert sum(len(tj.read_chunk_meta(p)["episodes"]) for p in tj.find_chunks(str(tmp_path / "never" / "R4"))) == 0
+    folder, always = turned_folder
+    assert always["kept"] == 1 and always["attempts"] == 1
+    (path,) = tj.find_chunks(str(folder / "R4"))
+    assert tj.read_chunk_meta(path)["dexsingrasp"]["learner_route"] == "turned"
+    (ep,) = tj.read_chunk(path)
+    assert ep.seed == 5 and ep.actions[0, YAW_ACTION] == 1.0  # the learner drove: its turn ran
+
+    plain = StudentPolicy(_routed_checkpoint(tmp_path / "p.pt", bias=1.0))
+    plain.routed = False
+    with pytest.raises(ValueError, match="has no turn router"):
+        check_route(plain, "turned")
+    with pytest.raises(ValueError, match="needs a routed learner; no learner"):
+        check_route(None, "straight")
+    with pytest.raises(ValueError, match="'sideways'"):
+        check_route(plain, "sideways")
+
+
+def test_the_scripts_cache_encodes_only_new_or_changed_folders(tmp_path, turned_folder, monkeypatch):
+    import importlib.util
+    import shutil
+
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
+
+    spec = importlib.util.spec_from_file_location("train_turn_router", "scripts/train_turn_router.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    built = []
+    real = script.build_student_dataset
+    monkeypatch.setattr(script, "build_student_dataset", lambda d, enc: built.append(d) or real(d, enc))
+    a = str(tmp_path / "a")
+    shutil.copytree(turned_folder[0], a)
+    b = str(tmp_path / "b")
+    shutil.copytree(turned_folder[0], b)
+    ckpt = load_student_checkpoint(_routed_checkpoint(tmp_path / "s.pt", bias=1.0))
+    cache = str(tmp_path / "cache.pt")
+
+    def run(*data):
+        built.clear()
+        args = script.Args(straight="s.pt", data=data, out="o.pt", turn_weight=3.0, cache=cache)
+        return script.encoded(args, ckpt)
+
+    first = run(a)
+    assert built == [a] and len(first) == 1 and len(first[0]) == 1
+    both = run(a, b)
+    assert built == [b]  # a came from the cache
+    assert torch.equal(both[0].obs[0], first[0].obs[0]) and torch.equal(both[1].obs[0], first[0].obs[0])
+    assert run(b, a) and built == []
+    cached = load_torch_file(cache)
+    cached["folders"][a]["chunks"][0][1] += 1  # as if a's chunk file had grown
+    torch_save_atomic(cached, cache)
+    assert run(a, b) and built == [a]
+    other = dict(ckpt, encoder={k: v + 1 for k, v in ckpt["encoder"].items()})
+    built.clear()
+    script.encoded(script.Args(straight="s.pt", data=(a,), out="o.pt", turn_weight=3.0, cache=cache), other)
+    assert built == [a]  # another encoder: encoded again
+
+
+def test_the_script_fits_the_classifier_on_router_data_and_the_turn_student_on_data(tmp_path, monkeypatch):
+    """``--router-data``: the classifier and the turn's length come from those folders' first steps; the turn
+    student's episodes and their weights from ``--data`` (a DAgger round collected on routed layouts only)."""
+    import importlib.util
+
+    from dexsingrasp_ms.distill.bc import student_checkpoint
+    from dexsingrasp_ms.distill.encoder import PointNetEncoder
+    from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
+
+    spec = importlib.util.spec_from_file_location("train_turn_router", "scripts/train_turn_router.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+
+    def episode(turn_steps: int, length: int = 40):
+        a = torch.zeros(length, ACT_DIM)
+        a[:turn_steps, YAW_ACTION] = 1.0
+        return a
+
+    folders = {  # folder -> episodes' turn lengths (label = executed)
+        "teachers": [32, 0, 30, 0, 34],
+        "routed": [20, 20, 3, 0],  # with these the median turn would be 20
+    }
+
+    def first_steps(data):
+        eps = [n for d in data for n in folders[d]]
+        acts = [episode(n) for n in eps]
+        return torch.rand(len(eps), 64, 3), acts, acts, ["R4"] * len(eps), list(range(len(eps)))
+
+    seen = {}
+
+    def fit_classifier(clouds, first, cfg, log=print):
+        seen["classifier_episodes"] = len(clouds)
+        return TurnClassifier(cells=cfg.cells), 0.5, 1.0, {}
+
+    def fit(datasets, encoder, encoder_path, cfg, extra, weights):
+        seen["weights"] = weights
+        return student_checkpoint(StudentMLP(hidden=(8,)), "mlp", encoder, encoder_path, extra), 0.0
+
+    monkeypatch.setattr(script, "load_first_steps", first_steps)
+    monkeypatch.setattr(script, "fit_turn_classifier", fit_classifier)
+    monkeypatch.setattr(script, "encoded", lambda args, ckpt: [[None] * 5, [None] * 4])  # episodes per folder
+    monkeypatch.setattr(script, "fit_student", fit)
+    monkeypatch.setattr(script, "data_hand", lambda data: {})
+    torch_save_atomic(student_checkpoint(StudentMLP(hidden=(8,)), "mlp", PointNetEncoder(), "e"), tmp_path / "s.pt")
+    out = tmp_path / "o.pt"
+    script.main(script.Args(straight=str(tmp_path / "s.pt"), data=("teachers", "routed"), router_data=("teachers",),
+                            out=str(out), turn_weight=3.0))  # fmt: skip
+    assert seen["classifier_episodes"] == 5  # the teachers' folder only
+    entry = load_torch_file(out)["turn_router"]
+    assert entry["turn_steps"] == 32  # the median of the teachers' 32, 30, 34
+    assert entry["report"]["router_data"] == ["teachers"] and entry["report"]["data"] == ["teachers", "routed"]
+    # the turn student's 9 episodes: those with at least half a turn (16 steps) drawn 3x
+    assert seen["weights"] == [3.0, 1.0, 3.0, 1.0, 3.0, 3.0, 3.0, 1.0, 1.0]

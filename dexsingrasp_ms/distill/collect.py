@@ -34,7 +34,7 @@ PAPER_MIX = {"D4": 0.1, "D6": 0.2, "D8": 0.2, "R4": 0.1, "R6": 0.2, "R8": 0.2}
 #: Settings that change the data; a resume must use the same ones.
 DATA_SETTINGS = (
     "dense_teacher", "random_teacher", "teachers", "keep_failures", "seed_offset", "num_points", "sampler", "split",
-    "action_noise", "beta",
+    "action_noise", "beta", "learner_route",
 )  # fmt: skip
 # (``learner`` is recorded in each chunk's meta but not compared: it is a path, and a run folder may move)
 
@@ -70,7 +70,25 @@ class CollectConfig:
     executed with probability ``beta`` (a seeded coin per step), the learner's otherwise; every step
     is labelled with the teacher's mean action. The env then also computes ``obs["student"]``."""
     beta: float = 1.0
+    learner_route: str | None = None
+    """with a routed learner (:mod:`~dexsingrasp_ms.distill.turn_router`): run only the attempts it routes this way
+    (``"turned"`` or ``"straight"``); the others end after its first call, are counted as attempts and kept
+    nowhere. A DAgger round for one of its students, on the states that student meets."""
     progress: bool = True
+
+
+ROUTES = ("turned", "straight")
+
+
+def check_route(learner, route: str | None) -> None:
+    """``learner_route`` needs a routed learner: ValueError naming what is missing."""
+    if route is None:
+        return
+    if route not in ROUTES:
+        raise ValueError(f"learner_route must be one of {ROUTES} or None, got {route!r}")
+    if learner is None or not getattr(learner, "routed", False):
+        where = "no learner" if learner is None else f"the learner {learner.path} has no turn router"
+        raise ValueError(f"learner_route={route!r} needs a routed learner; {where}")
 
 
 def teacher_spec(cfg: CollectConfig, task: str) -> str:
@@ -163,13 +181,15 @@ def _stack_trees(trees: list):
 
 
 def run_episode(
-    env, policy, seed: int, episode_id: int, teacher: str, action_noise: float = 0.0, learner=None, beta: float = 1.0
-) -> tj.Episode:
+    env, policy, seed: int, episode_id: int, teacher: str, action_noise: float = 0.0, learner=None, beta: float = 1.0,
+    route: str | None = None,
+) -> tj.Episode | None:
     """One episode from ``reset(seed=seed)`` until success or the time limit, every step labelled
     with the teacher ``policy``'s mean action on the privileged state. The executed action is that
     mean (plus seeded Gaussian ``action_noise``), or, with a ``learner`` (a policy on the env's
     observation dict), the learner's action at each step where a coin seeded by ``seed`` falls above
-    ``beta``."""
+    ``beta``. With a ``route`` (a routed learner's ``"turned"`` / ``"straight"``), None where the learner's
+    first call routes the episode the other way."""
     base = env.unwrapped
     obs, _ = env.reset(seed=seed)
     policy.reset()
@@ -198,6 +218,8 @@ def run_episode(
             # the learner sees every step (a routed student counts its steps), its action runs where the coin says
             with torch.no_grad():
                 own = torch.as_tensor(learner(obs)).reshape(1, -1).float().cpu().clamp(-1.0, 1.0)
+            if route is not None and not actions and bool(learner.turned[0]) != (route == "turned"):
+                return None
             if float(torch.rand((), generator=coin_rng)) >= beta:
                 a = own
         if (action_noise > 0 or learner is not None) and hasattr(policy, "executed"):
@@ -273,6 +295,7 @@ def collect(cfg: CollectConfig, log=print) -> dict:
         from dexsingrasp_ms.distill.policy import StudentPolicy
 
         learner = StudentPolicy(cfg.learner)
+    check_route(learner, cfg.learner_route)
     os.makedirs(cfg.out_dir, exist_ok=True)
     _check_settings(cfg)
     bar = None
@@ -300,8 +323,11 @@ def collect(cfg: CollectConfig, log=print) -> dict:
                 first, episodes = attempt, []
                 while attempt < first + cfg.chunk_size and kept + len(episodes) < target and attempt < max_attempts:
                     seed = cfg.seed_offset + attempt
-                    ep = run_episode(env, teachers[task], seed, attempt, spec, cfg.action_noise, learner, cfg.beta)
+                    ep = run_episode(env, teachers[task], seed, attempt, spec, cfg.action_noise, learner, cfg.beta,
+                                     cfg.learner_route)  # fmt: skip
                     attempt += 1
+                    if ep is None:  # routed the other way
+                        continue
                     attempts_run += 1
                     successes += int(ep.info["success"])
                     if is_kept(ep, cfg):
@@ -331,7 +357,7 @@ def write_task_chunk(task_dir, task, spec, first, end, episodes, env_info, cfg: 
     """The chunk file of attempts ``[first, end)`` of ``task`` holding the kept ``episodes``."""
     meta = dict(task=task, teacher=spec, attempts=[first, end], seed_offset=cfg.seed_offset)
     meta.update(keep_failures=cfg.keep_failures, num_points=cfg.num_points, sampler=cfg.sampler)
-    meta.update(action_noise=cfg.action_noise, learner=cfg.learner, beta=cfg.beta)
+    meta.update(action_noise=cfg.action_noise, learner=cfg.learner, beta=cfg.beta, learner_route=cfg.learner_route)
     tj.write_chunk(task_dir, tj.chunk_name(task, first), episodes, env_info, meta)
 
 
@@ -357,14 +383,19 @@ def _collect_attempts(job: tuple[str, list[int]], cfg: CollectConfig, cwd: str):
         from dexsingrasp_ms.distill.policy import StudentPolicy
 
         learner = StudentPolicy(cfg.learner)
+    check_route(learner, cfg.learner_route)
     hand = hand_kwargs_of(teacher)
     check_learner_hand(learner, hand, task)
     env, env_info = make_collection_env(task, cfg, hand)
     out = []
     try:
         for a in attempts:
-            ep = run_episode(env, teacher, cfg.seed_offset + a, a, spec, cfg.action_noise, learner, cfg.beta)
-            out.append((a, bool(ep.info["success"]), ep if is_kept(ep, cfg) else None))
+            ep = run_episode(env, teacher, cfg.seed_offset + a, a, spec, cfg.action_noise, learner, cfg.beta,
+                             cfg.learner_route)  # fmt: skip
+            if ep is None:  # routed the other way
+                out.append((a, None, None))
+            else:
+                out.append((a, bool(ep.info["success"]), ep if is_kept(ep, cfg) else None))
     finally:
         env.close()
     return env_info, out
@@ -385,6 +416,10 @@ def collect_on_ray(cfg: CollectConfig, address: str | None = None, max_retries: 
         make_policy(teacher_spec(cfg, t), 1)
     if cfg.learner is not None and not 0.0 <= cfg.beta <= 1.0:
         raise ValueError(f"beta must be in [0, 1], got {cfg.beta}")
+    if cfg.learner_route is not None:
+        from dexsingrasp_ms.distill.policy import StudentPolicy
+
+        check_route(StudentPolicy(cfg.learner) if cfg.learner is not None else None, cfg.learner_route)
     os.makedirs(cfg.out_dir, exist_ok=True)
     _check_settings(cfg)
     ray = init_ray(address)
@@ -410,7 +445,8 @@ def _collect_task_on_ray(remote, task: str, target: int, cfg: CollectConfig, t0:
         for i, (env_info, chunk) in results:
             first, episodes = jobs[i][0], []
             for a, success, ep in chunk:
-                attempt, run, successes = a + 1, run + 1, successes + int(success)
+                # success None: an attempt its routed learner sent the other way (not run)
+                attempt, run, successes = a + 1, run + int(success is not None), successes + int(bool(success))
                 if ep is not None:
                     episodes.append(ep)
                 if kept + len(episodes) >= target:

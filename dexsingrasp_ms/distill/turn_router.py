@@ -95,6 +95,10 @@ class RouterConfig:
     """an episode is a turn episode where the teacher's first mean yaw action exceeds this in magnitude"""
     val_fraction: float = 0.2
     """share of the episodes held out to pick the threshold and report precision / recall"""
+    threshold: float | None = None
+    """turn where the classifier's probability exceeds this; None: the best-F1 threshold on the held-out episodes
+    (a router that turns more often than the teachers do may pay where the turn student solves layouts they do
+    not turn on: choose it on selection seeds)"""
     seed: int = 0
 
     def validate(self) -> None:
@@ -106,6 +110,8 @@ class RouterConfig:
             raise ValueError(f"label_threshold must be in (0, 1), got {self.label_threshold}")
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.threshold is not None and not 0.0 < self.threshold < 1.0:
+            raise ValueError(f"threshold must be in (0, 1) or None, got {self.threshold}")
 
 
 def turn_value(first_actions: Tensor, label_threshold: float = 0.5) -> float:
@@ -210,8 +216,9 @@ def fit_turn_classifier(clouds: Tensor, first_actions: Tensor, cfg: RouterConfig
     held = fit(train)
     with torch.no_grad():
         prob = torch.sigmoid(held.net(images[val])[:, 0])
-    threshold = best_threshold(prob, label[val])
-    report = dict(held_out=classification_report(prob, label[val], threshold), value=value,
+    best = best_threshold(prob, label[val])
+    threshold = best if cfg.threshold is None else float(cfg.threshold)
+    report = dict(held_out=classification_report(prob, label[val], threshold), best_f1_threshold=best, value=value,
                   episodes=len(clouds), turn_episodes=int(label.sum()), train_episodes=len(train),
                   held_out_episodes=len(val), config=asdict(cfg))  # fmt: skip
     log(f"[router] held out: {report['held_out']}")

@@ -111,8 +111,8 @@ ROWS: dict[str, list[Row]] = {
             "solves 19 / 32 / 33 of these 100 episodes (docs/teacher_training.md, \"A quarter turn\")"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT_R for t in RANDOM},
             "checkpoints/student_R.pt (point clouds): a turn classifier on the first cloud routes each episode "
-            "to the teachers' quarter turn and a student distilled from the R-n teachers, or to "
-            "checkpoints/student.pt (docs/student_dagger.md, \"The routed student\")"),
+            "to the teachers' quarter turn and a student distilled from the R-n teachers (with a DAgger round on "
+            "the layouts it turns), or to checkpoints/student.pt (docs/student_dagger.md, \"The routed student\")"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),
         Row("Scripted controller, random (ours)", None, {t: "scripted-random" for t in RANDOM},
             "no training; SingulateGraspParams.for_random(), presses made for the R-n pieces"),
