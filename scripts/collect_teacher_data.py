@@ -9,11 +9,11 @@
     # on a Ray cluster (one Ray task per chunk; the same files as the local run)
     python scripts/collect_teacher_data.py --mix D4=1 --episodes 200 --out outputs/teacher_data_d4 --ray auto
     # a DAgger round for a routed student's turn student: it drives (beta 0), its R-n teachers label,
-    # only on the layouts its router turns (see docs/student_dagger.md)
+    # only on the layouts its router turns (docs/student_dagger.md has the round that made checkpoints/student_R.pt)
     python scripts/collect_teacher_data.py --mix R4=1 R6=2 R8=2 --teacher R4=ckpt:checkpoints/teacher_R4.pt \
         R6=ckpt:checkpoints/teacher_R6.pt R8=ckpt:checkpoints/teacher_R8.pt --keep-failures \
         --learner checkpoints/student_R.pt --beta 0 --learner-route turned --episodes 100 \
-        --max-attempts-factor 30 --seed-offset 500000 --out runs/student_R_turned/round_000
+        --max-attempts-factor 30 --seed-offset 520000 --out runs/student_R_turned/round_next
 
 Files (ManiSkill's trajectory format, replayable with
 ``python -m mani_skill.trajectory.replay_trajectory --traj-path OUT/D4/D4_000000.h5``):
@@ -32,7 +32,7 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from dexsingrasp_ms.distill.collect import PAPER_MIX, CollectConfig, collect  # noqa: E402
+from dexsingrasp_ms.distill.collect import PAPER_MIX, ROUTES, CollectConfig, collect  # noqa: E402
 
 
 def parse_mix(items: list[str]) -> dict[str, float]:
@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     p.add_argument("--learner", default=None, help="a student checkpoint that drives the episodes (DAgger)")
     p.add_argument("--beta", type=float, default=CollectConfig.beta,
                    help="with --learner: probability that a step executes the teacher's action")
-    p.add_argument("--learner-route", default=None, choices=["turned", "straight"],
+    p.add_argument("--learner-route", default=None, choices=ROUTES,
                    help="with a routed --learner: run only the attempts it routes this way")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
