@@ -365,16 +365,21 @@ def test_env_block_randomisation_keeps_the_pieces_apart_and_state_round_trips(in
         assert torch.allclose(x, y, atol=1e-3)
 
 
-def test_irregular_reach_tip_forces_and_faces_against_hand_computed_values():
-    """``scripts/irregular_reach.py`` on a made-up clutter: a 6 cm square target, a 8.7 x 10 cm slab 3 mm
-    off its +x face, two slabs against its -x face, nothing else. Tipping the +x slab over its far edge
-    by a push at its top takes m g d / h (hand-computed), and both -x slabs count against the -x face."""
+def _pinch_reach_script():
     import importlib.util
 
-    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "irregular_reach.py")
-    spec = importlib.util.spec_from_file_location("_irregular_reach", path)
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "pinch_reach.py")
+    spec = importlib.util.spec_from_file_location("_pinch_reach", path)
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
+    return script
+
+
+def test_pinch_reach_tip_forces_and_faces_against_hand_computed_values():
+    """``scripts/pinch_reach.py`` on a made-up clutter: a 6 cm square target, a 8.7 x 10 cm slab 3 mm
+    off its +x face, two slabs against its -x face, nothing else. Tipping the +x slab over its far edge
+    by a push at its top takes m g d / h (hand-computed), and both -x slabs count against the -x face."""
+    script = _pinch_reach_script()
 
     def rect(x0, x1, y0, y1):  # counter-clockwise
         return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
@@ -383,17 +388,18 @@ def test_irregular_reach_tip_forces_and_faces_against_hand_computed_values():
     plus = rect(0.033, 0.12, -0.05, 0.05)
     minus_a, minus_b = rect(-0.12, -0.033, 0.0015, 0.05), rect(-0.10, -0.033, -0.05, -0.0015)
     h, kerf = 0.08, 0.003
+    blocking = kerf + 0.001  # the irregular clutter's pieces touch: within the kerf and a millimetre
     mass = 0.087 * 0.10 * h * 1000.0  # 0.696 kg at the neighbours' density
     assert script.tip_force(plus, 1, h, 1000.0) == pytest.approx(mass * 9.81 * (0.12 - 0.0765) / h)  # 3.71 N
     # towards -x the same slab tips about its near edge: the centroid is 4.35 cm from it as well
     assert script.tip_force(plus, -1, h, 1000.0) == pytest.approx(mass * 9.81 * (0.0765 - 0.033) / h)
-    needs = script.x_pinch_needs([target, plus, minus_a, minus_b], h, kerf)
+    needs = script.x_pinch_needs([target, plus, minus_a, minus_b], h, blocking)
     assert needs[1] == [pytest.approx(script.tip_force(plus, 1, h, 1000.0))]
     assert sorted(needs[-1]) == pytest.approx(sorted(script.tip_force(q, -1, h, 1000.0) for q in (minus_a, minus_b)))
     # a target whose faces all point more than 45 degrees away from x (a flat diamond, its points at
     # +-x: normals 68 degrees off x) has no face to pinch on either side
     diamond = np.array([[0.05, 0.0], [0.0, 0.02], [-0.05, 0.0], [0.0, -0.02]])
-    assert script.x_pinch_needs([diamond, plus], h, kerf) == {1: None, -1: None}
+    assert script.x_pinch_needs([diamond, plus], h, blocking) == {1: None, -1: None}
     # the count within a budget: both sides' heaviest pieces at most the push, unpinchable instances never
     candidates = [[(3.7, 6.0)], [], [(9.5, 2.0)], [(0.0, 0.0)], [(14.0, 14.0)], [(20.0, 1.0), (1.0, 8.0)]]
     assert script.count_within(candidates, 9.0, 7.0) == 2
@@ -402,5 +408,41 @@ def test_irregular_reach_tip_forces_and_faces_against_hand_computed_values():
     assert script.count_within(candidates, 1e9, 1e9) == 5
     assert script.count_within(candidates, 0.0, 0.0) == 1
     # a turned pinch axis: along -x (a half turn) the +x slab is the far side's piece and tips the other way
-    turned = script.x_pinch_needs(script.rotated([target, plus], np.pi), h, kerf)
+    turned = script.x_pinch_needs(script.rotated([target, plus], np.pi), h, blocking)
     assert turned[1] == [] and turned[-1] == [pytest.approx(script.tip_force(plus, 1, h, 1000.0))]
+
+
+def test_pinch_reach_on_random_layouts_counts_the_pieces_where_the_fingertips_press():
+    """``scripts/pinch_reach.py --clutter R4``: on R-n a neighbour blocks a face where it lies within a
+    fingertip's width (2 cm) of the face's central 5 cm (where the pinch's tips press). A 1x1 cube 1 cm
+    off the +x face counts, with its hand-computed tip force; cubes beside the face's ends (off the
+    target's corner, or on +y) block the whole face but not its centre; a pinch along y meets only the
+    cube on +y."""
+    from dexsingrasp_ms.clutter.layout import rect_corners
+    from dexsingrasp_ms.clutter.specs import CUBE, FINGERTIP_WIDTH
+
+    script = _pinch_reach_script()
+    half = np.array([CUBE / 2, CUBE / 2])
+    target = rect_corners([0.0, 0.0], 0.0, half)
+    plus = rect_corners([0.10, 0.0], 0.0, half)  # 1 cm gap to the +x face
+    corner = rect_corners([0.10, 0.10], 0.0, half)  # 1 cm from the target's +x+y corner, both ways
+    above = rect_corners([0.0, 0.105], 0.0, half)  # 1.5 cm gap to the +y face
+    mass = CUBE**3 * 1000.0
+    cube_tip = mass * 9.81 * (CUBE / 2) / CUBE  # 3.58 N: about its far bottom edge
+    polys = [target, plus, corner, above]
+    whole = script.x_pinch_needs(polys, CUBE, FINGERTIP_WIDTH)
+    central = script.x_pinch_needs(polys, CUBE, FINGERTIP_WIDTH, contact_half_width=script.CONTACT_HALF_WIDTH)
+    assert sorted(whole[1]) == pytest.approx([cube_tip] * 3)
+    assert whole[-1] == [pytest.approx(cube_tip)]  # the +y cube lies 1.5 cm off both faces' ends
+    assert central[1] == [pytest.approx(cube_tip)] and central[-1] == []
+    along_y = script.x_pinch_needs(script.rotated(polys, np.pi / 2), CUBE, FINGERTIP_WIDTH,
+                                   contact_half_width=script.CONTACT_HALF_WIDTH)  # fmt: skip
+    assert along_y[1] == [pytest.approx(cube_tip)] and along_y[-1] == []
+    # the shipped arrangements: the target is the 9 cm cube at the origin, and each layout brings its
+    # neighbours (R-4: 4) with the R-n blocking rule
+    label, layouts = script.clutters("R4", "test", 3, 0)
+    assert label == "R4 test arrangements" and len(layouts) == 3
+    for polygons, height, blocking, half_width in layouts:
+        assert len(polygons) == 5 and height == CUBE and blocking == FINGERTIP_WIDTH
+        assert half_width == script.CONTACT_HALF_WIDTH
+        assert np.allclose(np.sort(np.abs(polygons[0]).ravel()), CUBE / 2)

@@ -141,7 +141,7 @@ ROWS: dict[str, list[Row]] = {
         Row("Ours (Teacher, D-8, zero-shot)", "Ours (Teacher, D-8 Finetuned)",
             {"Irregular": "ckpt:checkpoints/teacher_D8.pt"},
             "not fine-tuned on the 200 train instances (no demonstrator: the scripted x pinch is within the hand's "
-            "forces on at most 4 of these 50, scripts/irregular_reach.py)",
+            "forces on at most 4 of these 50, scripts/pinch_reach.py)",
             missing="the fine-tuning on the 200 train instances"),
         Row("Ours (Student, zero-shot)", "Ours (Student, D-8 Finetuned)", {"Irregular": STUDENT},
             "checkpoints/student.pt, distilled from the D-n teachers, not fine-tuned on irregular clutter",
