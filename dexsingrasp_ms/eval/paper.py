@@ -107,8 +107,9 @@ ROWS: dict[str, list[Row]] = {
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
             "the R-n stages cloned from scripted-random-turn (rotation action on; 400 demonstrations, RL off), "
-            "R-8 warm-started twice from the R-8 stage before, R-6 and R-4 from the first of these; the demonstrator "
-            "solves 19 / 32 / 33 of these 100 episodes (docs/teacher_training.md, \"A quarter turn\")"),
+            "R-8 warm-started twice from the R-8 stage before, R-4 from the first of these, R-6 from the second; "
+            "the demonstrator solves 19 / 32 / 33 of these 100 episodes "
+            "(docs/teacher_training.md, \"A quarter turn\")"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT_R for t in RANDOM},
             "checkpoints/student_R.pt (point clouds): a turn classifier on the first cloud routes each episode "
             "to the teachers' quarter turn and a student distilled from the R-n teachers (with a DAgger round on "
