@@ -112,8 +112,9 @@ def count_within(candidates: list[list[tuple[float, float]]], plus_x: float, min
 
 
 def clutters(name: str, split: str, instances: int | None, first: int):
-    """(label, [(polygons, height, blocking distance)]) of the clutters to count: irregular instances
-    ``first``.. (seeds), or the R-n arrangements of ``split`` (all of them, or the first ``instances``)."""
+    """(label, [(polygons, height, blocking distance, contact half width)]) of the clutters to count
+    (:func:`x_pinch_needs`' arguments): irregular instances ``first``.. (seeds), or the R-n arrangements
+    of ``split`` (all of them, or the first ``instances``)."""
     if name == "irregular":
         p = irr.IrregularParams()
         n = 200 if instances is None else instances
