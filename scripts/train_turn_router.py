@@ -107,6 +107,14 @@ def fingerprint(folder: str) -> list:
     return [[os.path.relpath(p, folder), os.path.getsize(p)] for p in tj.find_chunks(folder)]
 
 
+def joined_first_steps(first: dict, folders: list[str]):
+    """Clouds, teacher labels, executed actions and tasks of ``folders``' episodes, in order, from ``first``
+    (folder -> its :func:`load_first_steps`)."""
+    clouds = torch.cat([first[d][0] for d in folders])
+    labels, executed, tasks = ([x for d in folders for x in first[d][k]] for k in (1, 2, 3))
+    return clouds, labels, executed, tasks
+
+
 def encoded(args: Args, ckpt: dict) -> list[StudentDataset]:
     """The steps of each ``--data`` folder, encoded with ``ckpt``'s encoder. ``--cache`` keeps them per folder, so a
     run that adds folders encodes only the new ones (a folder whose chunk files changed is encoded again)."""
@@ -150,7 +158,10 @@ def main(args: Args) -> None:
             raise SystemExit(f"{args.turn} and {args.straight} embed different encoders: they would read different "
                              "observations")  # fmt: skip
     router_data = list(args.router_data or args.data)
-    clouds, labels, executed, tasks, _ = load_first_steps(router_data)
+    # each folder's first steps read once: the classifier's folders, and --data's for the turn student's weights
+    needed = router_data + (list(args.data) if turn is None else [])
+    first = {d: load_first_steps([d]) for d in dict.fromkeys(needed)}
+    clouds, labels, executed, tasks = joined_first_steps(first, router_data)
     print(f"[router] classifier: {len(clouds)} episodes from {len(router_data)} folders")
     clf, threshold, value, report = fit_turn_classifier(clouds, torch.stack([a[0] for a in labels]), args.router)
     steps = turn_length(labels, executed, value, args.router.label_threshold)  # the teachers' turns in that data
@@ -160,10 +171,10 @@ def main(args: Args) -> None:
                   turn_episodes_per_task={t: first_turns.count(t) for t in sorted(set(tasks))})  # fmt: skip
     if router_data != list(args.data):
         report.update(router_data=router_data)
-        _, labels, executed, _, _ = load_first_steps(list(args.data))  # the turn student's episodes
     if turn is not None:
         report.update(turn_student=args.turn)
     else:
+        _, labels, executed, _ = joined_first_steps(first, list(args.data))  # the turn student's episodes
         turned = turned_episodes(labels, executed, value, steps, args.router.label_threshold)
         weights = 1.0 + (args.turn_weight - 1.0) * turned.double()
         datasets = encoded(args, straight)
