@@ -15,6 +15,9 @@ as CSV.
 
     python scripts/benchmark.py                      # all tasks, state and pointcloud
     python scripts/benchmark.py --ids D8 --modes state --steps 300 --actions random
+    # the default (locked) palm against the compliant one, under the singulation presses
+    python scripts/benchmark.py --ids D4 --modes state --actions singulate \
+        --action-config '{}' '{"lock_rotation": false}'
     python scripts/benchmark.py --ids D8 --workers 1 2 4 --steps 600   # CPU env worker processes
 
 ``--workers N ...`` measures instead the training env of ``--num-envs N`` on ``physx_cpu``: N worker
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 import time
 from contextlib import contextmanager
@@ -38,7 +42,7 @@ import torch
 
 import dexsingrasp_ms
 from dexsingrasp_ms.io_utils import atomic_output
-from dexsingrasp_ms.policies import TopDownGraspPolicy
+from dexsingrasp_ms.policies import SingulateGraspPolicy, TopDownGraspPolicy
 
 
 class Timer:
@@ -69,11 +73,14 @@ def wrap(obj, name, timer):
 
 
 def bench(
-    env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "scripted", reward_mode: str = "dense"
+    env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "scripted", reward_mode: str = "dense",
+    action_config: dict | None = None,
 ) -> dict:
     render = "none" if obs_mode == "state" else "cpu"
+    hand = dict(action_config=action_config or {})
     env = gym.make(
-        env_id, obs_mode=obs_mode, num_envs=1, sim_backend="physx_cpu", render_backend=render, reward_mode=reward_mode
+        env_id, obs_mode=obs_mode, num_envs=1, sim_backend="physx_cpu", render_backend=render, reward_mode=reward_mode,
+        **hand,
     )
     u = env.unwrapped
     physics, task, control = Timer(), Timer(), Timer()
@@ -84,7 +91,7 @@ def bench(
         # a seeded reset rebuilds the scene and the agent on the CPU: time the new ones
         wrap(u.scene, "step", physics)
         wrap(u.agent, "set_action", control)
-    state_env = gym.make(env_id, obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none")
+    state_env = gym.make(env_id, obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none", **hand)
 
     gen = torch.Generator().manual_seed(0)
 
@@ -93,13 +100,13 @@ def bench(
         while done < n:
             obs, _ = env.reset(seed=done)
             wrap_scene()
-            if actions == "scripted":
+            if actions != "random":
                 sobs, _ = state_env.reset(seed=done)
-                policy = TopDownGraspPolicy(1)
+                policy = TopDownGraspPolicy(1) if actions == "scripted" else SingulateGraspPolicy(1)
             for _ in range(min(300, n - done)):
-                action = policy(sobs) if actions == "scripted" else torch.rand(1, 22, generator=gen) * 2 - 1
+                action = policy(sobs) if actions != "random" else torch.rand(1, 22, generator=gen) * 2 - 1
                 obs, _, term, trunc, _ = env.step(action)
-                if actions == "scripted":
+                if actions != "random":
                     sobs, *_ = state_env.step(action)
                 done += 1
                 if term.any() or trunc.any():
@@ -119,6 +126,7 @@ def bench(
         obs_mode=obs_mode,
         actions=actions,
         reward_mode=reward_mode,
+        action_config=json.dumps(action_config or {}),
         steps_per_s=steps / total,
         step_ms=1e3 * total / steps,
         physics_ms=1e3 * physics.total / steps,
@@ -188,7 +196,12 @@ def main():
     parser.add_argument("--modes", nargs="+", default=["state", "pointcloud"], choices=["state", "pointcloud"])
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--warmup", type=int, default=30)
-    parser.add_argument("--actions", default="scripted", choices=["scripted", "random"])
+    parser.add_argument("--actions", default="scripted", choices=["scripted", "singulate", "random"],
+                        help="scripted: the top-down grasp; singulate: the singulate-and-grasp controller (the "
+                        "fingertip presses on the neighbours); random: seeded uniform actions")
+    parser.add_argument("--action-config", type=json.loads, nargs="+", default=[{}], metavar="JSON",
+                        help='the hand\'s action_config, one row each, e.g. \'{}\' \'{"lock_rotation": false}\' '
+                        "(the default locked palm against the compliant one)")
     parser.add_argument("--reward-mode", default="dense", choices=["dense", "normalized_dense", "sparse", "none"],
                         help="sparse / none: no reward terms are computed (what the imitation trainers and the "
                         "evaluator use)")
@@ -205,25 +218,27 @@ def main():
     rows = []
     for suffix in args.ids:
         env_id = suffix if suffix.startswith("DexSinGrasp-") else f"DexSinGrasp-{suffix}"
-        for mode in args.modes:
-            row = bench(env_id, mode, args.steps, args.warmup, args.actions, args.reward_mode)
+        for mode, action_config in ((m, a) for m in args.modes for a in args.action_config):
+            row = bench(env_id, mode, args.steps, args.warmup, args.actions, args.reward_mode, action_config)
             rows.append(row)
             print(
-                f"{row['task']:<16} {mode:<10} {row['steps_per_s']:7.1f} steps/s  physics {row['physics_ms']:.2f} ms"
+                f"{row['task']:<16} {mode:<10} {row['action_config']} {row['steps_per_s']:7.1f} steps/s"
+                f"  physics {row['physics_ms']:.2f} ms"
                 f"  task {row['task_ms']:.2f} ms  control {row['control_ms']:.2f} ms  overhead {row['overhead']:.0%}"
                 f"  step/physics {row['ratio']:.1f}x",
                 file=sys.stderr,
                 flush=True,
             )
     header = (
-        "| task | obs mode | actions | reward | steps/s | step ms | physics ms | task ms | control ms | rest ms "
-        "| overhead | step/physics |"
+        "| task | obs mode | actions | reward | action_config | steps/s | step ms | physics ms | task ms | control ms "
+        "| rest ms | overhead | step/physics |"
     )
     print(header)
-    print("|" + "---|" * 12)
+    print("|" + "---|" * 13)
     for r in rows:
         print(
-            f"| {r['task']} | {r['obs_mode']} | {r['actions']} | {r['reward_mode']} | {r['steps_per_s']:.1f} | "
+            f"| {r['task']} | {r['obs_mode']} | {r['actions']} | {r['reward_mode']} | `{r['action_config']}` | "
+            f"{r['steps_per_s']:.1f} | "
             f"{r['step_ms']:.2f} | "
             f"{r['physics_ms']:.2f} | {r['task_ms']:.2f} | {r['control_ms']:.2f} | {r['rest_ms']:.2f} | "
             f"{r['overhead']:.0%} | {r['ratio']:.1f}x |"

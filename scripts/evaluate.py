@@ -36,6 +36,7 @@ RecordEpisode) in ``OUT/<method>/videos/``.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import sys
@@ -82,6 +83,9 @@ def parse_args(argv=None):
         help="rebuild the scene every round (default on the CPU simulator)",
     )
     g.add_argument("--no-reconfigure", dest="reconfigure", action="store_false")
+    p.add_argument("--env-kwargs", type=_json_dict, default={}, metavar="JSON",
+                   help="extra gym.make options over the policy's own (dict values merge key by key), e.g. "
+                   "'{\"action_config\": {\"lock_rotation\": true}}' runs a compliant-palm policy on the locked palm")
     p.add_argument("--video", type=int, default=0, metavar="N", help="record the first N episodes of each task")
     p.add_argument("--compare", nargs="+", default=[], metavar="RESULTS.json", help="merge earlier results")
     p.add_argument("--out", default=os.path.join("outputs", "eval"), help="output folder")
@@ -90,6 +94,16 @@ def parse_args(argv=None):
                    help="sweep on Ray (no ADDRESS: a local instance or $RAY_ADDRESS; auto: the running cluster)")
     p.add_argument("--chunk-size", type=int, default=10, help="--ray: episodes per Ray task")
     return p.parse_args(argv)
+
+
+def _json_dict(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"--env-kwargs {text!r} is not JSON: {e}") from e
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"--env-kwargs {text!r} is not a JSON object")
+    return value
 
 
 def main(argv=None) -> int:
@@ -119,6 +133,7 @@ def main(argv=None) -> int:
         reconfigure=args.reconfigure,
         video_episodes=args.video,
         progress=not args.no_progress,
+        env_kwargs=args.env_kwargs,
     )
     methods = [(args.name[i] if args.name else policy_label(spec), spec) for i, spec in enumerate(args.policy)]
     outs = {method: os.path.join(args.out, _dirname(method)) for method, _ in methods}

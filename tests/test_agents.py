@@ -241,17 +241,19 @@ def _max_palm_rotation(env, tip: str, force) -> float:
     return worst
 
 
-def test_locked_rotation_holds_the_palm_under_a_10_newton_fingertip_load():
+def test_the_default_palm_holds_its_orientation_under_a_10_newton_fingertip_load():
     """Issue: with rotation disabled the palm tilted ~0.09 rad under 4 N on a tip. Measured here:
-    the root drives alone tilt it by 0.1-0.3 rad under 10 N; ``lock_rotation`` holds it within 0.01."""
+    the root drives alone tilt it by 0.1-0.3 rad under 10 N; the default (``lock_rotation``) holds it
+    within 0.01, and ``lock_rotation=False`` (the compliant palm the shipped policies were made on) does not."""
     import gymnasium as gym
 
     forces = ([0, 0, 10], [0, 0, -10], [10, 0, 0], [-10, 0, 0])
     loads = [(tip, f) for tip in ("fingertip", "thumb_fingertip") for f in forces]
-    locked = gym.make("DexSinGrasp-SO", obs_mode="state", action_config={"lock_rotation": True})
+    locked = gym.make("DexSinGrasp-SO", obs_mode="state")
+    assert locked.unwrapped.agent.action_config.lock_rotation
     for tip, f in loads:
         assert _max_palm_rotation(locked, tip, f) < 0.01, (tip, f)
     obs = locked.unwrapped.get_obs()
     assert torch.isfinite(obs).all()  # the observation scales by the nominal limits, not the locked [0, 0]
-    compliant = gym.make("DexSinGrasp-SO", obs_mode="state")
-    assert _max_palm_rotation(compliant, "fingertip", [0, 0, 10]) > 0.1  # the default (shipped policies)
+    compliant = gym.make("DexSinGrasp-SO", obs_mode="state", action_config={"lock_rotation": False})
+    assert _max_palm_rotation(compliant, "fingertip", [0, 0, 10]) > 0.1

@@ -92,11 +92,15 @@ def test_a_checkpoint_names_its_hand_for_the_evaluator(tmp_path):
 
     from dexsingrasp_ms.rl.policy import hand_env_kwargs
 
+    # written before the palm lock became the default: made on the compliant palm, which is stated
+    compliant = {"action_config": {"lock_rotation": False}}
     assert hand_env_kwargs({"config": {"env_kwargs": json.dumps({"robot_uids": "floating_leap_hand_mid"})}}) == {
-        "robot_uids": "floating_leap_hand_mid"
+        "robot_uids": "floating_leap_hand_mid", **compliant
     }
-    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {}
-    assert hand_env_kwargs({"config": {}}) == {}
+    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == compliant
+    assert hand_env_kwargs({"config": {}}) == compliant
+    arm = {"robot_uids": "xarm6_leap_hand"}
+    assert hand_env_kwargs({"config": {"env_kwargs": json.dumps(arm)}}) == arm  # no floating palm to lock
 
 
 def _normalised(q):
@@ -129,7 +133,7 @@ def test_scripted_low_spec_runs_on_the_low_hand_and_reaches_its_finger_goals():
     from dexsingrasp_ms.eval.policies import make_policy, policy_label
 
     expert = make_policy("scripted-low", 1)
-    assert expert.env_kwargs == {"robot_uids": "floating_leap_hand_low"}
+    assert expert.env_kwargs == {"robot_uids": "floating_leap_hand_low", "action_config": {"lock_rotation": False}}
     assert policy_label("scripted-low") == "ScriptedLow"
     env = gym.make("DexSinGrasp-SO", obs_mode="state", num_envs=1, render_backend="none", **expert.env_kwargs)
     errors = {}

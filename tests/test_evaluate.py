@@ -137,3 +137,50 @@ def test_checkpoint_and_multistage_specs(tmp_path):
     assert policy(obs).shape == (1, 22) and ms(obs).shape == (1, 22)
     res = ev.evaluate_task("SO", f"ckpt:{path}", ev.EvalConfig(episodes=1, **CFG))
     assert res["episodes"] == 1 and 0.0 <= res["sr"] <= 100.0
+
+
+def test_every_shipped_policy_runs_on_the_palm_it_was_made_on():
+    """The palm's lock is the default; every shipped floating-hand policy was made on the compliant palm before
+    (their files do not state a lock) and is evaluated there, the ``scripted-locked`` controller on the locked one,
+    the R-n teachers (rotation on) and the xArm6 where the lock does not apply."""
+    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.eval.runner import EvalConfig, make_env
+
+    root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
+    specs = {
+        f"ckpt:{os.path.join(root, 'teacher_D4.pt')}": False,
+        f"student:{os.path.join(root, 'student.pt')}": False,
+        "scripted": False,
+        "scripted-fast": False,
+        "topdown": False,
+        "scripted-locked": True,
+        "zero": True,  # the default
+    }
+    for spec, locked in specs.items():
+        policy = make_policy(spec, 1)
+        env = make_env("D4", EvalConfig(), policy_env_kwargs=getattr(policy, "env_kwargs", None))
+        try:
+            assert env.unwrapped.agent.action_config.lock_rotation is locked, spec
+        finally:
+            env.close()
+    # --env-kwargs go over the policy's options key by key: a compliant-palm policy on the locked palm
+    lock = EvalConfig(env_kwargs={"action_config": {"lock_rotation": True}})
+    env = make_env("D4", lock, policy_env_kwargs={"action_config": {"lock_rotation": False, "finger_smoothing": 0.2}})
+    try:
+        cfg = env.unwrapped.agent.action_config
+        assert cfg.lock_rotation and cfg.finger_smoothing == 0.2
+    finally:
+        env.close()
+    turn = make_policy(f"ckpt:{os.path.join(root, 'teacher_R4.pt')}", 1)
+    assert turn.env_kwargs == {"action_config": {"enable_rotation": True}}
+    assert make_policy("scripted-xarm", 1).env_kwargs == {"robot_uids": "xarm6_leap_hand"}
+
+
+def test_env_kwargs_of_the_cli_must_be_a_json_object(capsys):
+    assert evaluate_cli.parse_args(["--env-kwargs", '{"action_config": {"lock_rotation": true}}']).env_kwargs == {
+        "action_config": {"lock_rotation": True}
+    }
+    for bad in ("{lock", "[1]"):
+        with pytest.raises(SystemExit):
+            evaluate_cli.parse_args(["--env-kwargs", bad])
+        assert bad in capsys.readouterr().err

@@ -397,7 +397,10 @@ def student_lockstep():
     ``collision_boxes()``, the hand link poses (17, 7) and the 21 reward points (21, 3)."""
     from dexsingrasp_ms.agents.leap_hand import HAND_LINKS
 
-    kw = dict(num_envs=1, sim_backend="physx_cpu", render_backend="cpu")
+    # on the compliant palm, where the bounds below were measured on two renderer set-ups: the locked palm
+    # (the default) holds the hand level under the cube tops' push, and its fingers end ~1 cm lower, 9.8 mm above
+    # the table, inside the floor band (on one set-up, this pose only)
+    kw = dict(num_envs=1, sim_backend="physx_cpu", render_backend="cpu", action_config={"lock_rotation": False})
     rgbd = gym.make("DexSinGrasp-D4", obs_mode="rgbd", **kw)
     pcd = gym.make("DexSinGrasp-D4", obs_mode="pointcloud", student_obs=True, **kw)
     try:

@@ -8,15 +8,18 @@ import torch
 
 import dexsingrasp_ms  # noqa: F401
 from dexsingrasp_ms.envs.observation import OBS_DIM, OBS_SLICES
+from dexsingrasp_ms.eval.policies import spec_env_kwargs
 from dexsingrasp_ms.policies import SingulateGraspParams, SingulateGraspPolicy
 
 _ENVS = {}
 
 
 def get_env(task):
+    """The task's env on the palm the scripted controllers were tuned on (the compliant one, ``spec_env_kwargs``)."""
     if task not in _ENVS:
         _ENVS[task] = gym.make(
-            f"DexSinGrasp-{task}", obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none"
+            f"DexSinGrasp-{task}", obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none",
+            **spec_env_kwargs("scripted"),
         )
     return _ENVS[task]
 
@@ -312,3 +315,37 @@ def test_the_turn_spec_runs_with_the_rotation_action_and_turns_the_palm():
         assert min(yaws["xp_press"]) > 1.3 and max(abs(y - math.pi / 2) for y in yaws["xp_drag"]) < 0.1
     finally:
         env.close()
+
+
+def _palm_tilt_during_presses(env_kwargs: dict, spec: str, seed: int = 7004) -> float:
+    """Largest angle (rad) between the palm link's orientation and its orientation at reset while the ``spec``
+    controller presses and drags the ±x blocks of D-4 training seed ``seed`` (its fingertips, then its thumb,
+    pushing down on a block's top with up to ~10 N: the finger joints' 0.95 N m)."""
+    from dexsingrasp_ms.eval.policies import make_policy
+
+    env = gym.make("DexSinGrasp-D4", obs_mode="state", num_envs=1, render_backend="none", **env_kwargs)
+    try:
+        policy = make_policy(spec, 1)
+        obs, _ = env.reset(seed=seed)
+        q0 = env.unwrapped.agent.palm_link.pose.q[0].clone()
+        worst, pressed = 0.0, set()
+        for _ in range(300):
+            action = policy(obs)
+            phase = policy.phase()[0]
+            obs, *_ = env.step(action)
+            if phase in ("xp_press", "xp_drag", "xm_press", "xm_drag"):
+                pressed.add(phase)
+                q = env.unwrapped.agent.palm_link.pose.q[0]
+                worst = max(worst, 2 * math.acos(min(1.0, abs(float(torch.dot(q, q0))))))
+        assert pressed == {"xp_press", "xp_drag", "xm_press", "xm_drag"}, pressed
+        return worst
+    finally:
+        env.close()
+
+
+def test_the_default_palm_holds_its_orientation_through_the_fingertip_presses():
+    """Issue 12: with rotation off the palm tilted under the presses of singulation. On the default (locked) palm
+    it turns by less than 0.01 rad through both presses and drags of D-4 training seed 7004 (measured 0.0038); the
+    compliant palm (``lock_rotation=False``, where the shipped policies were made) by more than 0.05 (0.18)."""
+    assert _palm_tilt_during_presses({}, "scripted-locked") < 0.01
+    assert _palm_tilt_during_presses({"action_config": {"lock_rotation": False}}, "scripted") > 0.05

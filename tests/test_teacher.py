@@ -4,6 +4,7 @@ a tiny SO run that learns, exact resume at a round boundary, and errors that nam
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import replace
 
 import pytest
@@ -484,20 +485,34 @@ def test_an_expert_made_for_another_hand_must_run_on_that_hand(tmp_path):
     tiny(tmp_path, expert="scripted").validate()
 
 
-def test_an_expert_made_for_a_locked_palm_must_run_on_a_locked_palm(tmp_path):
-    with pytest.raises(ValueError, match="lock_rotation"):
-        tiny(tmp_path, expert="scripted-locked").validate()
+def test_the_trainer_runs_the_palm_its_expert_was_made_for(tmp_path):
+    """The scripted controllers were tuned on the compliant palm, ``scripted-locked`` on the locked one (today's
+    default): where ``--env-kwargs`` does not choose the palm the trainer runs the expert's; a palm chosen
+    against the expert is refused, naming the option."""
+    assert tiny(tmp_path, expert="scripted-locked").env_kwargs_dict() == {"action_config": {"lock_rotation": True}}
+    assert tiny(tmp_path, expert="scripted-fast").env_kwargs_dict() == {"action_config": {"lock_rotation": False}}
+    turn = tiny(tmp_path, expert="scripted-random-turn", env_kwargs='{"action_config": {"enable_rotation": true}}')
+    assert turn.env_kwargs_dict() == {"action_config": {"enable_rotation": True}}  # the lock does not apply
     with pytest.raises(ValueError, match="lock_rotation"):
         tiny(tmp_path, expert="scripted-locked", env_kwargs='{"action_config": {"lock_rotation": false}}').validate()
-    tiny(tmp_path, expert="scripted-locked", env_kwargs='{"action_config": {"lock_rotation": true}}').validate()
+    with pytest.raises(ValueError, match="lock_rotation"):
+        tiny(tmp_path, expert="scripted", env_kwargs='{"action_config": {"lock_rotation": true}}').validate()
+    tiny(tmp_path, expert="scripted-locked").validate()
+    tiny(tmp_path, expert="scripted").validate()
 
 
 def test_a_checkpoint_trained_with_an_action_config_is_evaluated_with_it():
-    from dexsingrasp_ms.rl.policy import hand_env_kwargs
+    """A checkpoint states its palm (``hand_env_kwargs``); one written before the lock became the default does
+    not, and was made on the compliant palm."""
+    from dexsingrasp_ms.rl.policy import hand_env_kwargs, hand_to_record
 
     cfg = {"env_kwargs": '{"action_config": {"lock_rotation": true}, "reward_mode": "sparse"}'}
     assert hand_env_kwargs({"config": cfg}) == {"action_config": {"lock_rotation": True}}
-    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {}
+    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {"action_config": {"lock_rotation": False}}
+    new = {"config": {"env_kwargs": "{}"}, "hand_env_kwargs": hand_to_record({"reward_mode": "sparse"})}
+    assert hand_env_kwargs(new) == {"action_config": {"lock_rotation": True}}  # today's default, stated
+    low = hand_to_record({"robot_uids": "floating_leap_hand_low", "action_config": {"lock_rotation": False}})
+    assert hand_env_kwargs({"config": {}, "hand_env_kwargs": low}) == low
 
 
 def test_obs_norm_min_var_only_centres_near_constant_features_and_travels_with_the_checkpoint():
@@ -554,3 +569,26 @@ def test_layout_side_pieces_pick_the_first_seeds_whose_reset_places_those_side_p
         replace(cfg, layout_side_pieces=("1x4/1x1",)).validate()
     with pytest.raises(ValueError, match="R-n layouts.*'dense'"):
         replace(cfg, env_id="DexSinGrasp-D4").validate()
+
+
+def test_the_shipped_locked_palm_teachers_state_their_palm_and_solve_where_the_compliant_one_fails():
+    """``teacher_locked_D*.pt`` were made on the default (locked) palm and say so; ``teacher_D4.pt`` was made on
+    the compliant palm and, moved to the locked one, fails D-4 test seed 0, which the locked D-4 teacher solves
+    (the test seeds' SR: 26% against 92%)."""
+    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+
+    root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
+    for task in ("D4", "D6", "D8"):
+        ckpt = load_checkpoint(os.path.join(root, f"teacher_locked_{task}.pt"))
+        assert "scripted-locked" in ckpt["command"] and ckpt["config"]["expert"] == "scripted-locked"
+        assert make_policy(f"ckpt:{os.path.join(root, f'teacher_locked_{task}.pt')}", 1).env_kwargs == {
+            "action_config": {"lock_rotation": True}
+        }
+    seed0 = EvalConfig(episodes=1, progress=False)
+    locked = make_policy(f"ckpt:{os.path.join(root, 'teacher_locked_D4.pt')}", 1)
+    assert evaluate_task("D4", locked, seed0)["success"] == [True]
+    moved = EvalConfig(episodes=1, progress=False, env_kwargs={"action_config": {"lock_rotation": True}})
+    assert evaluate_task("D4", make_policy(f"ckpt:{os.path.join(root, 'teacher_D4.pt')}", 1), moved)["success"] == [
+        False
+    ]

@@ -114,13 +114,14 @@ class ActionConfig:
     """Use the rotation part of the palm action (the original method keeps it off)."""
     finger_smoothing: float = ctl.FINGER_SMOOTHING
     """lambda of the finger target smoothing."""
-    lock_rotation: bool = False
+    lock_rotation: bool = ctl.LOCK_ROTATION
     """floating hand with ``enable_rotation`` off: lock the palm's roll, pitch and yaw joints (PhysX
-    limits [0, 0]). Their drives alone let a 10 N fingertip load tilt the palm by up to 0.32 rad
-    (raising their stiffness 10-100x changes nothing; the load passes through the light dummy
-    links); locked, under 0.004 rad, at the same step time. Off by default: the scripted
-    singulation and every shipped policy were made with the compliant palm, and lose with it
-    locked (D-4, 12 test seeds: scripted 67%, teacher_D4 42%; unlocked 95-100% / 95%)."""
+    limits [0, 0]; on by default). Their drives alone let a 10 N fingertip load tilt the palm by up to
+    0.32 rad (raising their stiffness 10-100x changes nothing; the load passes through the light dummy
+    links); locked, under 0.004 rad, at the same step time (D-4, ``scripts/benchmark.py --action-config``:
+    -2 / +5% under presses / random actions, within the runs' spread). ``False``: the compliant palm, on which the
+    shipped floating-hand policies (every one but the ``scripted-locked`` controller) were made; each
+    records it (:func:`dexsingrasp_ms.rl.policy.recorded_hand`), and the evaluator and the trainers run it for them."""
 
 
 def _materials(links: list[str]) -> dict:

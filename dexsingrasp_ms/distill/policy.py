@@ -42,8 +42,12 @@ class StudentPolicy:
             model = routed_model(model, ckpt["turn_router"], lambda *a: _build(*a, path), path)
         self.model = model.to(self.device).eval()
         self.network = ckpt["network"]
-        # the hand and control its teachers ran on (e.g. the R-n teachers' rotation action); none: the default
-        self.env_kwargs = dict(obs_mode="pointcloud", student_encoder=self.path, **ckpt.get("hand_env_kwargs", {}))
+        # the hand and control its teachers ran on (e.g. the R-n teachers' rotation action), the palm lock stated
+        # (a student that does not say was distilled on the compliant palm: ``recorded_hand``)
+        from dexsingrasp_ms.rl.policy import recorded_hand
+
+        hand = recorded_hand(ckpt.get("hand_env_kwargs", {}))
+        self.env_kwargs = dict(obs_mode="pointcloud", student_encoder=self.path, **hand)
         # routed: per-env route, step, whether decided, and the straight student's last rotation action
         self.turned = self._step = self._decided = self._prev_rotation = None
 

@@ -51,23 +51,31 @@ import re
 
 import torch
 
+from dexsingrasp_ms import control as ctl
+
 BASELINE_SPECS = (
     "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "scripted-fast",
     "scripted-random", "scripted-random-inner", "scripted-random-turn", "topdown", "zero",
 )  # fmt: skip
+#: the palm the scripted controllers were tuned on, all but ``scripted-locked``: the compliant one (they were
+#: made before the palm lock became the default; ``control.LOCK_ROTATION``). The lock does not apply to the xArm6
+#: or to a palm with its rotation action on (``scripted-random-turn``): their specs do not state it.
+_COMPLIANT = {"lock_rotation": ctl.LEGACY_LOCK_ROTATION}
 #: the singulate-and-grasp controller's specs: spec -> (``SingulateGraspParams`` class method building its
-#: parameters ("": the class itself), keyword arguments, the env options it is made for ({}: the default hand))
+#: parameters ("": the class itself), keyword arguments, the env options it is made for, its palm stated)
 _SCRIPTED = {
-    "scripted": ("", {}, {}),
-    "scripted-singulation": ("", {"singulation_only": True}, {}),
-    "scripted-low": ("for_low", {}, {"robot_uids": "floating_leap_hand_low"}),
-    "scripted-xarm": ("for_arm", {}, {"robot_uids": "xarm6_leap_hand"}),
+    "scripted": ("", {}, {"action_config": _COMPLIANT}),
+    "scripted-singulation": ("", {"singulation_only": True}, {"action_config": _COMPLIANT}),
+    "scripted-low": ("for_low", {}, {"robot_uids": "floating_leap_hand_low", "action_config": _COMPLIANT}),
+    "scripted-xarm": ("for_arm", {}, {"robot_uids": "xarm6_leap_hand"}),  # no floating palm
     "scripted-locked": ("for_locked_palm", {}, {"action_config": {"lock_rotation": True}}),
-    "scripted-fast": ("fast", {}, {}),
-    "scripted-random": ("for_random", {}, {}),
-    "scripted-random-inner": ("for_random", {"xp_x": 0.058}, {}),
+    "scripted-fast": ("fast", {}, {"action_config": _COMPLIANT}),
+    "scripted-random": ("for_random", {}, {"action_config": _COMPLIANT}),
+    "scripted-random-inner": ("for_random", {"xp_x": 0.058}, {"action_config": _COMPLIANT}),
     "scripted-random-turn": ("for_random", {"turn_to_y": True}, {"action_config": {"enable_rotation": True}}),
-}
+}  # fmt: skip
+#: the top-down grasp, tuned on the compliant palm too
+_TOPDOWN_ENV = {"action_config": _COMPLIANT}
 SPEC_HELP = (
     "scripted | scripted-singulation | scripted-low | scripted-xarm | scripted-locked | scripted-fast | "
     "scripted-random | scripted-random-inner | scripted-random-turn | topdown | "
@@ -127,9 +135,13 @@ def _stage_policy(spec: str, part: str, num_envs: int, device):
 
 
 def spec_env_kwargs(spec: str) -> dict:
-    """The env options a scripted spec is made for (``scripted-low``: the low hand's ``robot_uids``;
-    ``scripted-locked``: ``action_config={"lock_rotation": True}``), {} for any other spec."""
-    entry = _SCRIPTED.get(spec.strip()) if isinstance(spec, str) else None
+    """The env options a scripted spec is made for, its palm lock stated (``scripted-low``: the low hand's
+    ``robot_uids``; ``scripted-locked``: ``action_config={"lock_rotation": True}``; the others the compliant
+    palm, ``lock_rotation`` False; ``topdown`` too), {} for any other spec."""
+    spec = spec.strip() if isinstance(spec, str) else spec
+    if spec == "topdown":
+        return copy.deepcopy(_TOPDOWN_ENV)
+    entry = _SCRIPTED.get(spec)
     return copy.deepcopy(entry[2]) if entry else {}
 
 
@@ -174,13 +186,14 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
         build, kwargs, env_kwargs = _SCRIPTED[spec]
         params = (getattr(SingulateGraspParams, build) if build else SingulateGraspParams)(**kwargs)
         policy = SingulateGraspPolicy(num_envs, params, device=device)
-        if env_kwargs:
-            policy.env_kwargs = spec_env_kwargs(spec)  # the evaluator runs the hand it is made for
+        policy.env_kwargs = spec_env_kwargs(spec)  # the evaluator runs the hand it is made for
         return policy
     if spec == "topdown":
         from dexsingrasp_ms.policies import TopDownGraspPolicy
 
-        return TopDownGraspPolicy(num_envs, device=device)
+        policy = TopDownGraspPolicy(num_envs, device=device)
+        policy.env_kwargs = spec_env_kwargs(spec)
+        return policy
     if spec == "zero":
         return ZeroPolicy(num_envs, device=device)
     kind, sep, rest = spec.partition(":")
@@ -208,6 +221,11 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
             except ValueError as e:
                 raise PolicySpecError(f"policy spec {spec!r}: switch threshold {parts[2]!r} is not a number") from e
         sing, grasp = (_stage_policy(spec, part, num_envs, device) for part in parts[:2])
+        hands = [getattr(p, "env_kwargs", None) or {} for p in (sing, grasp)]
+        if hands[0] != hands[1]:
+            raise PolicySpecError(f"policy spec {spec!r}: its stages run on other hands ({hands[0]} and {hands[1]})")
         rl = _import_rl(spec)
-        return rl.MultiStagePolicy(sing, grasp, threshold=threshold)
+        policy = rl.MultiStagePolicy(sing, grasp, threshold=threshold)
+        policy.env_kwargs = hands[0]  # the evaluator runs the hand both stages were made for
+        return policy
     raise PolicySpecError(f"unknown policy spec {spec!r}; expected {SPEC_HELP}")

@@ -79,7 +79,8 @@ def _is_gpu(sim_backend: str) -> bool:
 def make_env(task: str, cfg: EvalConfig, render: bool = False, policy_env_kwargs: dict | None = None):
     """The raw batched env (no auto-reset, no wrappers but gymnasium's) an evaluation runs on.
 
-    ``policy_env_kwargs``: env options the policy needs (e.g. the student's point clouds)."""
+    ``policy_env_kwargs``: env options the policy needs (e.g. the student's point clouds, its palm);
+    ``cfg.env_kwargs`` go over them, a dict value (``action_config``, ...) key by key."""
     task = normalize_task(task)
     # sparse: an evaluation reads success only, so the env computes no reward terms
     kwargs = dict(obs_mode="state", num_envs=cfg.num_envs, sim_backend=cfg.sim_backend, reward_mode="sparse")
@@ -93,7 +94,8 @@ def make_env(task: str, cfg: EvalConfig, render: bool = False, policy_env_kwargs
         kwargs["render_backend"] = "none"
     if uses_split(task):
         kwargs["split"] = cfg.split
-    kwargs.update(cfg.env_kwargs)
+    for k, v in cfg.env_kwargs.items():  # a dict option (action_config, ...) merges with the policy's key by key
+        kwargs[k] = {**kwargs[k], **v} if isinstance(v, dict) and isinstance(kwargs.get(k), dict) else v
     return gym.make(env_id(task), **kwargs)
 
 

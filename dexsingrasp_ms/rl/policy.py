@@ -14,6 +14,7 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
+from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms.rl.checkpoint import POLICY_KEYS, load_checkpoint
 from dexsingrasp_ms.rl.config import parse_env_kwargs
 from dexsingrasp_ms.rl.networks import ActorCritic
@@ -153,12 +154,37 @@ HAND_KWARGS = ("robot_uids", "dexterity", "action_config")
 
 def hand_env_kwargs(ckpt: dict) -> dict:
     """The env options a checkpoint's network needs: its hand (``robot_uids`` / ``dexterity``) when it was trained on
-    another than the tasks' default one (the dexterity table's mid / low hands), and the hand's ``action_config``
-    when it was trained with one (a locked palm), else none."""
+    another than the tasks' default one (the dexterity table's mid / low hands), and the hand's ``action_config``,
+    with the palm lock always stated (:func:`recorded_hand`). A checkpoint written since the lock became the default
+    keeps them in ``hand_env_kwargs``; an older one in its config's ``env_kwargs``, made on the compliant palm."""
+    if "hand_env_kwargs" in ckpt:
+        return recorded_hand(ckpt["hand_env_kwargs"])
     raw = ckpt.get("config", {}).get("env_kwargs") or {}
-    return hand_kwargs(parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw))
+    return recorded_hand(hand_kwargs(parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw)))
 
 
 def hand_kwargs(env_kwargs: dict) -> dict:
     """The :data:`HAND_KWARGS` entries of a dict of env options (the ones that choose the hand and its control)."""
     return {k: env_kwargs[k] for k in HAND_KWARGS if k in env_kwargs}
+
+
+def with_palm_lock(hand: dict, lock: bool) -> dict:
+    """A copy of the env options ``hand`` with ``action_config["lock_rotation"]`` set to ``lock`` where it is not
+    given and where it applies: a floating hand (not the xArm6) with its rotation action off."""
+    cfg = dict(hand.get("action_config") or {})
+    if str(hand.get("robot_uids", "")).startswith("xarm") or cfg.get("enable_rotation") or "lock_rotation" in cfg:
+        return dict(hand)
+    return dict(hand, action_config=dict(cfg, lock_rotation=lock))
+
+
+def recorded_hand(hand: dict) -> dict:
+    """The hand options a policy recorded, as the env must get them. A record that does not state the palm lock
+    was made before the lock became the default, on the compliant palm (``ctl.LEGACY_LOCK_ROTATION``)."""
+    return with_palm_lock(hand, ctl.LEGACY_LOCK_ROTATION)
+
+
+def hand_to_record(env_kwargs: dict) -> dict:
+    """The hand options a policy trained with env options ``env_kwargs`` records (``hand_env_kwargs`` of a
+    checkpoint): :func:`hand_kwargs`, with the palm lock stated (today's default, ``ctl.LOCK_ROTATION``, where
+    ``env_kwargs`` does not choose it), so that a later change of the default leaves its meaning alone."""
+    return with_palm_lock(hand_kwargs(env_kwargs), ctl.LOCK_ROTATION)

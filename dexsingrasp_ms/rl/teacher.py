@@ -89,7 +89,7 @@ from dexsingrasp_ms.rl.config import parse_env_kwargs
 from dexsingrasp_ms.rl.demos import LabelledSteps, labelled_rollouts, load_steps, make_rollout_env, save_steps
 from dexsingrasp_ms.rl.logger import Logger
 from dexsingrasp_ms.rl.networks import ActorCritic
-from dexsingrasp_ms.rl.policy import PPOPolicy
+from dexsingrasp_ms.rl.policy import PPOPolicy, hand_to_record
 from dexsingrasp_ms.rl.trainer import (
     TrainResult,
     apply_warm_start,
@@ -236,7 +236,17 @@ class TeacherConfig:
     locked palm the palm's rotation features vary by ~1e-5 and 1 / std blows their solver jitter up)"""
 
     def env_kwargs_dict(self) -> dict:
-        return parse_env_kwargs(self.env_kwargs)
+        """``env_kwargs`` as a dict, with the expert's palm lock where they do not choose one (the scripted
+        controllers were tuned on the compliant palm: ``--expert scripted-fast`` runs it, as before the lock
+        became the default)."""
+        from dexsingrasp_ms.eval.policies import spec_env_kwargs
+
+        kw = parse_env_kwargs(self.env_kwargs)
+        lock = (spec_env_kwargs(self.expert).get("action_config") or {}).get("lock_rotation")
+        if lock is not None:
+            kw["action_config"] = dict(kw.get("action_config") or {})
+            kw["action_config"].setdefault("lock_rotation", lock)
+        return kw
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -450,6 +460,7 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
             bc_optimizer=bc_opt.state_dict(), actor_optimizer=actor_opt.state_dict(),
             critic_optimizer=critic_opt.state_dict(), demo_generator=demo_gen.get_state(), rng=rng_state(),
             progress=dict(st), best=best_eval, eval=eval_metrics, history=history, init_from=cfg.init_from,
+            hand_env_kwargs=hand_to_record(env_kwargs),
         )  # fmt: skip
 
     run_dir.mkdir(parents=True, exist_ok=True)

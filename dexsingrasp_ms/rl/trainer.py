@@ -39,7 +39,7 @@ from dexsingrasp_ms.rl.config import PPOConfig
 from dexsingrasp_ms.rl.distributed import SINGLE, Dist
 from dexsingrasp_ms.rl.logger import Logger
 from dexsingrasp_ms.rl.networks import ActorCritic
-from dexsingrasp_ms.rl.policy import PPOPolicy
+from dexsingrasp_ms.rl.policy import PPOPolicy, hand_to_record
 from dexsingrasp_ms.rl.vec_env import make_vec_env
 from dexsingrasp_ms.tasks import normalize_task
 
@@ -170,7 +170,8 @@ def _train(cfg: PPOConfig, dist: Dist, update_hook) -> TrainResult:
             format=FORMAT, iteration=iteration, global_step=global_step, lr=lr, config=cfg.to_dict(),
             obs_dim=envs.obs_dim, act_dim=envs.act_dim, model=model.state_dict(),
             optimizer=optimizer.state_dict(), rng=rng_state(), best=best_eval, eval=eval_metrics,
-            init_from=cfg.init_from, **(dict(rank_rngs=rngs, world_size=dist.world_size) if dist.enabled else {}),
+            init_from=cfg.init_from, hand_env_kwargs=hand_to_record(env_kwargs),
+            **(dict(rank_rngs=rngs, world_size=dist.world_size) if dist.enabled else {}),
         )  # fmt: skip
 
     if dist.is_main:
