@@ -341,9 +341,10 @@ class SingulateGraspParams:
 
     @classmethod
     def for_locked_palm(cls, **overrides) -> SingulateGraspParams:
-        """Parameters for the floating hand with its palm rotation locked
-        (``action_config={"lock_rotation": True}``, policy spec ``scripted-locked``, which runs on such
-        an env by itself).
+        """Parameters for the floating hand with its palm rotation locked (the env's default,
+        ``action_config={"lock_rotation": True}``; policy spec ``scripted-locked``, which runs on such
+        an env by itself). The other parameter sets were tuned on the compliant palm
+        (``lock_rotation=False``), which their specs run.
 
         The compliant palm tilts ~0.09 rad in pitch and ~0.06 in roll under the thumb's -x press and
         sits ~1 cm lower; the locked palm holds the thumb ~1 cm higher and further out. With the
