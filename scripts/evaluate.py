@@ -36,7 +36,6 @@ RecordEpisode) in ``OUT/<method>/videos/``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import sys
@@ -97,13 +96,14 @@ def parse_args(argv=None):
 
 
 def _json_dict(text: str) -> dict:
+    """``--env-kwargs``: the trainers' parser (:func:`dexsingrasp_ms.rl.config.parse_env_kwargs`), its error
+    worded for argparse."""
+    from dexsingrasp_ms.rl.config import parse_env_kwargs
+
     try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise argparse.ArgumentTypeError(f"--env-kwargs {text!r} is not JSON: {e}") from e
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"--env-kwargs {text!r} is not a JSON object")
-    return value
+        return parse_env_kwargs(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from e
 
 
 def main(argv=None) -> int:
