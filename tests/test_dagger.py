@@ -135,6 +135,25 @@ def test_bad_settings_name_the_value(tmp_path):
         train_dagger(tiny(str(tmp_path), mix={"XX": 1.0}))
 
 
+def test_the_shipped_locked_palm_student_states_its_palm_and_teachers_and_solves_a_d4_episode():
+    """checkpoints/student_locked.pt: DAgger round 3 from the locked palm's teachers, on that (the default) palm,
+    which it states; it solves D-4 train seed 950001 of its selection run (selection SR 70%, test 70%)."""
+    from dexsingrasp_ms.distill.bc import load_student_checkpoint
+    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+
+    path = os.path.join(ROOT, "checkpoints", "student_locked.pt")
+    ckpt = load_student_checkpoint(path)
+    assert ckpt["dagger"]["round"] == 3 and ckpt["hand_env_kwargs"] == {"action_config": {"lock_rotation": True}}
+    assert ckpt["dagger"]["config"]["teachers"] == {
+        "D4": "ckpt:checkpoints/teacher_locked_D4.pt", "D8": "ckpt:checkpoints/teacher_locked_D8.pt"
+    }  # fmt: skip
+    policy = make_policy(f"student:{path}", 1)
+    assert policy.env_kwargs["action_config"] == {"lock_rotation": True}
+    res = evaluate_task("D4", policy, EvalConfig(episodes=1, seed_offset=950001, progress=False))
+    assert res["success"] == [True]
+
+
 def test_shipped_student_acts_from_its_checkpoint_alone():
     """checkpoints/student.pt holds the network and its frozen encoder: ``student:PATH`` and the env's
     ``student_encoder=PATH`` need nothing else (and load it without unpickling code)."""
