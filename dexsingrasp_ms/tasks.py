@@ -16,7 +16,24 @@ MAX_EPISODE_STEPS = 300
 """Episode limit of every task (the paper's); AS counts a failed episode as this many steps."""
 
 RANDOM_DATA = Path(__file__).resolve().parent / "clutter" / "data" / "random_arrangements.npz"
-"""The shipped random arrangements (R-n, train and test splits)."""
+"""The shipped random arrangements (R-n, train and test splits): the loose ones, the tasks' default."""
+TIGHT_RANDOM_DATA = RANDOM_DATA.with_name("random_arrangements_tight.npz")
+"""The tight random arrangements (every target side filled first, all gaps 1.0-1.8 cm): a harder
+variant beyond the paper, ``gym.make("DexSinGrasp-R4", arrangements="tight")``."""
+ARRANGEMENT_SETS = {"loose": RANDOM_DATA, "tight": TIGHT_RANDOM_DATA}
+"""Named random-arrangement files, the ``arrangements=`` option of the R-n tasks."""
+
+
+def arrangement_file(arrangements: str) -> Path:
+    """The file of an ``arrangements=`` option: a name of :data:`ARRANGEMENT_SETS` or a path to an
+    ``.npz`` written by ``scripts/generate_random_arrangements.py``."""
+    if arrangements in ARRANGEMENT_SETS:
+        return ARRANGEMENT_SETS[arrangements]
+    if str(arrangements).endswith(".npz"):
+        return Path(arrangements)
+    raise ValueError(
+        f"arrangements must be one of {sorted(ARRANGEMENT_SETS)} or a path to an .npz, got {arrangements!r}"
+    )
 
 
 @dataclass(frozen=True)

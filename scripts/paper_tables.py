@@ -61,8 +61,19 @@ def cell_key(spec: str, task: str, episodes: int, split: str = "test") -> str:
     content = spec
     for path in spec_files(spec):
         content = content.replace(path, file_sha(path))
-    blob = json.dumps(dict(spec=content, task=task, episodes=episodes, seed_offset=0, split=split), sort_keys=True)
+    blob = json.dumps(dict(spec=content, task=task, episodes=episodes, seed_offset=0, split=split,
+                           scene=task_fingerprint(task)), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
+
+
+def task_fingerprint(task: str) -> list[str]:
+    """SHA-256 of what makes a task's episodes besides the policy: the scene's physical constants
+    (``scene_config.py``) and the task's data file (the R-n arrangements), so that a cell cached
+    before either changed is evaluated again."""
+    from dexsingrasp_ms import scene_config, tasks
+
+    data = tasks.task_spec(task).data_file
+    return [file_sha(scene_config.__file__)] + ([file_sha(data)] if data is not None else [])
 
 
 def episodes_for(task: str, episodes: int) -> int:

@@ -71,13 +71,16 @@ def tip_force(poly: np.ndarray, sign: int, height: float, density: float) -> flo
 
 def x_pinch_needs(
     polygons: list[np.ndarray], height: float, blocking: float, min_face: float = 0.015, step: float = 0.002,
-    contact_half_width: float | None = None,
+    contact_half_width: float | None = None, densities=None,
 ) -> dict[int, list[float] | None]:
     """For +x (1) and -x (-1): the tip forces (N) of the neighbours within ``blocking`` of the target's
     face in that direction, or None where the target has less than ``min_face`` of such face.
     ``polygons[0]`` is the target, the rest its neighbours (a layout's ``polygons``). With
     ``contact_half_width``, only the face's points within that distance (in y) of the target's centroid
-    count: where the pinch's fingertips press, not the face's ends beside another side's pieces."""
+    count: where the pinch's fingertips press, not the face's ends beside another side's pieces.
+    ``densities``: each neighbour's density (kg/m^3); None: 1000 for all, the 1x2 / 1x3 pieces'."""
+    if densities is None:
+        densities = [sc.PIECE_DENSITY[1]] * (len(polygons) - 1)
     pts, normals = boundary_samples(polygons[0], step)
     if contact_half_width is not None:
         central = np.abs(pts[:, 1] - irr.polygon_centroid(polygons[0])[1]) <= contact_half_width
@@ -92,7 +95,7 @@ def x_pinch_needs(
             out[sign] = None
             continue
         touching = np.unique(owner[face & (owner >= 0)])
-        out[sign] = [tip_force(polygons[1 + k], sign, height, sc.OBSTACLE_DENSITY) for k in touching]
+        out[sign] = [tip_force(polygons[1 + k], sign, height, densities[k]) for k in touching]
     return out
 
 
@@ -112,19 +115,27 @@ def count_within(candidates: list[list[tuple[float, float]]], plus_x: float, min
 
 
 def clutters(name: str, split: str, instances: int | None, first: int):
-    """(label, [(polygons, height, blocking distance, contact half width)]) of the clutters to count
+    """(label, [(polygons, height, blocking distance, contact half width, neighbour densities)]) of the
+    clutters to count
     (:func:`x_pinch_needs`' arguments): irregular instances ``first``.. (seeds), or the R-n arrangements
     of ``split`` (all of them, or the first ``instances``)."""
     if name == "irregular":
         p = irr.IrregularParams()
         n = 200 if instances is None else instances
         seeds = range(first, first + n)
-        layouts = [(irr.generate_layout(seed, p).polygons, p.height, p.kerf + 0.001, None) for seed in seeds]
+        layouts = []
+        for seed in seeds:
+            polys = irr.generate_layout(seed, p).polygons
+            layouts.append((polys, p.height, p.kerf + 0.001, None, [sc.IRREGULAR_DENSITY] * (len(polys) - 1)))
         return f"instances (seeds {first}..{first + n - 1})", layouts
     arr = load_random_arrangements(RANDOM_CLUTTERS[name], split)
     if instances is not None:
         arr = arr[:instances]
-    layouts = [(list(footprints(from_array(a))), CUBE, FINGERTIP_WIDTH, CONTACT_HALF_WIDTH) for a in arr]
+    layouts = []
+    for a in arr:
+        lay = from_array(a)
+        densities = [sc.PIECE_DENSITY[t] for t in lay.types[1:]]
+        layouts.append((list(footprints(lay)), CUBE, FINGERTIP_WIDTH, CONTACT_HALF_WIDTH, densities))
     return f"{name} {split} arrangements", layouts
 
 
@@ -159,11 +170,11 @@ def main() -> None:
     if args.swap:
         angles += [a + np.pi for a in angles]
     candidates: list[list[tuple[float, float]]] = []
-    for polygons, height, blocking, half_width in layouts:
+    for polygons, height, blocking, half_width, densities in layouts:
         pairs = []
         for angle in angles:
             needs = x_pinch_needs(rotated(polygons, angle), height, blocking, args.min_face,
-                                  contact_half_width=half_width)
+                                  contact_half_width=half_width, densities=densities)
             if needs[1] is not None and needs[-1] is not None:
                 pairs.append((max(needs[1], default=0.0), max(needs[-1], default=0.0)))
         candidates.append(pairs)

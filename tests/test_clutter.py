@@ -43,7 +43,9 @@ from dexsingrasp_ms.clutter import (
     side_piece_types,
     to_array,
 )
-from dexsingrasp_ms.clutter.arrangements import DATA_FILE
+from dexsingrasp_ms.clutter.loose_layout import LooseLayoutParams, loose_layout
+from dexsingrasp_ms.clutter.snc import blocked_faces
+from dexsingrasp_ms.tasks import ARRANGEMENT_SETS
 
 H = CUBE / 2
 
@@ -283,42 +285,102 @@ def _pairwise_min_gap(arr, n):
     return d
 
 
+def _recorded(meta, n):
+    return meta["generators"][f"R{n}"] if "generators" in meta else meta
+
+
+@pytest.mark.parametrize("variant", sorted(ARRANGEMENT_SETS))
 @pytest.mark.parametrize("n", [4, 6, 8])
-def test_shipped_random_arrangements_constraints(n):
-    meta = load_arrangement_meta()
-    params = meta["params"]
+def test_shipped_random_arrangements_constraints(n, variant):
+    path = ARRANGEMENT_SETS[variant]
+    meta = load_arrangement_meta(path)
+    params = _recorded(meta, n)["params"]
     for split in ("train", "test"):
-        arr = load_random_arrangements(n, split)
+        arr = load_random_arrangements(n, split, path)
         assert arr.shape == (meta["counts"][split], 9, 4) and arr.dtype == np.float32
         assert (arr[:, : n + 1, 3] >= 0).all() and (arr[:, n + 1:, 3] == -1).all()
         assert np.allclose(arr[:, 0, :2], 0) and (arr[:, 0, 3] == 0).all()
         d = _pairwise_min_gap(arr, n)
         target_gaps = d[:, :n]  # pairs (0, j) come first
-        assert target_gaps.max() < FINGERTIP_WIDTH
+        if variant == "tight" or n == 8:  # every neighbour within a fingertip of the target
+            assert target_gaps.max() < FINGERTIP_WIDTH
+        else:  # loose: gaps over the whole range, many a fingertip fits
+            assert target_gaps.max() > params["gap_max"] - 0.002 and (target_gaps > FINGERTIP_WIDTH).mean() > 0.3
         assert target_gaps.min() >= params["gap_min"] - 1e-4 and target_gaps.max() <= params["gap_max"] + 1e-4
         assert d.min() >= params["clearance"] - 1e-4  # no overlaps, float32 rounding allowed
         corners = np.stack([footprints(from_array(a)) for a in arr])
         assert np.abs(corners).max() <= params["region"] / 2 + 1e-4
 
 
+@pytest.mark.parametrize("variant", sorted(ARRANGEMENT_SETS))
 @pytest.mark.parametrize("split", ["train", "test"])
-def test_shipped_r8_all_snc(split):
-    arr = load_random_arrangements(8, split)
+def test_shipped_r8_all_snc(split, variant):
+    arr = load_random_arrangements(8, split, ARRANGEMENT_SETS[variant])
     bad = [i for i, a in enumerate(arr) if not certify_snc(from_array(a)).ok]
     assert not bad, f"R-8 {split} arrangements not SNC: {bad[:10]}"
 
 
-def test_shipped_train_test_disjoint_and_meta():
-    meta = load_arrangement_meta()
-    assert meta["settle"]["steps"] == 40 and meta["generator_version"]
+def _blocked_sides(arr):
+    return np.array([blocked_faces(footprints(from_array(a))) for a in arr])
+
+
+def test_loose_r4_leaves_faces_open_where_tight_r4_blocks_them():
+    """The loose R-4 places neighbours at random, not sides first: a layout blocks few of the target's
+    faces (the test set: 0.3 on average, never all four), the tight variant nearly all of them (3.7)."""
+    loose = _blocked_sides(load_random_arrangements(4, "test"))
+    tight = _blocked_sides(load_random_arrangements(4, "test", ARRANGEMENT_SETS["tight"]))
+    assert tight.mean() > 3.5 and (tight == 4).mean() > 0.6
+    assert loose.mean() < 1.0 and (loose == 4).sum() == 0
+
+
+@pytest.mark.parametrize("variant", sorted(ARRANGEMENT_SETS))
+def test_shipped_train_test_disjoint_and_meta(variant):
+    path = ARRANGEMENT_SETS[variant]
+    meta = load_arrangement_meta(path)
+    assert meta["settle"]["steps"] == 40 and meta["variant"] == variant
+    assert meta["settle"]["piece_density"] == [500.0, 1000.0, 1000.0]
+    versions = {n: _recorded(meta, n)["generator_version"] for n in (4, 6, 8)}
+    assert versions[8] == "dexsingrasp_ms.random_layout/1"  # R-8: the certified-SNC tight generator
+    assert versions[4] == versions[6] == ("dexsingrasp_ms.loose_layout/1" if variant == "loose" else versions[8])
     for n in (4, 6, 8):
-        train = {a.tobytes() for a in load_random_arrangements(n, "train")}
-        assert not any(a.tobytes() in train for a in load_random_arrangements(n, "test"))
+        train = {a.tobytes() for a in load_random_arrangements(n, "train", path)}
+        assert not any(a.tobytes() in train for a in load_random_arrangements(n, "test", path))
         # not even near duplicates: compare the neighbour centres
-        tr = load_random_arrangements(n, "train")[:, 1 : n + 1, :2].reshape(-1, 2 * n)
-        te = load_random_arrangements(n, "test")[:, 1 : n + 1, :2].reshape(-1, 2 * n)
+        tr = load_random_arrangements(n, "train", path)[:, 1 : n + 1, :2].reshape(-1, 2 * n)
+        te = load_random_arrangements(n, "test", path)[:, 1 : n + 1, :2].reshape(-1, 2 * n)
         assert np.abs(te[:, None] - tr[None]).max(-1).min() > 1e-4
-    assert DATA_FILE.stat().st_size < 1_000_000
+    assert path.stat().st_size < 1_000_000
+    for n in (4, 6, 8):  # the settle filter with today's masses: every kept layout stays put
+        assert meta["sets"][f"R{n}_test"]["max_settle_drift"] <= meta["settle"]["max_drift"]
+        assert settle_check(load_random_arrangements(n, "test", path)[:6]).all()
+
+
+def test_shipped_loose_sets_are_what_their_generator_draws():
+    """The first layouts of each loose set are the recorded generator's first draws from the recorded
+    seed stream (the sets regenerate: seeded, deterministic)."""
+    meta = load_arrangement_meta()
+    for n in (4, 6):
+        params = LooseLayoutParams(**{**_recorded(meta, n)["params"],
+                                      "type_probs": tuple(_recorded(meta, n)["params"]["type_probs"])})
+        for split in ("train", "test"):
+            rng = np.random.default_rng(meta["sets"][f"R{n}_{split}"]["seed"])
+            first = np.stack([to_array(loose_layout(n, rng, params)) for _ in range(3)])
+            assert np.array_equal(first.astype(np.float32), load_random_arrangements(n, split)[:3])
+
+
+def test_loose_layout_deterministic_and_valid():
+    p = LooseLayoutParams()
+    for n in (1, 4, 6):
+        a = [to_array(loose_layout(n, np.random.default_rng([7, n]), p)) for _ in range(2)]
+        assert np.array_equal(a[0], a[1])
+        lay = loose_layout(n, np.random.default_rng([7, n]), p)
+        assert lay.n == n and check_layout(lay, p) == []
+    assert not np.array_equal(to_array(loose_layout(4, np.random.default_rng(1), p)),
+                              to_array(loose_layout(4, np.random.default_rng(2), p)))
+    with pytest.raises(ValueError, match="gap_max"):
+        LooseLayoutParams(gap_min=0.03, gap_max=0.02)
+    with pytest.raises(ValueError, match="n=9"):
+        loose_layout(9, np.random.default_rng(0), p)
 
 
 def test_generate_set_deterministic():

@@ -132,6 +132,44 @@ def test_bad_arguments_name_the_bad_value():
         gym.make("DexSinGrasp-R8", split="val", sim_backend="physx_cpu")
     with pytest.raises(ValueError, match="dexterity"):
         gym.make("DexSinGrasp-D8", dexterity="ultra", sim_backend="physx_cpu")
+    with pytest.raises(ValueError, match="crowded"):
+        gym.make("DexSinGrasp-R4", arrangements="crowded", sim_backend="physx_cpu")
+
+
+def test_piece_masses_are_the_originals():
+    """Every 1x1 cube, the target and the 1x1 neighbours alike, weighs 0.365 kg (500 kg/m^3, 9 cm);
+    the 1x2 and 1x3 pieces are at 1000 kg/m^3 (1.458 and 2.187 kg)."""
+    u = get_env("DexSinGrasp-R4").unwrapped
+    assert float(u.target.get_mass()[0]) == pytest.approx(0.3645, rel=1e-5)
+    for row in u.pieces:
+        masses = [float(actor.get_mass()[0]) for actor in row]
+        assert masses == pytest.approx([0.3645, 2 * 0.729, 3 * 0.729], rel=1e-5)
+    d = get_env("DexSinGrasp-D8").unwrapped
+    assert {round(float(row[0].get_mass()[0]), 4) for row in d.pieces} == {0.3645}
+
+
+def test_hand_body_damping_is_an_option_on_every_floating_hand_link():
+    """``body_damping`` sets the original's linear and angular damping on all the floating hand's links;
+    the default leaves PhysX's (0.05 angular; what the shipped policies were made on)."""
+    from dexsingrasp_ms import scene_config as sc
+
+    damped = get_env("DexSinGrasp-SO", action_config={"body_damping": sc.ORIGINAL_HAND_BODY_DAMPING}).unwrapped
+    links = damped.agent.robot.links
+    assert len(links) > 17  # the 6 dummy root links too
+    for link in links:
+        assert float(link._objs[0].linear_damping) == 100.0 and float(link._objs[0].angular_damping) == 100.0
+    plain = get_env("DexSinGrasp-SO").unwrapped
+    assert all(float(link._objs[0].linear_damping) < 1.0 for link in plain.agent.robot.links)
+
+
+def test_arrangement_sets_are_selectable():
+    """R-n draws the loose arrangements by default and the tight ones with ``arrangements="tight"``."""
+    from dexsingrasp_ms.clutter.arrangements import load_random_arrangements
+    from dexsingrasp_ms.tasks import TIGHT_RANDOM_DATA
+
+    assert np.array_equal(get_env("DexSinGrasp-R4").unwrapped._arrangements_np, load_random_arrangements(4, "train"))
+    tight = get_env("DexSinGrasp-R4", arrangements="tight").unwrapped
+    assert np.array_equal(tight._arrangements_np, load_random_arrangements(4, "train", TIGHT_RANDOM_DATA))
 
 
 def _layouts(env, seeds):
@@ -217,6 +255,17 @@ def test_target_is_not_graspable_without_singulation(capsys):
         print(f"\n[top-down close-and-lift] SO success {so:.0%}, D-8 success {d8:.0%}")
     assert so >= 0.75
     assert d8 <= 0.125
+
+
+@pytest.mark.slow
+def test_a_direct_grasp_succeeds_more_often_on_the_loose_random_arrangements_than_on_the_dense_grid(capsys):
+    """The paper's ordering of its direct-grasp baseline ("looser gaps allow direct grasps"): R-n above
+    D-n at n = 4 and 6, R-8 (singulation-necessary too) at least D-8; selection seeds, not test seeds."""
+    seeds = range(900000, 900030)
+    sr = {t: topdown_success_rate(f"DexSinGrasp-{t}", seeds) for t in ("D4", "R4", "D6", "R6", "D8", "R8")}
+    with capsys.disabled():
+        print(f"\n[top-down close-and-lift, {len(seeds)} episodes] " + ", ".join(f"{t} {v:.0%}" for t, v in sr.items()))
+    assert sr["R4"] > sr["D4"] and sr["R6"] > sr["D6"] and sr["R8"] >= sr["D8"]
 
 
 def test_success_latches_and_records_first_step():

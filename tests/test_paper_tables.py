@@ -46,6 +46,19 @@ def test_cells_read_ours_then_the_papers():
     assert "R-n stages" in text and "| Ours (Teacher) | — (97) |" in text
 
 
+def test_cache_keys_follow_the_tasks_arrangements(tmp_path, monkeypatch):
+    """A cell cached on other R-n arrangements is not reused: the key holds the task's data file."""
+    from dexsingrasp_ms import tasks
+
+    before = pt.cell_key("scripted", "R4", 100)
+    dense = pt.cell_key("scripted", "D4", 100)
+    other = tmp_path / "other.npz"
+    other.write_bytes(b"other arrangements")
+    monkeypatch.setattr(tasks, "RANDOM_DATA", other)
+    assert pt.cell_key("scripted", "R4", 100) != before
+    assert pt.cell_key("scripted", "D4", 100) == dense  # D-n reads no data file
+
+
 def test_cache_keys_follow_file_content_and_imports_refuse_stale_results(tmp_path):
     a, b = tmp_path / "a.pt", tmp_path / "b.pt"
     a.write_bytes(b"weights-1")

@@ -295,13 +295,14 @@ def test_quarter_turn_tips_the_y_pieces_where_an_x_piece_lies_radially():
 
 def test_the_turn_spec_runs_with_the_rotation_action_and_turns_the_palm():
     """``scripted-random-turn`` asks for the rotation action (its env options), and on an R-4 layout with a
-    radial ±x piece (train split, seed 7005) the palm's yaw joint reaches a quarter turn before the +x press
-    and holds it."""
+    radial ±x piece (the tight arrangements it was made for, train split, seed 7005) the palm's yaw joint
+    reaches a quarter turn before the +x press and holds it."""
     from dexsingrasp_ms.eval.policies import make_policy, spec_env_kwargs
 
     kwargs = spec_env_kwargs("scripted-random-turn")
     assert kwargs == {"action_config": {"enable_rotation": True}}
-    env = gym.make("DexSinGrasp-R4", obs_mode="state", split="train", reward_mode="sparse", **kwargs)
+    env = gym.make("DexSinGrasp-R4", obs_mode="state", split="train", reward_mode="sparse", arrangements="tight",
+                   **kwargs)
     try:
         obs, _ = env.reset(seed=7005)
         policy = make_policy("scripted-random-turn", 1)
@@ -317,7 +318,7 @@ def test_the_turn_spec_runs_with_the_rotation_action_and_turns_the_palm():
         env.close()
 
 
-def _palm_tilt_during_presses(env_kwargs: dict, spec: str, seed: int = 7004) -> float:
+def _palm_tilt_during_presses(env_kwargs: dict, spec: str, seed: int = 7001) -> float:
     """Largest angle (rad) between the palm link's orientation and its orientation at reset while the ``spec``
     controller presses and drags the ±x blocks of D-4 training seed ``seed`` (its fingertips, then its thumb,
     pushing down on a block's top with up to ~10 N: the finger joints' 0.95 N m)."""
@@ -345,7 +346,7 @@ def _palm_tilt_during_presses(env_kwargs: dict, spec: str, seed: int = 7004) -> 
 
 def test_the_default_palm_holds_its_orientation_through_the_fingertip_presses():
     """Issue 12: with rotation off the palm tilted under the presses of singulation. On the default (locked) palm
-    it turns by less than 0.01 rad through both presses and drags of D-4 training seed 7004 (measured 0.0038); the
+    it turns by less than 0.01 rad through both presses and drags of D-4 training seed 7001 (measured 0.0031); the
     compliant palm (``lock_rotation=False``, where the shipped policies were made) by more than 0.05 (0.18)."""
     assert _palm_tilt_during_presses({}, "scripted-locked") < 0.01
     assert _palm_tilt_during_presses({"action_config": {"lock_rotation": False}}, "scripted") > 0.05

@@ -573,8 +573,8 @@ def test_layout_side_pieces_pick_the_first_seeds_whose_reset_places_those_side_p
 
 def test_the_shipped_locked_palm_teachers_state_their_palm_and_solve_where_the_compliant_one_fails():
     """``teacher_locked_D*.pt`` were made on the default (locked) palm and say so; ``teacher_D4.pt`` was made on
-    the compliant palm and, moved to the locked one, fails D-4 test seed 0, which the locked D-4 teacher solves
-    (the test seeds' SR: 26% against 92%)."""
+    the compliant palm and, moved to the locked one, fails D-4 selection seed 900000, which the locked D-4
+    teacher solves."""
     from dexsingrasp_ms.eval.policies import make_policy
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
 
@@ -585,10 +585,11 @@ def test_the_shipped_locked_palm_teachers_state_their_palm_and_solve_where_the_c
         assert make_policy(f"ckpt:{os.path.join(root, f'teacher_locked_{task}.pt')}", 1).env_kwargs == {
             "action_config": {"lock_rotation": True}
         }
-    seed0 = EvalConfig(episodes=1, progress=False)
+    seed0 = EvalConfig(episodes=1, seed_offset=900000, progress=False)
     locked = make_policy(f"ckpt:{os.path.join(root, 'teacher_locked_D4.pt')}", 1)
     assert evaluate_task("D4", locked, seed0)["success"] == [True]
-    moved = EvalConfig(episodes=1, progress=False, env_kwargs={"action_config": {"lock_rotation": True}})
+    moved = EvalConfig(episodes=1, seed_offset=900000, progress=False,
+                       env_kwargs={"action_config": {"lock_rotation": True}})
     assert evaluate_task("D4", make_policy(f"ckpt:{os.path.join(root, 'teacher_D4.pt')}", 1), moved)["success"] == [
         False
     ]

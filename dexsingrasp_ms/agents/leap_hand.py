@@ -40,6 +40,7 @@ from mani_skill.utils.geometry.rotation_conversions import quaternion_multiply
 
 from dexsingrasp_ms import control as ctl
 from dexsingrasp_ms import robot_description as rd
+from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.agents.controllers import (
     PalmDeltaControllerConfig,
     PalmEEControllerConfig,
@@ -122,6 +123,11 @@ class ActionConfig:
     -2 / +5% under presses / random actions, within the runs' spread). ``False``: the compliant palm, on which the
     shipped floating-hand policies (every one but the ``scripted-locked`` controller) were made; each
     records it (:func:`dexsingrasp_ms.rl.policy.recorded_hand`), and the evaluator and the trainers run it for them."""
+    body_damping: float = sc.HAND_BODY_DAMPING
+    """linear and angular damping (1/s) of the hand's bodies (every link of the floating hand, the palm and
+    finger links on the arm). 0 by default, what every shipped policy was made on; the original sets 100
+    (``scene_config.ORIGINAL_HAND_BODY_DAMPING``), which slows the floating palm about 3x under the same
+    actions (a 1 m palm-target lead moves it 8 cm in the first second against 23 cm undamped)."""
 
 
 def _materials(links: list[str]) -> dict:
@@ -178,6 +184,16 @@ class _LeapHandBase(BaseAgent):
         # the joints' nominal limits, kept for observations and the scripted policies before any
         # joint is locked (a locked joint's PhysX limits are [0, 0])
         self._nominal_qlimits = self.robot.get_qlimits()[0].clone()
+        damping = float(self.action_config.body_damping)
+        if damping != 0.0:
+            for link in self._damped_links():
+                for obj in link._objs:  # one per sub-scene
+                    obj.linear_damping = damping
+                    obj.angular_damping = damping
+
+    def _damped_links(self) -> list:
+        """The links that carry the original hand's body damping: the hand's (palm and fingers)."""
+        return [self.robot.links_map[n] for n in HAND_LINKS]
 
     def _after_init(self):
         self.palm_link = self.robot.links_map[PALM_LINK]
@@ -361,6 +377,11 @@ class FloatingLeapHand(_LeapHandBase):
     urdf_path = str(ASSET_DIR / "floating_leap_hand_right.urdf")
     keyframes = dict(rest=Keyframe(pose=sapien.Pose(p=[0, 0, 0.3]), qpos=np.zeros(22)))
     _palm_pd = (ctl.FLOATING_PALM_STIFFNESS, ctl.FLOATING_PALM_DAMPING, ctl.FLOATING_PALM_FORCE_LIMIT)
+
+    def _damped_links(self) -> list:
+        """Every link, the 6 dummy root links too: the original's floating hand is one asset, all of
+        whose bodies carry the damping."""
+        return list(self.robot.links)
 
     def _after_loading_articulation(self):
         super()._after_loading_articulation()

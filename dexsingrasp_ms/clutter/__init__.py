@@ -5,7 +5,9 @@
 * ``geometry``: convex-polygon helpers (separating axes, gaps, ray casts).
 * ``dense``: D-n layouts and the batched torch cell sampler used at reset.
 * ``snc``: :func:`certify_snc`, the paper's Singulation-Necessary-Clutter conditions.
-* ``random_layout``: the seeded R-n generator.
+* ``loose_layout``: the seeded generator of the loose R-4 / R-6 (the tasks' default).
+* ``random_layout``: the seeded tight R-n generator (every side filled first; the default R-8, which
+  must be singulation-necessary, and the ``arrangements="tight"`` variant of R-4 / R-6).
 * ``arrangements``: :func:`load_random_arrangements` for the shipped R-n train/test sets.
 * ``settle``: the SAPIEN settle check (imports sapien when called).
 """
@@ -39,6 +41,7 @@ from .layout import (
     side_piece_types,
     to_array,
 )
+from .loose_layout import LooseLayoutParams, loose_layout
 from .random_layout import (
     GENERATOR_VERSION,
     RandomLayoutParams,
@@ -74,6 +77,7 @@ __all__ = [
     "DENSE_CELLS", "DENSE_SIDE_CELLS", "DENSE_CORNER_CELLS", "dense_layout", "sample_dense_cells",
     "dense_cells_xy",
     "SNCReport", "certify_snc", "free_slots", "max_free_slot", "perimeter_pieces", "perimeter_samples",
+    "LooseLayoutParams", "loose_layout",
     "GENERATOR_VERSION", "RandomLayoutParams", "random_layout", "check_layout", "iter_random_layouts",
     "generate_set",
     "DATA_FILE", "RANDOM_NS", "SPLITS", "ArrangementFileError", "load_random_arrangements",

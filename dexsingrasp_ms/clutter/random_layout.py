@@ -1,4 +1,8 @@
-"""Seeded generator of random arrangements R-n (the original generator was never published).
+"""Seeded generator of the tight random arrangements R-n (the original generator was never published).
+
+It builds the shipped R-8 (certified singulation-necessary) and the ``arrangements="tight"`` variant
+of R-4 / R-6, a harder task beyond the paper's; the default R-4 / R-6 are the loose ones of
+:mod:`.loose_layout`.
 
 Construction (per attempt, all randomness from the caller's ``numpy.random.Generator``):
 
@@ -329,8 +333,10 @@ def random_layout(n: int, rng: np.random.Generator, params: RandomLayoutParams |
     raise RuntimeError(f"no valid R-{n} layout in {p.max_attempts} attempts; relax RandomLayoutParams")
 
 
-def check_layout(layout: Layout, params: RandomLayoutParams | None = None) -> list[str]:
-    """Constraint violations of a random layout (empty list = valid)."""
+def check_layout(layout: Layout, params=None) -> list[str]:
+    """Constraint violations of a random layout (empty list = valid): gaps to the target, clearance
+    between pieces and the region of ``params``, a :class:`RandomLayoutParams` (the default) or a
+    :class:`~dexsingrasp_ms.clutter.loose_layout.LooseLayoutParams`."""
     p = params or RandomLayoutParams()
     polys = footprints(layout)
     problems = []

@@ -67,7 +67,7 @@ def _settle_batch(arrays, steps, substeps, spacing):
                     continue
                 half = TYPE_HALF_SIZES[int(round(typ))]
                 b = scene.create_actor_builder()
-                density = sc.TARGET_DENSITY if j == 0 else sc.OBSTACLE_DENSITY
+                density = sc.PIECE_DENSITY[int(round(typ))]
                 b.add_box_collision(half_size=tuple(half), material=material, density=density)
                 p = [ox + float(x), oy + float(y), sc.TABLE_HEIGHT + float(half[2])]
                 b.set_initial_pose(sapien.Pose(p, _yaw_quat(float(yaw))))

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import edge_normals, polygon_distance, ray_cast
+from .geometry import edge_normals, point_polygon_distance, polygon_distance, ray_cast
 from .layout import Layout, footprints
 from .specs import FINGERTIP_WIDTH
 
@@ -264,7 +264,26 @@ def certify_snc(
     )
 
 
+def blocked_faces(polys, fingertip_width: float = FINGERTIP_WIDTH, span: float = 0.05) -> int:
+    """How many of the four faces of an axis-aligned target ``polys[0]`` have a neighbour
+    (``polys[1:]``) within a fingertip of the face's middle ``span``: the faces a straight pinch
+    cannot reach without pushing something first."""
+    target = np.asarray(polys[0], dtype=np.float64)
+    centre = target.mean(0)
+    half = 0.5 * (target.max(0) - target.min(0))
+    others = np.asarray(polys[1:], dtype=np.float64)
+    count = 0
+    for side in range(4):
+        a = side * np.pi / 2
+        u, t = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+        r = fingertip_width / 2
+        pts = centre + (np.abs(u) @ half + r) * u + np.linspace(-span / 2, span / 2, 6)[:, None] * t
+        count += bool(len(others) and (point_polygon_distance(pts, others) < r).any())
+    return count
+
+
 __all__ = [
+    "blocked_faces",
     "SNCReport",
     "certify_snc",
     "perimeter_samples",

@@ -6,7 +6,11 @@ One parameterised task class, registered as ``DexSinGrasp-SO``, ``-D4``, ``-D6``
 **Scene.** A 1 x 1 m table whose top is at ``TABLE_HEIGHT``; a 9 cm target cube at the table
 centre; up to 8 neighbours. Dense D-n: 9 cm cubes in n of the 8 outer cells of a 3 x 3 grid at
 10 cm spacing (1 cm gaps), drawn per episode. Random R-n: a pre-generated arrangement of 1x1 /
-1x2 / 1x3 cuboids with yaw (``split`` "train" or "test"), drawn per episode. Every sub-scene holds
+1x2 / 1x3 cuboids with yaw (``split`` "train" or "test"), drawn per episode, from the loose sets by
+default (``arrangements="loose"``: R-4 / R-6 placed at random around the target, gaps 1-5 cm; R-8
+certified singulation-necessary) or ``"tight"`` (every target side filled first, gaps 1.0-1.8 cm, a
+harder variant beyond the paper) or a path to an ``.npz`` of the generator. Every 1x1 cube weighs
+0.365 kg (500 kg/m^3), the 1x2 / 1x3 pieces are at 1000 kg/m^3. Every sub-scene holds
 the same actors (8 neighbour slots x the piece types the task uses), so layouts change by moving
 poses only: unused pieces rest on a parking shelf under the table, out of every camera's view.
 
@@ -76,7 +80,7 @@ from dexsingrasp_ms.envs.reward import (
 from dexsingrasp_ms.geometry import box_surface_points, quat_apply, quat_to_euler_xyz, yaw_to_quat
 from dexsingrasp_ms.pose_reader import PoseReader
 from dexsingrasp_ms.scalars import scalar
-from dexsingrasp_ms.tasks import CUBOID_TASKS, MAX_EPISODE_STEPS, TASK_SPECS
+from dexsingrasp_ms.tasks import CUBOID_TASKS, MAX_EPISODE_STEPS, TASK_SPECS, arrangement_file
 
 #: Cuboid task id suffix -> (layout kind, number of neighbours), read from the task registry.
 TASKS: dict[str, tuple[str, int]] = {k: (TASK_SPECS[k].layout, TASK_SPECS[k].num_neighbours) for k in CUBOID_TASKS}
@@ -110,6 +114,7 @@ class DexSinGraspEnv(BaseEnv):
         robot_uids: str = DEFAULT_ROBOT_UID,
         dexterity: str | None = None,
         split: str = "train",
+        arrangements: str = "loose",
         reward_config: dict | None = None,
         action_config: dict | None = None,
         domain_randomization: dict | None = None,
@@ -130,6 +135,7 @@ class DexSinGraspEnv(BaseEnv):
             raise ValueError(f"num_neighbours must be in [0, {MAX_NEIGHBOURS}], got {num_neighbours}")
         if split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+        arrangement_file(arrangements)  # a bad name raises here, naming it
         if layout == "random" and num_neighbours not in (4, 6, 8):
             raise ValueError(f"random layouts exist for 4, 6 or 8 neighbours, got {num_neighbours}")
         robot_uids = resolve_robot_uid(robot_uids, dexterity)
@@ -156,6 +162,7 @@ class DexSinGraspEnv(BaseEnv):
         self.layout = layout
         self.num_neighbours = num_neighbours
         self.split = split
+        self.arrangements = arrangements
         self.reward_cfg = RewardConfig(**(reward_config or {}))
         self.action_cfg = replace(ActionConfig(), **(action_config or {}))
         self.dr = dict(object_pos_noise=0.0, object_yaw_noise=0.0, hand_pos_noise=0.0)
@@ -176,7 +183,7 @@ class DexSinGraspEnv(BaseEnv):
         if layout == "random":
             from dexsingrasp_ms.clutter.arrangements import load_random_arrangements
 
-            self._arrangements_np = load_random_arrangements(num_neighbours, split)
+            self._arrangements_np = load_random_arrangements(num_neighbours, split, arrangement_file(arrangements))
         if reconfiguration_freq is None:
             reconfiguration_freq = 0  # layouts change by poses; nothing needs rebuilding
         super().__init__(*args, robot_uids=robot_uids, reconfiguration_freq=reconfiguration_freq, **kwargs)
@@ -290,7 +297,7 @@ class DexSinGraspEnv(BaseEnv):
                 park = park_position(s, t)
                 row.append(
                     self._box(
-                        f"piece_{s}_type{t}", TYPE_HALF_SIZES[t].tolist(), sc.OBSTACLE_DENSITY, colours[t],
+                        f"piece_{s}_type{t}", TYPE_HALF_SIZES[t].tolist(), sc.PIECE_DENSITY[t], colours[t],
                         sapien.Pose(p=[park[0], park[1], h + park[2]]),
                     )
                 )  # fmt: skip

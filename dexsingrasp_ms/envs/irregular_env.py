@@ -5,7 +5,7 @@ The clutter is a 24 x 24 x 8 cm block cut by three random curves into seven tigh
 others enclose it. The block is centred at the table centre, every piece lies flat on the table
 at its place in the block, ``kerf`` (3 mm by default) from its neighbours. Each piece is a
 dynamic body with the CoACD hulls of its mesh as collision shapes (target density
-``TARGET_DENSITY``, the others ``OBSTACLE_DENSITY``, friction ``FRICTION``); its visual mesh is the
+and the others ``IRREGULAR_DENSITY``, friction ``FRICTION``); its visual mesh is the
 piece itself.
 
 Everything else is :class:`~dexsingrasp_ms.envs.dexsingrasp_env.DexSinGraspEnv`'s: robot,
@@ -133,7 +133,7 @@ class DexSinGraspIrregularEnv(DexSinGraspEnv):
     def _piece_builder(self, inst: irr.IrregularClutter, k: int, scene_idx: int, colour):
         pc = inst.pieces[k]
         p = inst.params
-        density = sc.TARGET_DENSITY if pc.is_target else sc.OBSTACLE_DENSITY
+        density = sc.IRREGULAR_DENSITY
         mat = sapien.pysapien.physx.PhysxMaterial(
             static_friction=sc.FRICTION, dynamic_friction=sc.FRICTION, restitution=0.0
         )
