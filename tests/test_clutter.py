@@ -286,7 +286,7 @@ def _pairwise_min_gap(arr, n):
 
 
 def _recorded(meta, n):
-    return meta["generators"][f"R{n}"] if "generators" in meta else meta
+    return meta["generators"][f"R{n}"]
 
 
 @pytest.mark.parametrize("variant", sorted(ARRANGEMENT_SETS))

@@ -107,8 +107,8 @@ ROWS: dict[str, list[Row]] = {
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
             "the R-n stages cloned from scripted-random-turn (rotation action on; 400 demonstrations, RL off), "
-            "R-8 warm-started twice from the R-8 stage before, R-4 from the first of these, R-6 from the second; "
-            "the demonstrator solves 19 / 32 / 33 of these 100 episodes "
+            "R-8 warm-started twice from the R-8 stage before, R-4 from the first of these, R-6 from the second, all "
+            "on the tight arrangements; their demonstrator is the quarter-turn row below "
             "(docs/teacher_training.md, \"A quarter turn\")"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT_R for t in RANDOM},
             "checkpoints/student_R.pt (point clouds): a turn classifier on the first cloud routes each episode "
@@ -141,8 +141,8 @@ ROWS: dict[str, list[Row]] = {
         Row("Multi-Stage", "Multi-Stage", {"Irregular": MS}, "as in the dense table"),
         Row("Ours (Teacher, D-8, zero-shot)", "Ours (Teacher, D-8 Finetuned)",
             {"Irregular": "ckpt:checkpoints/teacher_D8.pt"},
-            "not fine-tuned on the 200 train instances (no demonstrator: the scripted x pinch is within the hand's "
-            "forces on at most 4 of these 50, scripts/pinch_reach.py)",
+            "not fine-tuned on the 200 train instances (no demonstrator yet: at the pieces' density the scripted x "
+            "pinch is within the hand's forces on 37 of these 50, scripts/pinch_reach.py, but none is built)",
             missing="the fine-tuning on the 200 train instances"),
         Row("Ours (Student, zero-shot)", "Ours (Student, D-8 Finetuned)", {"Irregular": STUDENT},
             "checkpoints/student.pt, distilled from the D-n teachers, not fine-tuned on irregular clutter",
