@@ -446,6 +446,6 @@ def test_pinch_reach_on_random_layouts_counts_the_pieces_where_the_fingertips_pr
         assert len(polygons) == 5 and height == CUBE and blocking == FINGERTIP_WIDTH
         assert half_width == script.CONTACT_HALF_WIDTH
         # each piece's own density: a 1x1 (9 cm square) at 500, a 1x2 / 1x3 at 1000
-        areas = [abs(np.cross(q[1] - q[0], q[3] - q[0])) for q in polygons[1:]]
+        areas = [np.linalg.norm(q[1] - q[0]) * np.linalg.norm(q[3] - q[0]) for q in polygons[1:]]
         assert densities == [500.0 if a < 1.1 * CUBE**2 else 1000.0 for a in areas]
         assert np.allclose(np.sort(np.abs(polygons[0]).ravel()), CUBE / 2)
