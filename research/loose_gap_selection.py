@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 from generate_random_arrangements import SELECTION_STREAM, build_set  # noqa: E402
 
 from dexsingrasp_ms import tasks  # noqa: E402
-from dexsingrasp_ms.clutter import loose_layout as loose  # noqa: E402
+from dexsingrasp_ms.clutter.loose_layout import LooseLayoutParams, loose_layout  # noqa: E402
 
 
 def evaluate(policy, task_list, episodes, seed_offset, env_kwargs, out):
@@ -56,10 +56,10 @@ def main():
         print("dense SR (%)", evaluate(args.policy, ["D4", "D6"], args.episodes, args.seed_offset, {}, tmp / "dense"),
               flush=True)
     for gmax in args.gap_max:
-        params = replace(loose.LooseLayoutParams(), gap_max=gmax)
+        params = replace(LooseLayoutParams(), gap_max=gmax)
         arrays = {k: tight[k] for k in ("R8_train", "R8_test")}
         for n in (4, 6):
-            arr, _ = build_set(n, args.layouts, [0, n, SELECTION_STREAM], loose.loose_layout, params, 40, 0.005,
+            arr, _ = build_set(n, args.layouts, [0, n, SELECTION_STREAM], loose_layout, params, 40, 0.005,
                                100, f"R{n} gap_max {gmax}")
             arrays[f"R{n}_train"] = arrays[f"R{n}_test"] = arr
         path = tmp / f"sel_{gmax}.npz"

@@ -31,12 +31,12 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from dexsingrasp_ms import scene_config, tasks  # noqa: E402
-from dexsingrasp_ms.clutter import loose_layout as loose  # noqa: E402
 from dexsingrasp_ms.clutter.layout import to_array  # noqa: E402
 from dexsingrasp_ms.clutter.settle import settle_drift  # noqa: E402
 from dexsingrasp_ms.io_utils import atomic_output  # noqa: E402
 
-# (the package's clutter namespace exports the function random_layout under the module's name)
+# the modules themselves (the package's clutter namespace exports functions under their names)
+loose = importlib.import_module("dexsingrasp_ms.clutter.loose_layout")
 tight = importlib.import_module("dexsingrasp_ms.clutter.random_layout")
 
 NS = (4, 6, 8)
@@ -102,16 +102,16 @@ def reuse_set(old, key, n, count, seed_seq, draw, params, version, steps, max_dr
     """The set ``key`` of the file ``old`` if the same generator, parameters, seed stream and count
     made it, its first ``check`` layouts draw again the same, and every layout passes this settle check
     (whose physics may have changed); else None. Saves redrawing a slow set (R-8: ~1 s a layout)."""
-    z = np.load(old)
-    meta = json.loads(str(z["meta"]))
+    with np.load(old) as z:
+        meta = json.loads(str(z["meta"]))
+        arr = np.array(z[key], dtype=np.float32)
     rec = recorded_generator(meta, n)
     same = (
         rec["generator_version"] == version and rec["params"] == params.to_dict()
-        and meta["sets"][key]["seed"] == list(seed_seq) and len(z[key]) == count
+        and meta["sets"][key]["seed"] == list(seed_seq) and len(arr) == count
     )
     if not same:
         return None
-    arr = np.array(z[key], dtype=np.float32)
     rng = np.random.default_rng(seed_seq)
     redrawn = np.stack([to_array(draw(n, rng, params)) for _ in range(check)]).astype(np.float32)
     if meta["sets"][key]["settle_failed"] != 0 or not np.array_equal(redrawn, arr[:check]):
