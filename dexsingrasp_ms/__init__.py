@@ -5,6 +5,9 @@
 ``DexSinGrasp-SO``, ``-D4``, ``-D6``, ``-D8``, ``-R4``, ``-R6``, ``-R8`` and ``-Irregular`` with ManiSkill
 and gymnasium.
 ``gym.make("dexsingrasp_ms:DexSinGrasp-D8")`` imports the package itself.
+
+A policy made on another hand than the defaults (``policy.env_kwargs``) runs on the env
+``make_env_for(policy, task)`` makes; ``check_env(policy, env)`` refuses any other.
 """
 
 import os
@@ -16,6 +19,7 @@ from dexsingrasp_ms import (
     envs,  # noqa: E402,F401
 )
 from dexsingrasp_ms.envs import OBS_DIM, OBS_GROUPS, OBS_SLICES, TASKS, RewardConfig  # noqa: E402,F401
+from dexsingrasp_ms.hand_options import check_env, make_env_for  # noqa: E402,F401
 from dexsingrasp_ms.tasks import TASK_SPECS  # noqa: E402
 
 ENV_IDS = [t.env_id for t in TASK_SPECS.values()]

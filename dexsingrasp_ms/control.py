@@ -25,10 +25,8 @@ ROT_STEP_SCALE = 3.0
 #: ... which at the tasks' 60 Hz is 0.05 rad per unit action.
 ROT_STEP = ROT_STEP_SCALE / CONTROL_FREQ
 #: Floating hand with rotation off: its palm's roll, pitch and yaw joints are locked by default
-#: (``ActionConfig.lock_rotation``). A recorded hand (a checkpoint's, a policy spec's) that does not say
-#: was made before this default (commit 819eaf8 and earlier), on the compliant palm: ``LEGACY_LOCK_ROTATION``.
+#: (``ActionConfig.lock_rotation``; a policy's recorded hand states it, :mod:`dexsingrasp_ms.hand_options`).
 LOCK_ROTATION = True
-LEGACY_LOCK_ROTATION = False
 #: lambda of the finger target smoothing ``target = lambda * new + (1 - lambda) * previous``.
 FINGER_SMOOTHING = 0.1
 

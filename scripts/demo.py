@@ -5,8 +5,8 @@
     python scripts/demo.py --policy topdown      # the straight top-down grasp, which D-8 defeats
 
 The hand runs ``--policy`` (any evaluator spec; default the shipped learned teacher
-``checkpoints/teacher_D8.pt``, a plain network on the 168-D state trained by
-``scripts/train_curriculum.py --algo teacher``): on D-8 it tips the +x and -x neighbours over, then
+``checkpoints/teacher_D8.pt``, a plain network on the 168-D state cloned from ``scripted-locked``, on
+the env's default hand): on D-8 it tips the +x and -x neighbours over, then
 grasps the target and lifts it to the goal. Then ``--sr-episodes`` seeded episodes
 (``scripts/evaluate.py``'s evaluator, seeds from 0) give the SR / AS line. The video is ManiSkill's
 RecordEpisode output (the CPU renderer works).
@@ -26,6 +26,7 @@ from mani_skill.utils.wrappers.record import RecordEpisode
 import dexsingrasp_ms
 from dexsingrasp_ms.eval.policies import make_policy
 from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+from dexsingrasp_ms.hand_options import make_env_for
 from dexsingrasp_ms.io_utils import atomic_output
 
 DEFAULT_POLICY = "ckpt:" + str(Path(__file__).resolve().parent.parent / "checkpoints" / "teacher_D8.pt")
@@ -63,10 +64,11 @@ def main():
     env_id = f"DexSinGrasp-{args.task}"
 
     policy = make_policy(args.policy, 1)
-    # the env options the policy was made for (its hand, the rotation action, the student's point clouds)
+    # the env options the policy was made for (its hand, the rotation action, the student's point clouds; the
+    # shipped D-8 teacher: the defaults)
     env_kwargs = dict(obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_mode="rgb_array")
     env_kwargs.update(getattr(policy, "env_kwargs", None) or {})
-    env = gym.make(env_id, **env_kwargs)
+    env = make_env_for(policy, args.task, **env_kwargs)
     name = f"{env_id}_seed{args.seed}"
     env = RecordEpisode(env, str(out), save_trajectory=True, save_video=True, trajectory_name=name, video_fps=30)
     obs, _ = env.reset(seed=args.seed)

@@ -84,7 +84,9 @@ def parse_args(argv=None):
     g.add_argument("--no-reconfigure", dest="reconfigure", action="store_false")
     p.add_argument("--env-kwargs", type=_json_dict, default={}, metavar="JSON",
                    help="extra gym.make options over the policy's own (dict values merge key by key), e.g. "
-                   "'{\"action_config\": {\"lock_rotation\": true}}' runs a compliant-palm policy on the locked palm")
+                   "'{\"action_config\": {\"lock_rotation\": true}}' (with --other-hand: a policy on another palm)")
+    p.add_argument("--other-hand", action="store_true",
+                   help="let --env-kwargs change the policy's hand (without it, an env on another hand is refused)")
     p.add_argument("--video", type=int, default=0, metavar="N", help="record the first N episodes of each task")
     p.add_argument("--compare", nargs="+", default=[], metavar="RESULTS.json", help="merge earlier results")
     p.add_argument("--out", default=os.path.join("outputs", "eval"), help="output folder")
@@ -134,6 +136,7 @@ def main(argv=None) -> int:
         video_episodes=args.video,
         progress=not args.no_progress,
         env_kwargs=args.env_kwargs,
+        other_hand=args.other_hand,
     )
     methods = [(args.name[i] if args.name else policy_label(spec), spec) for i, spec in enumerate(args.policy)]
     outs = {method: os.path.join(args.out, _dirname(method)) for method, _ in methods}

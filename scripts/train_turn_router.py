@@ -48,8 +48,8 @@ from dexsingrasp_ms.distill.turn_router import (  # noqa: E402
     turn_length,
     turned_episodes,
 )
+from dexsingrasp_ms.hand_options import hand_to_record  # noqa: E402
 from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic  # noqa: E402
-from dexsingrasp_ms.rl.policy import hand_kwargs, recorded_hand  # noqa: E402
 
 
 @dataclass
@@ -88,7 +88,7 @@ def data_hand(data) -> dict:
     hands = {}
     for d in data:
         for path in tj.find_chunks(d):
-            hands[path] = recorded_hand(hand_kwargs(tj.read_chunk_meta(path)["env_info"]["env_kwargs"]))
+            hands[path] = hand_to_record(tj.read_chunk_meta(path)["env_info"]["env_kwargs"])
     first = next(iter(hands.items()))
     for path, h in hands.items():
         if h != first[1]:

@@ -50,7 +50,7 @@ def test_mean_distance_ignores_the_zero_padding():
 
 def test_switch_fires_exactly_when_the_distance_criterion_is_met():
     sing, grasp = Constant(-1.0), Constant(1.0)
-    policy = MultiStagePolicy(sing, grasp, threshold=0.16)
+    policy = MultiStagePolicy(sing, grasp, threshold=0.16, latched=True)
     dense8 = [0.1, 0.1, 0.1, 0.1, 0.1414, 0.1414, 0.1414, 0.1414]
     # env 0: D-8 start (mean 0.12); env 1: mean 0.17; env 2: mean exactly 0.16 (not > 0.16);
     # env 3: no neighbours; env 4: [0.3, 0.01] mean 0.155 (would be 0.04 if the padding counted)
@@ -71,6 +71,23 @@ def test_switch_fires_exactly_when_the_distance_criterion_is_met():
     policy.reset()
     a = policy(states(dense8, dense8))  # a new batch size after a full reset
     assert a[:, 0].tolist() == [-1.0, -1.0]
+
+
+def test_by_default_the_switch_follows_the_distance_each_step_as_the_original():
+    policy = MultiStagePolicy(Constant(-1.0), Constant(1.0), threshold=0.16)
+    assert policy.env_kwargs == {}
+    assert policy(states([0.17, 0.17], [0.1, 0.1]))[:, 0].tolist() == [1.0, -1.0]
+    # env 0's neighbour closes in again: back to singulation; env 1 pushed apart: grasp
+    assert policy(states([0.1, 0.17], [0.2, 0.2]))[:, 0].tolist() == [-1.0, 1.0]
+
+
+def test_both_stages_must_be_made_on_one_hand():
+    sing, grasp = Constant(-1.0), Constant(1.0)
+    sing.env_kwargs = {"action_config": {"lock_rotation": False}}
+    with pytest.raises(ValueError, match="lock_rotation"):
+        MultiStagePolicy(sing, grasp)
+    grasp.env_kwargs = {"action_config": {"lock_rotation": False}}
+    assert MultiStagePolicy(sing, grasp).env_kwargs == grasp.env_kwargs
 
 
 def test_selection_metrics_count_failures_as_the_episode_limit():

@@ -92,13 +92,11 @@ def test_a_checkpoint_names_its_hand_for_the_evaluator(tmp_path):
 
     from dexsingrasp_ms.rl.policy import hand_env_kwargs
 
-    # written before the palm lock became the default: made on the compliant palm, which is stated
-    compliant = {"action_config": {"lock_rotation": False}}
-    assert hand_env_kwargs({"config": {"env_kwargs": json.dumps({"robot_uids": "floating_leap_hand_mid"})}}) == {
-        "robot_uids": "floating_leap_hand_mid", **compliant
-    }
-    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == compliant
-    assert hand_env_kwargs({"config": {}}) == compliant
+    # a file that does not state its hand was made on its trainer's env options (none: the defaults)
+    mid = {"robot_uids": "floating_leap_hand_mid"}
+    assert hand_env_kwargs({"config": {"env_kwargs": json.dumps(mid)}}) == mid
+    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {}
+    assert hand_env_kwargs({"config": {}}) == {}
     arm = {"robot_uids": "xarm6_leap_hand"}
     assert hand_env_kwargs({"config": {"env_kwargs": json.dumps(arm)}}) == arm  # no floating palm to lock
 

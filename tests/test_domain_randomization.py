@@ -67,6 +67,7 @@ def test_values_reach_physx_and_the_observation():
             j.name: (float(j.stiffness[0]), float(j.damping[0])) for j in nominal.unwrapped.agent.robot.active_joints
         }
         assert nominal.unwrapped.physics_draws == {}
+        assert "physics_draws" not in nominal.step(torch.zeros(22))[-1]
         assert _frictions(nominal.unwrapped.agent.robot.links) == {1.0}
     finally:
         nominal.close()
@@ -86,7 +87,10 @@ def test_values_reach_physx_and_the_observation():
                 assert float(j.stiffness[0]) == pytest.approx(k0 * ks, rel=1e-5)
                 assert float(j.damping[0]) == pytest.approx(d0 * ds, rel=1e-5)
             # the observation's drive forces use the randomised gains
-            obs, *_ = env.step(torch.full((22,), 0.3))
+            obs, *_, info = env.step(torch.full((22,), 0.3))
+            # an evaluation loop sees the episode's draws in info
+            assert {k: float(v[0]) for k, v in info["physics_draws"].items()} == d
+            assert {k: float(v[0]) for k, v in env.reset(seed=seed)[1]["physics_draws"].items()} == d
             robot, idx = u.agent.robot, u.agent.obs_joint_indices
             q, qd = robot.get_qpos()[:, idx], robot.get_qvel()[:, idx]
             k = torch.tensor([float(robot.active_joints[i].stiffness[0]) for i in idx.tolist()])

@@ -140,23 +140,24 @@ def test_checkpoint_and_multistage_specs(tmp_path):
 
 
 def test_every_shipped_policy_runs_on_the_palm_it_was_made_on():
-    """The palm's lock is the default; every shipped floating-hand policy made before it was made on the compliant
-    palm (their files do not state a lock) and is evaluated there; the ``scripted-locked`` controller and the files
-    made on the locked palm (they state it) on the locked one; the R-n teachers (rotation on) and the xArm6 where
-    the lock does not apply."""
+    """The palm's lock is the default; the files made on the compliant palm state it and are evaluated there, as
+    are the scripted specs tuned on it; ``scripted-locked`` / ``scripted-singulation`` and the files made on the
+    locked palm (they state it) on the locked one; the R-n teachers (rotation on) and the xArm6 where the lock does
+    not apply."""
     from dexsingrasp_ms.eval.policies import make_policy
     from dexsingrasp_ms.eval.runner import EvalConfig, make_env
 
     root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
     specs = {
-        f"ckpt:{os.path.join(root, 'teacher_D4.pt')}": False,
+        f"ckpt:{os.path.join(root, 'teacher_compliant_D4.pt')}": False,
         f"student:{os.path.join(root, 'student.pt')}": False,
-        f"ckpt:{os.path.join(root, 'teacher_locked_D4.pt')}": True,
+        f"ckpt:{os.path.join(root, 'teacher_D4.pt')}": True,
         f"student:{os.path.join(root, 'student_locked.pt')}": True,
         "scripted": False,
         "scripted-fast": False,
         "topdown": False,
         "scripted-locked": True,
+        "scripted-singulation": True,
         "zero": True,  # the default
     }
     for spec, locked in specs.items():

@@ -140,7 +140,7 @@ def test_scripted_locked_tips_the_minus_x_block_where_the_default_thumb_press_fa
     assert policy.env_kwargs == locked and policy.p.xm_fingers[14] == -0.95 and policy.p.xm_press_z == 0.13
     cfg = EvalConfig(episodes=1, seed_offset=7004, progress=False)
     assert evaluate_task("D4", policy, cfg)["success"] == [True]
-    default_on_locked = EvalConfig(episodes=1, seed_offset=7004, progress=False, env_kwargs=locked)
+    default_on_locked = EvalConfig(episodes=1, seed_offset=7004, progress=False, env_kwargs=locked, other_hand=True)
     assert evaluate_task("D4", make_policy("scripted", 1), default_on_locked)["success"] == [False]
 
 

@@ -502,13 +502,13 @@ def test_the_trainer_runs_the_palm_its_expert_was_made_for(tmp_path):
 
 
 def test_a_checkpoint_trained_with_an_action_config_is_evaluated_with_it():
-    """A checkpoint states its palm (``hand_env_kwargs``); one written before the lock became the default does
-    not, and was made on the compliant palm."""
+    """A checkpoint states its palm (``hand_env_kwargs``); one that does not was made on its trainer's env options
+    (none: the env defaults)."""
     from dexsingrasp_ms.rl.policy import hand_env_kwargs, hand_to_record
 
-    cfg = {"env_kwargs": '{"action_config": {"lock_rotation": true}, "reward_mode": "sparse"}'}
-    assert hand_env_kwargs({"config": cfg}) == {"action_config": {"lock_rotation": True}}
-    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {"action_config": {"lock_rotation": False}}
+    cfg = {"env_kwargs": '{"action_config": {"lock_rotation": false}, "reward_mode": "sparse"}'}
+    assert hand_env_kwargs({"config": cfg}) == {"action_config": {"lock_rotation": False}}
+    assert hand_env_kwargs({"config": {"env_kwargs": "{}"}}) == {}
     new = {"config": {"env_kwargs": "{}"}, "hand_env_kwargs": hand_to_record({"reward_mode": "sparse"})}
     assert hand_env_kwargs(new) == {"action_config": {"lock_rotation": True}}  # today's default, stated
     low = hand_to_record({"robot_uids": "floating_leap_hand_low", "action_config": {"lock_rotation": False}})
@@ -571,25 +571,23 @@ def test_layout_side_pieces_pick_the_first_seeds_whose_reset_places_those_side_p
         replace(cfg, env_id="DexSinGrasp-D4").validate()
 
 
-def test_the_shipped_locked_palm_teachers_state_their_palm_and_solve_where_the_compliant_one_fails():
-    """``teacher_locked_D*.pt`` were made on the default (locked) palm and say so; ``teacher_D4.pt`` was made on
-    the compliant palm and, moved to the locked one, fails D-4 selection seed 900000, which the locked D-4
-    teacher solves."""
+def test_the_shipped_dense_teachers_are_made_on_the_default_palm_and_solve_where_the_compliant_one_fails():
+    """``teacher_D*.pt`` were made on the default (locked) palm from ``scripted-locked`` and say so;
+    ``teacher_compliant_D4.pt`` was made on the compliant palm and, moved to the locked one, fails D-4 selection
+    seed 900000, which the default D-4 teacher solves."""
     from dexsingrasp_ms.eval.policies import make_policy
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
 
     root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
-    for task in ("D4", "D6", "D8"):
-        ckpt = load_checkpoint(os.path.join(root, f"teacher_locked_{task}.pt"))
+    for task in ("SO", "D4", "D6", "D8"):
+        ckpt = load_checkpoint(os.path.join(root, f"teacher_{task}.pt"))
         assert "scripted-locked" in ckpt["command"] and ckpt["config"]["expert"] == "scripted-locked"
-        assert make_policy(f"ckpt:{os.path.join(root, f'teacher_locked_{task}.pt')}", 1).env_kwargs == {
+        assert make_policy(f"ckpt:{os.path.join(root, f'teacher_{task}.pt')}", 1).env_kwargs == {
             "action_config": {"lock_rotation": True}
         }
-    seed0 = EvalConfig(episodes=1, seed_offset=900000, progress=False)
-    locked = make_policy(f"ckpt:{os.path.join(root, 'teacher_locked_D4.pt')}", 1)
-    assert evaluate_task("D4", locked, seed0)["success"] == [True]
+    seed = EvalConfig(episodes=1, seed_offset=900000, progress=False)
+    assert evaluate_task("D4", make_policy(f"ckpt:{os.path.join(root, 'teacher_D4.pt')}", 1), seed)["success"] == [True]
     moved = EvalConfig(episodes=1, seed_offset=900000, progress=False,
-                       env_kwargs={"action_config": {"lock_rotation": True}})
-    assert evaluate_task("D4", make_policy(f"ckpt:{os.path.join(root, 'teacher_D4.pt')}", 1), moved)["success"] == [
-        False
-    ]
+                       env_kwargs={"action_config": {"lock_rotation": True}}, other_hand=True)
+    compliant = make_policy(f"ckpt:{os.path.join(root, 'teacher_compliant_D4.pt')}", 1)
+    assert evaluate_task("D4", compliant, moved)["success"] == [False]

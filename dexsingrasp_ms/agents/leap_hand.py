@@ -122,7 +122,7 @@ class ActionConfig:
     links); locked, under 0.004 rad, at the same step time (D-4, ``scripts/benchmark.py --action-config``:
     -2 / +5% under presses / random actions, within the runs' spread). ``False``: the compliant palm, on which the
     shipped floating-hand policies (every one but the ``scripted-locked`` controller) were made; each
-    records it (:func:`dexsingrasp_ms.rl.policy.recorded_hand`), and the evaluator and the trainers run it for them."""
+    records it (:mod:`dexsingrasp_ms.hand_options`), and the evaluator and the trainers run it for them."""
     body_damping: float = sc.HAND_BODY_DAMPING
     """linear and angular damping (1/s) of the hand's bodies (every link of the floating hand, the palm and
     finger links on the arm). 0 by default, what every shipped policy was made on; the original sets 100

@@ -120,8 +120,8 @@ def episode_targets(total: int, mix: dict) -> dict[str, int]:
 def hand_kwargs_of(policy) -> dict:
     """The env options that choose a policy's hand and control (``robot_uids``, ``dexterity``, ``action_config``:
     e.g. the R-n teachers' rotation action), from its ``env_kwargs``, the palm lock stated (a policy without
-    ``env_kwargs`` runs the default hand: :func:`~dexsingrasp_ms.rl.policy.hand_to_record`)."""
-    from dexsingrasp_ms.rl.policy import hand_to_record
+    ``env_kwargs`` runs the default hand: :func:`~dexsingrasp_ms.hand_options.hand_to_record`)."""
+    from dexsingrasp_ms.hand_options import hand_to_record
 
     return hand_to_record(getattr(policy, "env_kwargs", None) or {})
 

@@ -18,6 +18,7 @@ import torch
 
 from dexsingrasp_ms import scene_config as sc
 from dexsingrasp_ms.distill.bc import load_student_checkpoint, model_from_checkpoint
+from dexsingrasp_ms.hand_options import check_env
 
 
 def _build(network: str, network_config: dict, state: dict, path: str):
@@ -30,7 +31,7 @@ class StudentPolicy:
     ``obs`` is the env's observation dict (its ``"student"`` entry is used; a routed student also reads
     ``"pointcloud"`` on each episode's first step) or, for a plain student, a (B, 275) tensor."""
 
-    def __init__(self, path: str, device="cpu"):
+    def __init__(self, path: str, device="cpu", env=None):
         ckpt = load_student_checkpoint(path)
         self.path = str(path)
         self.device = torch.device(device)
@@ -42,12 +43,11 @@ class StudentPolicy:
             model = routed_model(model, ckpt["turn_router"], lambda *a: _build(*a, path), path)
         self.model = model.to(self.device).eval()
         self.network = ckpt["network"]
-        # the hand and control its teachers ran on (e.g. the R-n teachers' rotation action), the palm lock stated
-        # (a student that does not say was distilled on the compliant palm: ``recorded_hand``)
-        from dexsingrasp_ms.rl.policy import recorded_hand
-
-        hand = recorded_hand(ckpt.get("hand_env_kwargs", {}))
+        # the hand and control its teachers ran on (e.g. the R-n teachers' rotation action; {}: the env defaults)
+        hand = dict(ckpt.get("hand_env_kwargs", {}))
         self.env_kwargs = dict(obs_mode="pointcloud", student_encoder=self.path, **hand)
+        if env is not None:  # a user's own env: refused, naming both hands, where it is not the student's
+            check_env(self, env)
         # routed: per-env route, step, whether decided, and the straight student's last rotation action
         self.turned = self._step = self._decided = self._prev_rotation = None
 

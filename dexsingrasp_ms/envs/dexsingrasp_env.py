@@ -19,7 +19,8 @@ poses only: unused pieces rest on a parking shelf under the table, out of every 
 
 **Success.** Target centre within 0.05 m of the goal (0, 0, 0.305) above the table, latched for
 the rest of the episode. ``info`` has ``success``, ``fail`` (never: episodes end on timeout),
-``elapsed_steps``, ``first_success_step`` (-1 until success; the AS metric) and the reward terms.
+``elapsed_steps``, ``first_success_step`` (-1 until success; the AS metric), the reward terms and,
+with physics randomisation on, ``physics_draws`` (the episode's (B,) values per randomised key).
 
 **Observations.** ``state``: the 168-D teacher vector (see :mod:`dexsingrasp_ms.envs.observation`,
 ``OBS_SLICES``); ``state_dict``: the same pieces by name; ``pointcloud``: the fused cloud of two
@@ -587,6 +588,7 @@ class DexSinGraspEnv(BaseEnv):
             singulation_success=sing_success,
             min_neighbour_displacement=min_s,
             **extra,
+            **({"physics_draws": dict(self.physics_draws)} if self.physics_draws else {}),
             _reads=reads,
         )
 

@@ -81,8 +81,13 @@ MS = "multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.16"
 STUDENT = "student:checkpoints/student.pt"
 STUDENT_R = "student:checkpoints/student_R.pt"
 _TEACHER_NOTE = (
-    "per-task teachers checkpoints/teacher_<TASK>.pt (demonstrations + DAgger, RL off; D-4 / D-6 / D-8 cloned "
-    "from scripted-fast, R-4 / R-6 / R-8 from scripted-random-turn with the rotation action on, SO from scripted)"
+    "per-task teachers checkpoints/teacher_<TASK>.pt: D-4 / D-6 / D-8 on the default (locked) palm, cloned from "
+    "scripted-locked (400 / 400 / 300 + 600 demonstrations, RL off); R-4 / R-6 / R-8 from scripted-random-turn with "
+    "the rotation action on"
+)
+_COMPLIANT_NOTE = (
+    "the compliant palm's curriculum, checkpoints/teacher_compliant_<TASK>.pt (D-n cloned from scripted-fast), "
+    "so that the row compares with the others made on that palm"
 )
 _XARM_NOTE = (
     "no training; the hand on the xArm6 (robot_uids=xarm6_leap_hand, IK-driven palm), "
@@ -91,12 +96,16 @@ _XARM_NOTE = (
 ROWS: dict[str, list[Row]] = {
     "dense": [
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in DENSE},
-            "the SO stage of our trainer: SO grasp demonstrations only, no singulation, RL off"),
+            "checkpoints/teacher_SO.pt, our trainer on SO: grasp demonstrations of scripted-locked only, no "
+            "singulation, RL off"),
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in DENSE},
-            "the scripted singulation stages themselves (the upper bound of their clone), then the SO grasp, "
-            "switched at a mean neighbour distance of 0.16 m"),
+            "scripted-singulation (the scripted tipping stages, the upper bound of their clone), then the SO grasp, "
+            "switched each step on a mean neighbour distance above 0.16 m (not latched); the tipping reaches 0.15 m "
+            "on D-8 (research/multi_stage_switch.py)"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE}, _TEACHER_NOTE),
-        Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in DENSE}, "checkpoints/student.pt (point clouds)"),
+        Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in DENSE},
+            "checkpoints/student.pt (point clouds), distilled from teacher_compliant_D4 / D8 and run on their "
+            "compliant palm (not yet re-made on the default palm's teachers)"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in DENSE}, "no training; the demonstrator"),
         Row("Scripted controller, fast (ours)", None, {t: "scripted-fast" for t in DENSE},
             "no training; SingulateGraspParams.fast(), the D-n teachers' demonstrator"),
@@ -127,9 +136,11 @@ ROWS: dict[str, list[Row]] = {
     ],
     "curriculum": [
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
-            {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE + RANDOM},
-            "the shipped curriculum stages (D-4 / D-6 / D-8 cloned from scripted-fast, R-4 / R-6 / R-8 from "
-            "scripted-random-turn; the other rows' stages from scripted)"),
+            {**{t: f"ckpt:checkpoints/teacher_compliant_{t}.pt" for t in DENSE},
+             **{t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM}},
+            "the compliant palm's curriculum stages, as the other rows' (D-4 / D-6 / D-8: teacher_compliant_<TASK>.pt, "
+            "cloned from scripted-fast; R-4 / R-6 / R-8 from scripted-random-turn; the other rows' stages from "
+            "scripted)"),
         Row("Training from scratch", "Training from scratch",
             {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE + RANDOM},
             "each task by the same trainer and per-stage budget, no warm start"),
@@ -151,7 +162,8 @@ ROWS: dict[str, list[Row]] = {
     ],
     "dexterity": [
         Row("Full-DoF LEAP Hand (Ours)", "Full-DoF LEAP Hand (Ours)",
-            {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE}, _TEACHER_NOTE, missing="Irregular fine-tune"),
+            {t: f"ckpt:checkpoints/teacher_compliant_{t}.pt" for t in DENSE}, _COMPLIANT_NOTE,
+            missing="Irregular fine-tune"),
         Row("Mid-DoF LEAP Hand", "Mid-DoF LEAP Hand", {t: f"ckpt:checkpoints/teacher_mid_{t}.pt" for t in DENSE},
             "the same curriculum and trainer, floating_leap_hand_mid (19-D actions)", missing="Irregular fine-tune"),
         Row("Low-DoF LEAP Hand", "Low-DoF LEAP Hand", {t: f"ckpt:checkpoints/teacher_low_{t}.pt" for t in DENSE},

@@ -7,8 +7,8 @@ spec                               policy
                                    +x / -x neighbours over, then grasp; no training)
 ``topdown``                        :class:`~dexsingrasp_ms.policies.TopDownGraspPolicy` (straight
                                    top-down grasp, no singulation)
-``scripted-singulation``           the tipping stages of ``scripted`` only, then the palm hovers
-                                   (the Multi-Stage baseline's singulation expert)
+``scripted-singulation``           the tipping stages of ``scripted-locked`` only, then the palm
+                                   hovers (the Multi-Stage baseline's singulation stage; locked palm)
 ``scripted-low``                   ``scripted`` with postures the low-dexterity hand can hold
                                    (``SingulateGraspParams.for_low``); runs on
                                    ``floating_leap_hand_low`` (its ``env_kwargs``)
@@ -51,8 +51,6 @@ import re
 
 import torch
 
-from dexsingrasp_ms import control as ctl
-
 BASELINE_SPECS = (
     "scripted", "scripted-singulation", "scripted-low", "scripted-xarm", "scripted-locked", "scripted-fast",
     "scripted-random", "scripted-random-inner", "scripted-random-turn", "topdown", "zero",
@@ -60,15 +58,16 @@ BASELINE_SPECS = (
 #: the palm the scripted controllers were tuned on, all but ``scripted-locked``: the compliant one (they were
 #: made before the palm lock became the default; ``control.LOCK_ROTATION``). The lock does not apply to the xArm6
 #: or to a palm with its rotation action on (``scripted-random-turn``): their specs do not state it.
-_COMPLIANT = {"lock_rotation": ctl.LEGACY_LOCK_ROTATION}
+_COMPLIANT = {"lock_rotation": False}
+_LOCKED = {"lock_rotation": True}
 #: the singulate-and-grasp controller's specs: spec -> (``SingulateGraspParams`` class method building its
 #: parameters ("": the class itself), keyword arguments, the env options it is made for, its palm stated)
 _SCRIPTED = {
     "scripted": ("", {}, {"action_config": _COMPLIANT}),
-    "scripted-singulation": ("", {"singulation_only": True}, {"action_config": _COMPLIANT}),
+    "scripted-singulation": ("for_locked_palm", {"singulation_only": True}, {"action_config": _LOCKED}),
     "scripted-low": ("for_low", {}, {"robot_uids": "floating_leap_hand_low", "action_config": _COMPLIANT}),
     "scripted-xarm": ("for_arm", {}, {"robot_uids": "xarm6_leap_hand"}),  # no floating palm
-    "scripted-locked": ("for_locked_palm", {}, {"action_config": {"lock_rotation": True}}),
+    "scripted-locked": ("for_locked_palm", {}, {"action_config": _LOCKED}),
     "scripted-fast": ("fast", {}, {"action_config": _COMPLIANT}),
     "scripted-random": ("for_random", {}, {"action_config": _COMPLIANT}),
     "scripted-random-inner": ("for_random", {"xp_x": 0.058}, {"action_config": _COMPLIANT}),
@@ -136,8 +135,8 @@ def _stage_policy(spec: str, part: str, num_envs: int, device):
 
 def spec_env_kwargs(spec: str) -> dict:
     """The env options a scripted spec is made for, its palm lock stated (``scripted-low``: the low hand's
-    ``robot_uids``; ``scripted-locked``: ``action_config={"lock_rotation": True}``; the others the compliant
-    palm, ``lock_rotation`` False; ``topdown`` too), {} for any other spec."""
+    ``robot_uids``; ``scripted-locked`` and ``scripted-singulation``: the locked palm; the others and
+    ``topdown`` the compliant palm, ``lock_rotation`` False), {} for any other spec."""
     spec = spec.strip() if isinstance(spec, str) else spec
     if spec == "topdown":
         return copy.deepcopy(_TOPDOWN_ENV)
@@ -221,11 +220,9 @@ def make_policy(spec: str, num_envs: int, device="cpu"):
             except ValueError as e:
                 raise PolicySpecError(f"policy spec {spec!r}: switch threshold {parts[2]!r} is not a number") from e
         sing, grasp = (_stage_policy(spec, part, num_envs, device) for part in parts[:2])
-        hands = [getattr(p, "env_kwargs", None) or {} for p in (sing, grasp)]
-        if hands[0] != hands[1]:
-            raise PolicySpecError(f"policy spec {spec!r}: its stages run on other hands ({hands[0]} and {hands[1]})")
         rl = _import_rl(spec)
-        policy = rl.MultiStagePolicy(sing, grasp, threshold=threshold)
-        policy.env_kwargs = hands[0]  # the evaluator runs the hand both stages were made for
-        return policy
+        try:  # (its env_kwargs: the hand both stages were made on)
+            return rl.MultiStagePolicy(sing, grasp, threshold=threshold)
+        except ValueError as e:
+            raise PolicySpecError(f"policy spec {spec!r}: its stages run on other hands: {e}") from e
     raise PolicySpecError(f"unknown policy spec {spec!r}; expected {SPEC_HELP}")

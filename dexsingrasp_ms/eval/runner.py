@@ -32,6 +32,7 @@ import torch
 
 import dexsingrasp_ms  # noqa: F401  (registers the tasks)
 from dexsingrasp_ms.eval.report import write_json
+from dexsingrasp_ms.hand_options import check_env
 from dexsingrasp_ms.policies.dexterity import adapt_to_env
 from dexsingrasp_ms.tasks import (  # noqa: F401  (re-exported: the eval layer's task vocabulary)
     ALL_TASKS,
@@ -62,6 +63,9 @@ class EvalConfig:
     video_dir: str | None = None
     progress: bool = True
     env_kwargs: dict = field(default_factory=dict)
+    other_hand: bool = False
+    """let ``env_kwargs`` move the policy to another hand than its own (a measurement of transfer); off: an env
+    whose hand differs from the policy's is refused (:func:`dexsingrasp_ms.hand_options.check_env`)"""
     success_key: str = "success"
     """the info flag whose first True counts as the episode's success (e.g. ``"singulation_success"``
     for a singulation-only policy); AS counts the steps to it"""
@@ -191,6 +195,8 @@ def _evaluate_task(task: str, policy, cfg: EvalConfig | None, method: str | None
                 if env is not None:
                     env.close()
                 env = make_env(task, cfg, render=recording, policy_env_kwargs=getattr(policy, "env_kwargs", None))
+                if not cfg.other_hand:
+                    check_env(policy, env)
                 policy = adapt_to_env(policy, env)  # a 22-D policy on a lower-dexterity hand
                 if recording:
                     from mani_skill.utils.wrappers.record import RecordEpisode

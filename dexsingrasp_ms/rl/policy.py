@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
-from dexsingrasp_ms import control as ctl
+from dexsingrasp_ms.hand_options import check_env, hand_kwargs, hand_to_record, with_palm_lock  # noqa: F401
 from dexsingrasp_ms.rl.checkpoint import POLICY_KEYS, load_checkpoint
 from dexsingrasp_ms.rl.config import parse_env_kwargs
 from dexsingrasp_ms.rl.networks import ActorCritic
@@ -116,8 +116,8 @@ class PPOPolicy:
         self.deterministic = deterministic
         self.obs_dim = model.obs_dim
         self.act_dim = model.act_dim
-        #: env options the evaluator applies (:func:`load_policy`: the checkpoint's hand, if not the default)
-        self.env_kwargs: dict = {}
+        #: the hand it was made on (:func:`load_policy`: the checkpoint's); None: a bare network, hand unknown
+        self.env_kwargs: dict | None = None
 
     def reset(self, env_idx=None) -> None:
         pass
@@ -137,54 +137,25 @@ class PPOPolicy:
         return action[0] if obs.ndim == 1 else action
 
 
-def load_policy(path: str | os.PathLike, device="cpu", deterministic: bool = True) -> PPOPolicy:
+def load_policy(path: str | os.PathLike, device="cpu", deterministic: bool = True, env=None) -> PPOPolicy:
     """The policy stored in a checkpoint written by the trainer (``latest.pt``, ``best.pt``, a
-    teacher) or by :func:`ensemble_checkpoint`. Missing file: FileNotFoundError; corrupted file:
-    ValueError (both name it)."""
+    teacher) or by :func:`ensemble_checkpoint`; ``policy.env_kwargs`` is the hand it was made on. With
+    ``env``: ValueError naming both hands where the env's hand is another (:func:`check_env`).
+    Missing file: FileNotFoundError; corrupted file: ValueError (both name it)."""
     ckpt = load_checkpoint(path, map_location="cpu")
     policy = PPOPolicy(policy_model_from_checkpoint(ckpt, path), device=device, deterministic=deterministic)
     policy.env_kwargs = hand_env_kwargs(ckpt)
+    policy.path = str(path)
+    if env is not None:
+        check_env(policy, env)
     return policy
 
 
-#: the env options that choose the hand (and with it the action size) and its control (``action_config``:
-#: e.g. a locked palm rotation)
-HAND_KWARGS = ("robot_uids", "dexterity", "action_config")
-
-
 def hand_env_kwargs(ckpt: dict) -> dict:
-    """The env options a checkpoint's network needs: its hand (``robot_uids`` / ``dexterity``) when it was trained on
-    another than the tasks' default one (the dexterity table's mid / low hands), and the hand's ``action_config``,
-    with the palm lock always stated (:func:`recorded_hand`). A checkpoint written since the lock became the default
-    keeps them in ``hand_env_kwargs``; an older one in its config's ``env_kwargs``, made on the compliant palm."""
+    """The hand a checkpoint's network was made on (:mod:`dexsingrasp_ms.hand_options`): its ``hand_env_kwargs``,
+    or, in a file that does not state them, the hand options of its trainer's ``env_kwargs`` (``{}``: the env
+    defaults)."""
     if "hand_env_kwargs" in ckpt:
-        return recorded_hand(ckpt["hand_env_kwargs"])
+        return dict(ckpt["hand_env_kwargs"])
     raw = ckpt.get("config", {}).get("env_kwargs") or {}
-    return recorded_hand(hand_kwargs(parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw)))
-
-
-def hand_kwargs(env_kwargs: dict) -> dict:
-    """The :data:`HAND_KWARGS` entries of a dict of env options (the ones that choose the hand and its control)."""
-    return {k: env_kwargs[k] for k in HAND_KWARGS if k in env_kwargs}
-
-
-def with_palm_lock(hand: dict, lock: bool) -> dict:
-    """A copy of the env options ``hand`` with ``action_config["lock_rotation"]`` set to ``lock`` where it is not
-    given and where it applies: a floating hand (not the xArm6) with its rotation action off."""
-    cfg = dict(hand.get("action_config") or {})
-    if str(hand.get("robot_uids", "")).startswith("xarm") or cfg.get("enable_rotation") or "lock_rotation" in cfg:
-        return dict(hand)
-    return dict(hand, action_config=dict(cfg, lock_rotation=lock))
-
-
-def recorded_hand(hand: dict) -> dict:
-    """The hand options a policy recorded, as the env must get them. A record that does not state the palm lock
-    was made before the lock became the default, on the compliant palm (``ctl.LEGACY_LOCK_ROTATION``)."""
-    return with_palm_lock(hand, ctl.LEGACY_LOCK_ROTATION)
-
-
-def hand_to_record(env_kwargs: dict) -> dict:
-    """The hand options a policy trained with env options ``env_kwargs`` records (``hand_env_kwargs`` of a
-    checkpoint): :func:`hand_kwargs`, with the palm lock stated (today's default, ``ctl.LOCK_ROTATION``, where
-    ``env_kwargs`` does not choose it), so that a later change of the default leaves its meaning alone."""
-    return with_palm_lock(hand_kwargs(env_kwargs), ctl.LOCK_ROTATION)
+    return hand_kwargs(parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw))
