@@ -119,8 +119,9 @@ class TeacherConfig:
     init_from: str | None = None
     """warm start: network weights from this checkpoint (e.g. the previous curriculum stage's best.pt)"""
     seed: int = 0
-    expert: str = "scripted"
-    """policy spec of the expert that labels states (must follow executed actions for DAgger)"""
+    expert: str = "scripted-locked"
+    """policy spec of the expert that labels states (must follow executed actions for DAgger); the default is
+    the demonstrator of the default (locked) palm, and the run takes the expert's hand"""
     seed_offset: int = 1_000_000
     """round r's episode i resets with seed seed_offset + 10000 r + i; RL from seed_offset + 500000"""
     workers: int = 0
