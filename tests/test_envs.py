@@ -134,6 +134,12 @@ def test_bad_arguments_name_the_bad_value():
         gym.make("DexSinGrasp-D8", dexterity="ultra", sim_backend="physx_cpu")
     with pytest.raises(ValueError, match="crowded"):
         gym.make("DexSinGrasp-R4", arrangements="crowded", sim_backend="physx_cpu")
+    with pytest.raises(ValueError, match=r"palm_step_scale .*-3\.5"):
+        gym.make("DexSinGrasp-D8", action_config={"palm_step_scale": -3.5}, sim_backend="physx_cpu")
+    with pytest.raises(ValueError, match="finger_smoothing"):
+        gym.make("DexSinGrasp-D8", action_config={"finger_smoothing": 0.0}, sim_backend="physx_cpu")
+    with pytest.raises(ValueError, match="num_points .* 0"):
+        gym.make("DexSinGrasp-D8", obs_mode="pointcloud", num_points=0, sim_backend="physx_cpu")
 
 
 def test_piece_masses_are_the_originals():

@@ -129,6 +129,16 @@ class ActionConfig:
     (``scene_config.ORIGINAL_HAND_BODY_DAMPING``), which slows the floating palm about 3x under the same
     actions (a 1 m palm-target lead moves it 8 cm in the first second against 23 cm undamped)."""
 
+    def __post_init__(self):
+        for name, ok, need in (
+            ("palm_step_scale", self.palm_step_scale > 0, "> 0"),
+            ("finger_smoothing", 0 < self.finger_smoothing <= 1, "in (0, 1]"),
+            ("body_damping", self.body_damping >= 0, ">= 0"),
+        ):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and ok):
+                raise ValueError(f"action_config {name} must be finite and {need}, got {value!r}")
+
 
 def _materials(links: list[str]) -> dict:
     return dict(

@@ -175,7 +175,9 @@ class DexSinGraspEnv(BaseEnv):
             self.dr.update(domain_randomization)
         self._physics_ranges = dr_physics.check_ranges(self.dr)
         self.physics_draws: dict[str, torch.Tensor] = {}
-        self.num_points = num_points
+        if isinstance(num_points, bool) or not isinstance(num_points, (int, np.integer)) or num_points < 1:
+            raise ValueError(f"num_points must be a positive integer, got {num_points!r}")
+        self.num_points = int(num_points)
         if pointcloud_sampler not in ("voxel", "fps"):
             raise ValueError(f"pointcloud_sampler must be 'voxel' or 'fps', got {pointcloud_sampler!r}")
         self.pointcloud_sampler = pointcloud_sampler
