@@ -5,10 +5,11 @@ A policy's hand is the env options that choose the hand and its control (:data:`
 (a checkpoint stores them as ``hand_env_kwargs``, a scripted spec in its registry entry); ``{}`` means the
 tasks' defaults: the floating full hand, palm rotation locked (``ActionConfig``).
 
-* :func:`make_env_for` makes a task's env on the policy's hand: the one way the evaluator, the demo,
-  the data collection and the trainers make their envs.
+* :func:`make_env_for` makes a task's env on the policy's hand (the demo and the research probes use it;
+  the evaluator merges the same ``env_kwargs`` into its own env options).
 * :func:`check_env` refuses an env whose hand differs from the policy's, with an error naming both;
-  ``load_policy(path, env=env)`` and the student loader call it for a user's own env.
+  the evaluator calls it on every env it makes, ``load_policy(path, env=env)`` and the student loader
+  on a user's own env.
 """
 
 from __future__ import annotations

@@ -12,17 +12,13 @@ import sys
 
 import torch
 
+from dexsingrasp_ms.hand_options import with_palm_lock
 from dexsingrasp_ms.rl.checkpoint import atomic_save
-from dexsingrasp_ms.rl.config import parse_env_kwargs
-from dexsingrasp_ms.rl.policy import hand_kwargs, with_palm_lock
+from dexsingrasp_ms.rl.policy import hand_env_kwargs
 
 for path in sys.argv[1:]:
     ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    if "hand_env_kwargs" in ckpt:
-        hand = ckpt["hand_env_kwargs"]
-    else:
-        raw = ckpt.get("config", {}).get("env_kwargs") or {}
-        hand = hand_kwargs(parse_env_kwargs(raw) if isinstance(raw, str) else dict(raw))
+    hand = dict(ckpt["hand_env_kwargs"]) if "hand_env_kwargs" in ckpt else hand_env_kwargs(ckpt)
     stated = with_palm_lock(hand, False)  # unstated: the compliant palm these files were made on
     if ckpt.get("hand_env_kwargs") == stated:
         print(f"{path}: states {stated}")

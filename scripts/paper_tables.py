@@ -30,7 +30,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from dexsingrasp_ms.eval.paper import ROWS, TABLES, csv_text, markdown  # noqa: E402
 from dexsingrasp_ms.eval.policies import BASELINE_SPECS  # noqa: E402
 from dexsingrasp_ms.eval.report import write_text  # noqa: E402
-from dexsingrasp_ms.io_utils import write_json_atomic  # noqa: E402
+from dexsingrasp_ms.io_utils import file_sha256, write_json_atomic  # noqa: E402
 
 IRREGULAR_EPISODES = 50
 
@@ -46,21 +46,13 @@ def spec_files(spec: str) -> list[str]:
     return [rest]
 
 
-def file_sha(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def cell_key(spec: str, task: str, episodes: int, split: str = "test") -> str:
     """The cache key of one evaluation: the spec with every file it names replaced by the file's
     SHA-256 (so a file's results follow its content, not its path), the task, the episodes and the
     split. A missing file raises FileNotFoundError naming it."""
     content = spec
     for path in spec_files(spec):
-        content = content.replace(path, file_sha(path))
+        content = content.replace(path, file_sha256(path))
     blob = json.dumps(dict(spec=content, task=task, episodes=episodes, seed_offset=0, split=split,
                            scene=task_fingerprint(task)), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
@@ -73,7 +65,7 @@ def task_fingerprint(task: str) -> list[str]:
     from dexsingrasp_ms import scene_config, tasks
 
     data = tasks.task_spec(task).data_file
-    return [file_sha(scene_config.__file__)] + ([file_sha(data)] if data is not None else [])
+    return [file_sha256(scene_config.__file__)] + ([file_sha256(data)] if data is not None else [])
 
 
 def episodes_for(task: str, episodes: int) -> int:

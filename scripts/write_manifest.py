@@ -19,7 +19,6 @@ there for a file of the same content (under any name), and replaced by ``--resul
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 from pathlib import Path
@@ -27,21 +26,13 @@ from pathlib import Path
 import torch
 
 from dexsingrasp_ms.hand_options import hand_of_options
-from dexsingrasp_ms.io_utils import atomic_output
+from dexsingrasp_ms.io_utils import atomic_output, file_sha256
 from dexsingrasp_ms.rl.policy import hand_env_kwargs
 from dexsingrasp_ms.tasks import normalize_task
 
 MANIFEST_FORMAT = "dexsingrasp_ms.manifest/1"
 ROOT = Path(__file__).resolve().parent.parent
 CHECKPOINTS = ROOT / "checkpoints"
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def palm_of(hand: dict) -> str:
@@ -72,7 +63,7 @@ def describe(path: Path) -> dict:
     palm = palm_of(hand)
     default = hand_of_options(hand) == hand_of_options({})
     return dict(
-        file=f"checkpoints/{path.name}", sha256=sha256(path), **entry, hand=hand, palm=palm, default_hand=default,
+        file=f"checkpoints/{path.name}", sha256=file_sha256(path), **entry, hand=hand, palm=palm, default_hand=default,
         command=ckpt.get("command"), test={},
     )  # fmt: skip
 

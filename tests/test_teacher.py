@@ -504,7 +504,8 @@ def test_the_trainer_runs_the_palm_its_expert_was_made_for(tmp_path):
 def test_a_checkpoint_trained_with_an_action_config_is_evaluated_with_it():
     """A checkpoint states its palm (``hand_env_kwargs``); one that does not was made on its trainer's env options
     (none: the env defaults)."""
-    from dexsingrasp_ms.rl.policy import hand_env_kwargs, hand_to_record
+    from dexsingrasp_ms.hand_options import hand_to_record
+    from dexsingrasp_ms.rl.policy import hand_env_kwargs
 
     cfg = {"env_kwargs": '{"action_config": {"lock_rotation": false}, "reward_mode": "sparse"}'}
     assert hand_env_kwargs({"config": cfg}) == {"action_config": {"lock_rotation": False}}

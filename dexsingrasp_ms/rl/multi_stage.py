@@ -17,6 +17,7 @@ from __future__ import annotations
 import torch
 
 from dexsingrasp_ms.envs.observation import OBS_SLICES
+from dexsingrasp_ms.hand_options import hand_of_options
 
 
 def mean_neighbour_distance(obs: torch.Tensor) -> torch.Tensor:
@@ -34,8 +35,6 @@ class MultiStagePolicy:
     per-env state stays consistent, and each env's action is taken from its current stage."""
 
     def __init__(self, sing, grasp, threshold: float = 0.16, latched: bool = False):
-        from dexsingrasp_ms.hand_options import hand_of_options
-
         self.sing, self.grasp, self.threshold, self.latched = sing, grasp, float(threshold), bool(latched)
         hands = [dict(getattr(p, "env_kwargs", None) or {}) for p in (sing, grasp)]
         if hand_of_options(hands[0]) != hand_of_options(hands[1]):

@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
-from dexsingrasp_ms.hand_options import check_env, hand_kwargs, hand_to_record, with_palm_lock  # noqa: F401
+from dexsingrasp_ms.hand_options import check_env, hand_kwargs
 from dexsingrasp_ms.rl.checkpoint import POLICY_KEYS, load_checkpoint
 from dexsingrasp_ms.rl.config import parse_env_kwargs
 from dexsingrasp_ms.rl.networks import ActorCritic

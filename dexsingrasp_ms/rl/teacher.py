@@ -82,6 +82,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dexsingrasp_ms.hand_options import hand_to_record
 from dexsingrasp_ms.io_utils import write_json_atomic
 from dexsingrasp_ms.rl import dapg, ppo
 from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_copy, atomic_save, load_checkpoint, rng_state, set_rng_state
@@ -89,7 +90,7 @@ from dexsingrasp_ms.rl.config import parse_env_kwargs
 from dexsingrasp_ms.rl.demos import LabelledSteps, labelled_rollouts, load_steps, make_rollout_env, save_steps
 from dexsingrasp_ms.rl.logger import Logger
 from dexsingrasp_ms.rl.networks import ActorCritic
-from dexsingrasp_ms.rl.policy import PPOPolicy, hand_to_record
+from dexsingrasp_ms.rl.policy import PPOPolicy
 from dexsingrasp_ms.rl.trainer import (
     TrainResult,
     apply_warm_start,

@@ -33,13 +33,14 @@ import torch
 from tqdm import tqdm
 
 from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task, selection_metrics
+from dexsingrasp_ms.hand_options import hand_to_record
 from dexsingrasp_ms.rl import distributed, ppo
 from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_copy, atomic_save, load_checkpoint, rng_state, set_rng_state
 from dexsingrasp_ms.rl.config import PPOConfig
 from dexsingrasp_ms.rl.distributed import SINGLE, Dist
 from dexsingrasp_ms.rl.logger import Logger
 from dexsingrasp_ms.rl.networks import ActorCritic
-from dexsingrasp_ms.rl.policy import PPOPolicy, hand_to_record
+from dexsingrasp_ms.rl.policy import PPOPolicy
 from dexsingrasp_ms.rl.vec_env import make_vec_env
 from dexsingrasp_ms.tasks import normalize_task
 
