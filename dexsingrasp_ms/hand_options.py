@@ -14,6 +14,7 @@ tasks' defaults: the floating full hand, palm rotation locked (``ActionConfig``)
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, replace
 
 import gymnasium as gym
@@ -76,10 +77,17 @@ def _name(policy) -> str:
 
 def check_env(policy, env) -> None:
     """ValueError, naming both hands and how to make the right env, where ``env``'s hand is not the one
-    ``policy`` (its ``env_kwargs``) was made on. A policy without ``env_kwargs`` (None: a bare network
-    inside a trainer, which knows the hand itself) is not checked."""
+    ``policy`` (its ``env_kwargs``) was made on, or its observation mode is not the one the policy reads (a
+    student: ``obs_mode="pointcloud"``). A policy without ``env_kwargs`` (None: a bare network inside a
+    trainer, which knows the hand itself) is not checked."""
     if getattr(policy, "env_kwargs", None) is None:
         return
+    want_obs, have_obs = policy.env_kwargs.get("obs_mode"), getattr(env.unwrapped, "obs_mode", None)
+    if want_obs is not None and want_obs != have_obs:
+        raise ValueError(
+            f"{_name(policy)} reads obs_mode={want_obs!r}; this env has obs_mode={have_obs!r}. Make its env with "
+            f"dexsingrasp_ms.make_env_for(policy, task) or gym.make(task_id, **policy.env_kwargs)"
+        )
     want = hand_of_options(policy.env_kwargs)
     have = hand_of_env(env)
     if want != have:
@@ -100,3 +108,14 @@ def make_env_for(policy, task: str, **kwargs) -> gym.Env:
     if clash:
         raise ValueError(f"{_name(policy)} needs the env options {need}; (given, needed): {clash}")
     return gym.make(env_id(normalize_task(task)), **{**kwargs, **need})
+
+
+def parse_env_kwargs(text: str) -> dict:
+    """The ``--env-kwargs`` JSON object as a dict (empty text: {}); anything else: ValueError naming it."""
+    try:
+        kwargs = json.loads(text) if text else {}
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--env-kwargs must be a JSON object, got {text!r}: {e}") from e
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object, got {text!r}")
+    return kwargs

@@ -113,14 +113,8 @@ def random_data_available() -> bool:
 
 
 def task_unavailable(task: str) -> str | None:
-    """Why a task cannot run here (None if it can): a missing data file, an unregistered env."""
+    """Why a task cannot run here (None if it can): a missing data file."""
     spec = task_spec(task)
     if spec.data_file is not None and not os.path.isfile(spec.data_file):
         return f"random arrangements {spec.data_file} are missing (scripts/generate_random_arrangements.py)"
-    import gymnasium as gym
-
-    import dexsingrasp_ms  # noqa: F401  (registers the tasks)
-
-    if spec.env_id not in gym.registry:
-        return f"{spec.env_id} is not registered"
     return None

@@ -9,9 +9,9 @@ import argparse
 
 import torch
 
-from dexsingrasp_ms.eval.policies import make_policy
 from dexsingrasp_ms.hand_options import make_env_for
-from dexsingrasp_ms.rl.multi_stage import mean_neighbour_distance
+from dexsingrasp_ms.policies.multi_stage import mean_neighbour_distance
+from dexsingrasp_ms.policies.specs import make_policy
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--spec", default="scripted-singulation")

@@ -13,8 +13,8 @@ import sys
 import torch
 
 from dexsingrasp_ms.hand_options import with_palm_lock
-from dexsingrasp_ms.rl.checkpoint import atomic_save
-from dexsingrasp_ms.rl.policy import hand_env_kwargs
+from dexsingrasp_ms.policies.checkpoint import atomic_save
+from dexsingrasp_ms.policies.state_policy import hand_env_kwargs
 
 for path in sys.argv[1:]:
     ckpt = torch.load(path, map_location="cpu", weights_only=False)

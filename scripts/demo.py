@@ -24,10 +24,10 @@ import torch
 from mani_skill.utils.wrappers.record import RecordEpisode
 
 import dexsingrasp_ms
-from dexsingrasp_ms.eval.policies import make_policy
 from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
 from dexsingrasp_ms.hand_options import make_env_for
 from dexsingrasp_ms.io_utils import atomic_output
+from dexsingrasp_ms.policies.specs import make_policy
 
 DEFAULT_POLICY = "ckpt:" + str(Path(__file__).resolve().parent.parent / "checkpoints" / "teacher_D8.pt")
 

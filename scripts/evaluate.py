@@ -17,15 +17,10 @@ cluster (no ADDRESS: a local instance, or ``RAY_ADDRESS``) and merges them into 
 tables as the local run, with the same numbers (``dexsingrasp_ms.eval.sweep``; needs
 ``pip install -e '.[distributed]'``).
 
-Policies (``--policy``, repeatable): ``scripted`` (the singulate-and-grasp controller), ``scripted-singulation``
-(its tipping stages only), ``scripted-low`` / ``scripted-xarm`` (its versions for the low-dexterity hand and the
-xArm6 hand, run on that hand), ``topdown`` (straight top-down grasp), ``zero`` (still hand), ``ckpt:PATH`` (a PPO
-checkpoint), ``student:PATH`` (a distilled point-cloud student from scripts/train_student.py; runs the env in
-point-cloud mode),
-``multistage:SING.pt,GRASP.pt[,THRESHOLD]`` (Multi-Stage baseline; a stage may be another spec,
-e.g. ``multistage:scripted-singulation,checkpoints/teacher_SO.pt``). Episode ``i`` uses seed
-``--seed-offset + i``; R-n and Irregular use ``--split`` (test) arrangements; R-n is skipped when
-its data file is missing. Irregular runs only when named in ``--tasks``.
+Policies (``--policy``, repeatable): any policy spec; ``--list-specs`` prints them all (the table is
+``dexsingrasp_ms.policies.specs``). Episode ``i`` uses seed ``--seed-offset + i`` (the test seeds from 0:
+``dexsingrasp_ms.seeds``); R-n and Irregular use ``--split`` (test) arrangements; R-n is skipped when its data
+file is missing. Irregular runs only when named in ``--tasks``.
 
 Outputs (atomic writes): ``OUT/<method>/<task>.json`` as each task finishes, ``OUT/<method>/results.json``,
 ``OUT/<method>/table.{md,csv,png}``, and, for several methods or ``--compare``, the merged
@@ -56,6 +51,7 @@ from dexsingrasp_ms.eval import (  # noqa: E402
     policy_label,
     write_reports,
 )
+from dexsingrasp_ms.policies.specs import spec_table  # noqa: E402
 
 
 def _dirname(label: str) -> str:
@@ -91,6 +87,7 @@ def parse_args(argv=None):
     p.add_argument("--compare", nargs="+", default=[], metavar="RESULTS.json", help="merge earlier results")
     p.add_argument("--out", default=os.path.join("outputs", "eval"), help="output folder")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--list-specs", action="store_true", help="print every policy spec and exit")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="sweep on Ray (no ADDRESS: a local instance or $RAY_ADDRESS; auto: the running cluster)")
     p.add_argument("--chunk-size", type=int, default=10, help="--ray: episodes per Ray task")
@@ -100,7 +97,7 @@ def parse_args(argv=None):
 def _json_dict(text: str) -> dict:
     """``--env-kwargs``: the trainers' parser (:func:`dexsingrasp_ms.rl.config.parse_env_kwargs`), its error
     worded for argparse."""
-    from dexsingrasp_ms.rl.config import parse_env_kwargs
+    from dexsingrasp_ms.hand_options import parse_env_kwargs
 
     try:
         return parse_env_kwargs(text)
@@ -111,6 +108,9 @@ def _json_dict(text: str) -> dict:
 def main(argv=None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(1)
+    if args.list_specs:
+        print(spec_table())
+        return 0
     if not args.policy and not args.compare:
         print("evaluate.py: nothing to do: give --policy SPEC and/or --compare RESULTS.json", file=sys.stderr)
         return 2
@@ -118,6 +118,8 @@ def main(argv=None) -> int:
         print(f"evaluate.py: {len(args.name)} --name for {len(args.policy)} --policy", file=sys.stderr)
         return 2
     try:
+        if args.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
         tasks = [normalize_task(t) for t in args.tasks]
         compared = load_runs(args.compare) if args.compare else []
         for spec in args.policy:  # fail fast on a bad spec, before any simulation
@@ -149,7 +151,11 @@ def main(argv=None) -> int:
             print(f"evaluate.py: {e}", file=sys.stderr)
             return 2
     else:
-        runs = [evaluate(spec, tasks, cfg, method=method, out_dir=outs[method]) for method, spec in methods]
+        try:  # (a policy refused on the env's hand, a task option out of range: the message names it)
+            runs = [evaluate(spec, tasks, cfg, method=method, out_dir=outs[method]) for method, spec in methods]
+        except ValueError as e:
+            print(f"evaluate.py: {e}", file=sys.stderr)
+            return 2
     for run in runs:
         method, out = run["method"], outs[run["method"]]
         paths = write_reports([run], out, title=method)

@@ -6,7 +6,7 @@
 
 import argparse
 
-from dexsingrasp_ms.rl.checkpoint import export_policy
+from dexsingrasp_ms.policies.checkpoint import export_policy
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

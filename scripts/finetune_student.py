@@ -7,7 +7,7 @@ control arm with the same budget); see dexsingrasp_ms/distill/finetune.py.
         --out runs/finetune/e2e.pt
     python scripts/finetune_student.py --data ... --no-end-to-end --out runs/finetune/frozen.pt
     python scripts/evaluate.py --policy student:runs/finetune/e2e.pt --tasks D4 D8 --split train \\
-        --seed-offset 950000 --episodes 30                                    # selection seeds
+        --seed-offset 950000 --episodes 30          # dexsingrasp_ms.seeds.ROUTER_SELECTION
 """
 
 import os

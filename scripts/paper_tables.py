@@ -28,9 +28,9 @@ import sys
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from dexsingrasp_ms.eval.paper import ROWS, TABLES, csv_text, markdown  # noqa: E402
-from dexsingrasp_ms.eval.policies import BASELINE_SPECS  # noqa: E402
 from dexsingrasp_ms.eval.report import write_text  # noqa: E402
 from dexsingrasp_ms.io_utils import file_sha256, write_json_atomic  # noqa: E402
+from dexsingrasp_ms.policies.specs import SCRIPTED_SPECS  # noqa: E402
 
 IRREGULAR_EPISODES = 50
 
@@ -42,7 +42,7 @@ def spec_files(spec: str) -> list[str]:
         return []
     if kind == "multistage":
         parts = [p.strip() for p in rest.split(",")[:2]]
-        return [f for p in parts for f in (spec_files(p) if (p in BASELINE_SPECS or ":" in p) else [p])]
+        return [f for p in parts for f in (spec_files(p) if (p in SCRIPTED_SPECS or ":" in p) else [p])]
     return [rest]
 
 

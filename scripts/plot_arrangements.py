@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from dexsingrasp_ms.clutter import geometry as geo  # noqa: E402
 from dexsingrasp_ms.clutter import irregular as irr  # noqa: E402
 from dexsingrasp_ms.clutter.arrangements import load_random_arrangements  # noqa: E402
 from dexsingrasp_ms.clutter.dense import dense_layout  # noqa: E402
@@ -77,7 +78,7 @@ def main(argv=None):
         draw(fig.add_subplot(grid[i // 4, i % 4]), rand[4][i], f"R-4 test {i}")
         draw(fig.add_subplot(grid[i // 4, 4 + i % 4]), rand[8][i], f"R-8 test {i}")
     for i, polys in enumerate(irregular):
-        c = irr.polygon_centroid(polys[0])
+        c = geo.polygon_centroid(polys[0])
         draw(fig.add_subplot(grid[2, i]), [p - c for p in polys], f"Irregular test {i}")
     ax = fig.add_subplot(grid[2, 5:9])
     ax.axis("off")

@@ -2,7 +2,7 @@
 each episode to one of two students. Where it says the teachers turn, the palm makes the teachers' quarter
 turn and the turn student acts; elsewhere the ``--straight`` student acts.
 
-    A=runs/student_R/rounds; B=runs/student_R0/rounds     # the two R-n DAgger runs (docs/student_dagger.md)
+    A=runs/student_R/rounds; B=runs/student_R0/rounds     # the two R-n DAgger runs (docs/notes/student_dagger.md)
     DATA="$A/round_000 $A/round_001 $A/round_002 $A/round_003 $A/round_004 $B/round_000 $B/round_001 $B/round_002"
     # the first routed student: the turn student fitted here on DATA, the turned episodes drawn 3x as often
     python scripts/train_turn_router.py --straight checkpoints/student.pt --data $DATA --turn-weight 3 \\
@@ -17,7 +17,7 @@ turn and the turn student acts; elsewhere the ``--straight`` student acts.
     python scripts/train_turn_router.py --straight checkpoints/student.pt --data $DATA \\
         --turn runs/student_R/students/round_003.pt --out runs/router/student.pt
     python scripts/evaluate.py --policy student:checkpoints/student_R.pt --tasks R4 R6 R8 --split train \\
-        --seed-offset 950000 --episodes 30                                         # selection seeds
+        --seed-offset 950000 --episodes 30          # dexsingrasp_ms.seeds.ROUTER_SELECTION
 
 The classifier learns from every episode's first cloud and its teacher's first label (whoever drove the
 episode, the teacher labelled its first state); its threshold comes from held-out episodes of that data. The
@@ -35,11 +35,10 @@ import tyro
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from dexsingrasp_ms.cloud_encoder import PointNetEncoder  # noqa: E402
 from dexsingrasp_ms.distill import trajectories as tj  # noqa: E402
-from dexsingrasp_ms.distill.bc import load_student_checkpoint  # noqa: E402
 from dexsingrasp_ms.distill.dagger import PRESETS, fit_student  # noqa: E402
 from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset, load_first_steps  # noqa: E402
-from dexsingrasp_ms.distill.encoder import PointNetEncoder  # noqa: E402
 from dexsingrasp_ms.distill.turn_router import (  # noqa: E402
     YAW_ACTION,
     RouterConfig,
@@ -50,6 +49,7 @@ from dexsingrasp_ms.distill.turn_router import (  # noqa: E402
 )
 from dexsingrasp_ms.hand_options import hand_to_record  # noqa: E402
 from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic  # noqa: E402
+from dexsingrasp_ms.policies.student import load_student_checkpoint  # noqa: E402
 
 
 @dataclass

@@ -27,7 +27,7 @@ import torch
 
 from dexsingrasp_ms.hand_options import hand_of_options
 from dexsingrasp_ms.io_utils import atomic_output, file_sha256
-from dexsingrasp_ms.rl.policy import hand_env_kwargs
+from dexsingrasp_ms.policies.state_policy import hand_env_kwargs
 from dexsingrasp_ms.tasks import normalize_task
 
 MANIFEST_FORMAT = "dexsingrasp_ms.manifest/1"

@@ -9,6 +9,7 @@ import torch
 
 from dexsingrasp_ms import OBS_SLICES
 from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task, selection_metrics
+from dexsingrasp_ms.policies.multi_stage import mean_neighbour_distance
 from dexsingrasp_ms.rl import MultiStagePolicy, PPOConfig
 from dexsingrasp_ms.rl.baselines import (
     GraspRewardOnlyConfig,
@@ -16,7 +17,6 @@ from dexsingrasp_ms.rl.baselines import (
     run_grasp_reward_only,
     run_multi_stage,
 )
-from dexsingrasp_ms.rl.multi_stage import mean_neighbour_distance
 
 SING = OBS_SLICES["singulation_dist"]
 

@@ -12,9 +12,9 @@ from types import SimpleNamespace
 import pytest
 import torch
 
+from dexsingrasp_ms.policies.checkpoint import load_checkpoint
 from dexsingrasp_ms.rl import PPOConfig
 from dexsingrasp_ms.rl import curriculum as cur
-from dexsingrasp_ms.rl.checkpoint import load_checkpoint
 from dexsingrasp_ms.rl.curriculum import CurriculumConfig, run_curriculum
 from dexsingrasp_ms.rl.teacher import TeacherConfig
 

@@ -51,8 +51,8 @@ def test_two_rounds_end_to_end(run):
     for r in (0, 1):
         assert os.path.isfile(os.path.join(out, "students", f"round_{r:03d}.pt"))
     # the shipped file is the last round's student, and the evaluator's student:PATH loads it
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     last = load_student_checkpoint(os.path.join(out, "students", "round_001.pt"))
     final = load_student_checkpoint(result["student"])
@@ -67,7 +67,7 @@ def test_two_rounds_end_to_end(run):
 def test_labels_are_the_teacher_mean_on_the_stored_state(run):
     """Every stored label equals the teacher network's mean action on the privileged state stored
     beside the student's observation (the teacher is stateless, so this holds step by step)."""
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
 
     out, _ = run
     teacher = make_policy(f"ckpt:{TEACHER}", 1)
@@ -138,9 +138,9 @@ def test_bad_settings_name_the_value(tmp_path):
 def test_the_shipped_locked_palm_student_states_its_palm_and_teachers_and_solves_a_d4_episode():
     """checkpoints/student_locked.pt: DAgger round 3 from the locked palm's teachers, on that (the default) palm,
     which it states; it solves D-4 train seed 950001 of its selection run (selection SR 70%, test 70%)."""
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
-    from dexsingrasp_ms.eval.policies import make_policy
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     path = os.path.join(ROOT, "checkpoints", "student_locked.pt")
     ckpt = load_student_checkpoint(path)
@@ -159,8 +159,8 @@ def test_shipped_student_acts_from_its_checkpoint_alone():
     ``student_encoder=PATH`` need nothing else (and load it without unpickling code)."""
     import gymnasium as gym
 
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     path = os.path.join(ROOT, "checkpoints", "student.pt")
     ckpt = load_student_checkpoint(path)
@@ -180,10 +180,10 @@ def test_shipped_student_acts_from_its_checkpoint_alone():
 
 
 def test_finetune_trains_the_encoder_end_to_end_or_keeps_it_frozen(run, tmp_path):
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
     from dexsingrasp_ms.distill.dataset import load_cloud_steps
     from dexsingrasp_ms.distill.finetune import FinetuneConfig, finetune_student
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     out, result = run
     rounds = (os.path.join(out, "rounds", "round_000"), os.path.join(out, "rounds", "round_001"))
@@ -213,9 +213,9 @@ def test_a_student_of_the_rotation_teachers_records_and_runs_their_palm(tmp_path
     """The R-n teachers run with the rotation action on (their checkpoints record ``action_config``): the
     collection runs them on that palm, the student records it, and ``student:PATH`` applies it. A mix
     whose teachers need different palms is refused, naming them."""
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
     from dexsingrasp_ms.distill.collect import check_learner_hand
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     rot = {"action_config": {"enable_rotation": True}}
     r4 = f"ckpt:{os.path.join(ROOT, 'checkpoints', 'teacher_R4.pt')}"
@@ -239,8 +239,8 @@ def test_a_given_encoder_is_copied_into_the_run_and_a_resume_keeps_the_copy(tmp_
     """``encoder=PATH`` (the random preset reads checkpoints/student.pt): the first fit copies the encoder into
     RUN/encoder.pt, and a resume encodes with that copy even after PATH changed, so every round of a run is
     encoded by the same weights. A file without an encoder is refused before anything is written."""
+    from dexsingrasp_ms.cloud_encoder import load_encoder
     from dexsingrasp_ms.distill.dagger import _encoder
-    from dexsingrasp_ms.distill.pretrain import load_encoder
     from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
 
     src = str(tmp_path / "enc.pt")
@@ -268,10 +268,10 @@ def test_a_given_encoder_is_copied_into_the_run_and_a_resume_keeps_the_copy(tmp_
 def test_episode_weights_set_how_often_each_episode_is_drawn(tmp_path):
     """``fit_student(..., episode_weights)``: an episode of weight 0 is never drawn (its labels do not pull the
     fit), a heavier one pulls it towards its labels; bad weights are refused naming the count."""
+    from dexsingrasp_ms.cloud_encoder import PointNetEncoder
     from dexsingrasp_ms.distill.dagger import fit_student
     from dexsingrasp_ms.distill.dataset import StudentDataset
-    from dexsingrasp_ms.distill.encoder import PointNetEncoder
-    from dexsingrasp_ms.distill.networks import STUDENT_DIM
+    from dexsingrasp_ms.policies.student_networks import STUDENT_DIM
 
     g = torch.Generator().manual_seed(0)
     x = torch.randn(50, STUDENT_DIM, generator=g)
@@ -283,7 +283,7 @@ def test_episode_weights_set_how_often_each_episode_is_drawn(tmp_path):
 
     def mean_action(weights):
         ckpt, _ = fit_student([ds], enc, "enc.pt", cfg, {}, weights)
-        from dexsingrasp_ms.distill.bc import model_from_checkpoint
+        from dexsingrasp_ms.policies.student import model_from_checkpoint
 
         with torch.no_grad():
             return float(model_from_checkpoint(ckpt)(torch.cat(obs)).mean())

@@ -90,7 +90,7 @@ def test_adapt_to_env_wraps_only_where_the_hand_takes_fewer_actions():
 def test_a_checkpoint_names_its_hand_for_the_evaluator(tmp_path):
     import json
 
-    from dexsingrasp_ms.rl.policy import hand_env_kwargs
+    from dexsingrasp_ms.policies.state_policy import hand_env_kwargs
 
     # a file that does not state its hand was made on its trainer's env options (none: the defaults)
     mid = {"robot_uids": "floating_leap_hand_mid"}
@@ -128,7 +128,7 @@ def test_low_expert_postures_are_ones_the_low_hand_can_hold():
 
 
 def test_scripted_low_spec_runs_on_the_low_hand_and_reaches_its_finger_goals():
-    from dexsingrasp_ms.eval.policies import make_policy, policy_label
+    from dexsingrasp_ms.policies.specs import make_policy, policy_label
 
     expert = make_policy("scripted-low", 1)
     assert expert.env_kwargs == {"robot_uids": "floating_leap_hand_low", "action_config": {"lock_rotation": False}}

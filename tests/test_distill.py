@@ -188,7 +188,7 @@ def test_student_state_matches_a_per_env_reference_on_a_batch():
 
 
 def test_env_student_observation(encoder_path):
-    from dexsingrasp_ms.distill.pretrain import load_encoder
+    from dexsingrasp_ms.cloud_encoder import load_encoder
 
     env = gym.make("DexSinGrasp-D4", obs_mode="pointcloud", student_encoder=encoder_path, render_backend="cpu")
     try:
@@ -235,7 +235,8 @@ def test_student_trains_and_evaluates_like_a_teacher(student_path):
 
 
 def test_bc_resume_equals_a_straight_run(data_dir, encoder_path, tmp_path):
-    from dexsingrasp_ms.distill.bc import BCConfig, load_student_checkpoint, train_student
+    from dexsingrasp_ms.distill.bc import BCConfig, train_student
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     kw = dict(progress=False, network="transformer", checkpoint_every=1, val_fraction=0.25)
     train_student(data_dir, encoder_path, str(tmp_path / "a"), BCConfig(epochs=3, **kw))
@@ -250,8 +251,8 @@ def test_bc_resume_equals_a_straight_run(data_dir, encoder_path, tmp_path):
 
 
 def test_student_checkpoint_errors_name_the_file(tmp_path):
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
-    from dexsingrasp_ms.eval.policies import PolicySpecError, make_policy
+    from dexsingrasp_ms.policies.specs import PolicySpecError, make_policy
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     bad = tmp_path / "broken.pt"
     bad.write_bytes(b"\x00garbage")
@@ -265,7 +266,7 @@ def test_student_checkpoint_errors_name_the_file(tmp_path):
 
 def test_action_noise_executes_noisy_actions_and_labels_the_mean():
     from dexsingrasp_ms.distill.collect import make_collection_env, run_episode
-    from dexsingrasp_ms.eval.policies import ZeroPolicy
+    from dexsingrasp_ms.policies.specs import ZeroPolicy
 
     env, _ = make_collection_env("D4", CollectConfig())
     try:

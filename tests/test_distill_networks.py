@@ -7,15 +7,15 @@ import os
 import pytest
 import torch
 
-from dexsingrasp_ms.distill.encoder import PointCloudAutoencoder, PointNetEncoder, chamfer_distance
-from dexsingrasp_ms.distill.networks import (
+from dexsingrasp_ms.cloud_encoder import PointCloudAutoencoder, PointNetEncoder, chamfer_distance, load_encoder
+from dexsingrasp_ms.distill.pretrain import PretrainConfig, pretrain_autoencoder
+from dexsingrasp_ms.policies.student_networks import (
     STUDENT_DIM,
     STUDENT_GROUPS,
     StudentMLP,
     StudentTransformer,
     build_student,
 )
-from dexsingrasp_ms.distill.pretrain import PretrainConfig, load_encoder, pretrain_autoencoder
 
 
 def _box_clouds(m: int, n: int, seed: int = 0, scale: float = 1.0) -> torch.Tensor:
@@ -237,10 +237,10 @@ class _RunsCode:
 def test_no_checkpoint_loader_runs_code(tmp_path):
     """Checkpoints are exchanged between researchers: every loader reads them with
     ``weights_only=True``, so a crafted file is refused (ValueError naming it) and its code never runs."""
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
     from dexsingrasp_ms.distill.pretrain import PretrainConfig, pretrain_autoencoder
-    from dexsingrasp_ms.eval.policies import PolicySpecError, make_policy
-    from dexsingrasp_ms.rl.demos import load_steps
+    from dexsingrasp_ms.policies.specs import PolicySpecError, make_policy
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
+    from dexsingrasp_ms.rl.labelled_rollouts import load_steps
 
     marker = tmp_path / "code_ran"
     enc = PointNetEncoder()

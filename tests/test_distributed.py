@@ -11,10 +11,10 @@ from dataclasses import replace
 
 import torch
 
+from dexsingrasp_ms.policies.checkpoint import load_checkpoint
+from dexsingrasp_ms.policies.networks import ActorCritic
 from dexsingrasp_ms.rl import PPOConfig, train
-from dexsingrasp_ms.rl.checkpoint import load_checkpoint
 from dexsingrasp_ms.rl.distributed import SINGLE, Dist
-from dexsingrasp_ms.rl.networks import ActorCritic
 from dexsingrasp_ms.rl.trainer import make_adam, ppo_update
 
 # SO resets deterministically and its episodes last exactly one horizon, so a resume at an

@@ -118,9 +118,9 @@ def test_missing_random_arrangements_are_skipped(monkeypatch):
 def test_checkpoint_and_multistage_specs(tmp_path):
     rl = pytest.importorskip("dexsingrasp_ms.rl")
     try:
-        from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_save
+        from dexsingrasp_ms.policies.checkpoint import FORMAT, atomic_save
+        from dexsingrasp_ms.policies.networks import ActorCritic
         from dexsingrasp_ms.rl.config import PPOConfig
-        from dexsingrasp_ms.rl.networks import ActorCritic
 
         cfg = dict(PPOConfig().__dict__, actor_hidden=[8], critic_hidden=[8])
         model = ActorCritic(OBS_DIM, 22, actor_hidden=(8,), critic_hidden=(8,))
@@ -144,8 +144,8 @@ def test_every_shipped_policy_runs_on_the_palm_it_was_made_on():
     are the scripted specs tuned on it; ``scripted-locked`` / ``scripted-singulation`` and the files made on the
     locked palm (they state it) on the locked one; the R-n teachers (rotation on) and the xArm6 where the lock does
     not apply."""
-    from dexsingrasp_ms.eval.policies import make_policy
     from dexsingrasp_ms.eval.runner import EvalConfig, make_env
+    from dexsingrasp_ms.policies.specs import make_policy
 
     root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
     specs = {

@@ -52,8 +52,8 @@ def test_check_env_refuses_another_palm_naming_both_and_make_env_for_builds_the_
 def test_load_policy_and_the_student_loader_check_a_given_env(tmp_path):
     import torch
 
-    from dexsingrasp_ms.rl.checkpoint import atomic_save, load_checkpoint
-    from dexsingrasp_ms.rl.policy import load_policy
+    from dexsingrasp_ms.policies.checkpoint import atomic_save, load_checkpoint
+    from dexsingrasp_ms.policies.state_policy import load_policy
 
     root = "checkpoints"
     ckpt = load_checkpoint(f"{root}/teacher_D4.pt")

@@ -17,6 +17,7 @@ import torch
 from scipy.spatial import ConvexHull
 
 import dexsingrasp_ms  # noqa: F401  (registers the envs)
+from dexsingrasp_ms.clutter import geometry as geo
 from dexsingrasp_ms.clutter import irregular as ir
 from dexsingrasp_ms.envs.observation import OBS_SLICES
 
@@ -55,7 +56,7 @@ def test_seven_watertight_pieces(inst, capsys):
         assert pc.volume > 0
         z = pc.mesh.vertices[:, 2]
         assert z.min() == pytest.approx(-FAST.height / 2) and z.max() == pytest.approx(FAST.height / 2)
-        assert ir.polygon_is_simple(pc.polygon) and ir.polygon_area(pc.polygon) > 0
+        assert geo.polygon_is_simple(pc.polygon) and geo.polygon_area(pc.polygon) > 0
     with capsys.disabled():
         hulls = [len(pc.hulls) for pc in inst.pieces]
         print(f"\n[irregular] seed 0 generated in {TIMES.get('seed0', float('nan')):.2f} s (fast CoACD), hulls {hulls}")
@@ -71,7 +72,7 @@ def test_total_volume_is_block_minus_kerf(inst):
     assert total == pytest.approx(expected, rel=0.02)
     assert total < block
     # the faces themselves tile the block exactly
-    assert sum(ir.polygon_area(f) for f in inst.faces) == pytest.approx(p.size**2, rel=1e-6)
+    assert sum(geo.polygon_area(f) for f in inst.faces) == pytest.approx(p.size**2, rel=1e-6)
 
 
 def test_pieces_do_not_overlap(inst):
@@ -81,9 +82,9 @@ def test_pieces_do_not_overlap(inst):
         assert np.abs(pi).max() <= a + 1e-9
         for j in range(i + 1, len(polys)):
             pj = polys[j]
-            d = ir.segments_min_distance(*ir._segments(pi), *ir._segments(pj))
+            d = geo.segments_min_distance(*geo.polygon_segments(pi), *geo.polygon_segments(pj))
             assert d >= 0.999 * inst.params.kerf, (i, j, d)
-            assert not ir.points_in_polygon(pi[:1], pj)[0] and not ir.points_in_polygon(pj[:1], pi)[0]
+            assert not geo.points_in_polygon(pi[:1], pj)[0] and not geo.points_in_polygon(pj[:1], pi)[0]
     # nor do their collision hulls
     clear = ir._hull_clearances(inst.pieces)
     assert min(clear.values()) >= inst.params.min_hull_clearance
@@ -105,7 +106,7 @@ def _ray_hits(origin, direction, poly):
 def test_target_is_central_and_enclosed(inst):
     a = inst.params.size / 2
     target = inst.target.polygon
-    assert ir.points_in_polygon(np.zeros((1, 2)), target)[0]  # the piece at the block's centre
+    assert geo.points_in_polygon(np.zeros((1, 2)), target)[0]  # the piece at the block's centre
     assert a - np.abs(target).max() > 0.02  # the central face: it touches no side of the block
     origin = inst.target.centroid
     for ang in np.linspace(0, 2 * np.pi, 360, endpoint=False):
@@ -125,7 +126,7 @@ def test_hulls_contain_the_piece(inst):
         local = pc.polygon - pc.centroid
         lo, hi = local.min(0), local.max(0)
         xy = rng.uniform(lo, hi, size=(4000, 2))
-        xy = xy[ir.points_in_polygon(xy, local)]
+        xy = xy[geo.points_in_polygon(xy, local)]
         inner = np.c_[xy, rng.uniform(-pc.mesh.extents[2] / 2, pc.mesh.extents[2] / 2, len(xy))]
         surface = pc.mesh.sample(1500, seed=1)
         pts = np.concatenate([inner, surface])
@@ -300,7 +301,7 @@ def test_env_target_surface_points(inst, cache):
     local = inst.target.polygon - inst.target.centroid
     p = pts[0].double().numpy()
     on_cap = np.abs(np.abs(p[:, 2]) - inst.params.height / 2) < 1e-6
-    on_side = ir.points_polygon_distance(p[:, :2], local) < 1e-6
+    on_side = geo.points_polygon_distance(p[:, :2], local) < 1e-6
     assert (on_cap | on_side).all() and on_side.sum() > 200 and on_cap.sum() > 200
     assert len(np.unique(p, axis=0)) == 1024
 
@@ -346,10 +347,10 @@ def test_env_block_randomisation_keeps_the_pieces_apart_and_state_round_trips(in
     for seed in (0, 1):
         env.reset(seed=seed)
         polys = u.footprints(0)
-        assert ir.polygon_area(polys[0]) == pytest.approx(ir.polygon_area(inst.target.polygon), rel=1e-5)
+        assert geo.polygon_area(polys[0]) == pytest.approx(geo.polygon_area(inst.target.polygon), rel=1e-5)
         for i in range(7):
             for j in range(i + 1, 7):
-                d = ir.segments_min_distance(*ir._segments(polys[i]), *ir._segments(polys[j]))
+                d = geo.segments_min_distance(*geo.polygon_segments(polys[i]), *geo.polygon_segments(polys[j]))
                 assert d >= 0.99 * inst.params.kerf
     yaw = u.layout_arrays()[0, :7, 2]
     assert torch.allclose(yaw, yaw[0].expand(7), atol=1e-5) and yaw.abs().max() > 1e-3  # turned as one block
@@ -365,87 +366,3 @@ def test_env_block_randomisation_keeps_the_pieces_apart_and_state_round_trips(in
         assert torch.allclose(x, y, atol=1e-3)
 
 
-def _pinch_reach_script():
-    import importlib.util
-
-    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "pinch_reach.py")
-    spec = importlib.util.spec_from_file_location("_pinch_reach", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
-    return script
-
-
-def test_pinch_reach_tip_forces_and_faces_against_hand_computed_values():
-    """``scripts/pinch_reach.py`` on a made-up clutter: a 6 cm square target, a 8.7 x 10 cm slab 3 mm
-    off its +x face, two slabs against its -x face, nothing else. Tipping the +x slab over its far edge
-    by a push at its top takes m g d / h (hand-computed), and both -x slabs count against the -x face."""
-    script = _pinch_reach_script()
-
-    def rect(x0, x1, y0, y1):  # counter-clockwise
-        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
-
-    target = rect(-0.03, 0.03, -0.03, 0.03)
-    plus = rect(0.033, 0.12, -0.05, 0.05)
-    minus_a, minus_b = rect(-0.12, -0.033, 0.0015, 0.05), rect(-0.10, -0.033, -0.05, -0.0015)
-    h, kerf = 0.08, 0.003
-    blocking = kerf + 0.001  # the irregular clutter's pieces touch: within the kerf and a millimetre
-    mass = 0.087 * 0.10 * h * 1000.0  # 0.696 kg at the neighbours' density
-    assert script.tip_force(plus, 1, h, 1000.0) == pytest.approx(mass * 9.81 * (0.12 - 0.0765) / h)  # 3.71 N
-    # towards -x the same slab tips about its near edge: the centroid is 4.35 cm from it as well
-    assert script.tip_force(plus, -1, h, 1000.0) == pytest.approx(mass * 9.81 * (0.0765 - 0.033) / h)
-    needs = script.x_pinch_needs([target, plus, minus_a, minus_b], h, blocking)
-    assert needs[1] == [pytest.approx(script.tip_force(plus, 1, h, 1000.0))]
-    assert sorted(needs[-1]) == pytest.approx(sorted(script.tip_force(q, -1, h, 1000.0) for q in (minus_a, minus_b)))
-    # a target whose faces all point more than 45 degrees away from x (a flat diamond, its points at
-    # +-x: normals 68 degrees off x) has no face to pinch on either side
-    diamond = np.array([[0.05, 0.0], [0.0, 0.02], [-0.05, 0.0], [0.0, -0.02]])
-    assert script.x_pinch_needs([diamond, plus], h, blocking) == {1: None, -1: None}
-    # the count within a budget: both sides' heaviest pieces at most the push, unpinchable instances never
-    candidates = [[(3.7, 6.0)], [], [(9.5, 2.0)], [(0.0, 0.0)], [(14.0, 14.0)], [(20.0, 1.0), (1.0, 8.0)]]
-    assert script.count_within(candidates, 9.0, 7.0) == 2
-    assert script.count_within(candidates, 9.0, 8.0) == 3  # the second axis of the last instance fits
-    assert script.count_within(candidates, 14.0, 14.0) == 5
-    assert script.count_within(candidates, 1e9, 1e9) == 5
-    assert script.count_within(candidates, 0.0, 0.0) == 1
-    # a turned pinch axis: along -x (a half turn) the +x slab is the far side's piece and tips the other way
-    turned = script.x_pinch_needs(script.rotated([target, plus], np.pi), h, blocking)
-    assert turned[1] == [] and turned[-1] == [pytest.approx(script.tip_force(plus, 1, h, 1000.0))]
-
-
-def test_pinch_reach_on_random_layouts_counts_the_pieces_where_the_fingertips_press():
-    """``scripts/pinch_reach.py --clutter R4``: on R-n a neighbour blocks a face where it lies within a
-    fingertip's width (2 cm) of the face's central 5 cm (where the pinch's tips press). A 1x1 cube 1 cm
-    off the +x face counts, with its hand-computed tip force; cubes beside the face's ends (off the
-    target's corner, or on +y) block the whole face but not its centre; a pinch along y meets only the
-    cube on +y."""
-    from dexsingrasp_ms.clutter.layout import rect_corners
-    from dexsingrasp_ms.clutter.specs import CUBE, FINGERTIP_WIDTH
-
-    script = _pinch_reach_script()
-    half = np.array([CUBE / 2, CUBE / 2])
-    target = rect_corners([0.0, 0.0], 0.0, half)
-    plus = rect_corners([0.10, 0.0], 0.0, half)  # 1 cm gap to the +x face
-    corner = rect_corners([0.10, 0.10], 0.0, half)  # 1 cm from the target's +x+y corner, both ways
-    above = rect_corners([0.0, 0.105], 0.0, half)  # 1.5 cm gap to the +y face
-    mass = CUBE**3 * 1000.0
-    cube_tip = mass * 9.81 * (CUBE / 2) / CUBE  # 3.58 N: about its far bottom edge
-    polys = [target, plus, corner, above]
-    whole = script.x_pinch_needs(polys, CUBE, FINGERTIP_WIDTH)
-    central = script.x_pinch_needs(polys, CUBE, FINGERTIP_WIDTH, contact_half_width=script.CONTACT_HALF_WIDTH)
-    assert sorted(whole[1]) == pytest.approx([cube_tip] * 3)
-    assert whole[-1] == [pytest.approx(cube_tip)]  # the +y cube lies 1.5 cm off both faces' ends
-    assert central[1] == [pytest.approx(cube_tip)] and central[-1] == []
-    along_y = script.x_pinch_needs(script.rotated(polys, np.pi / 2), CUBE, FINGERTIP_WIDTH,
-                                   contact_half_width=script.CONTACT_HALF_WIDTH)  # fmt: skip
-    assert along_y[1] == [pytest.approx(cube_tip)] and along_y[-1] == []
-    # the shipped arrangements: the target is the 9 cm cube at the origin, and each layout brings its
-    # neighbours (R-4: 4) with the R-n blocking rule
-    label, layouts = script.clutters("R4", "test", 3, 0)
-    assert label == "R4 test arrangements" and len(layouts) == 3
-    for polygons, height, blocking, half_width, densities in layouts:
-        assert len(polygons) == 5 and height == CUBE and blocking == FINGERTIP_WIDTH
-        assert half_width == script.CONTACT_HALF_WIDTH
-        # each piece's own density: a 1x1 (9 cm square) at 500, a 1x2 / 1x3 at 1000
-        areas = [np.linalg.norm(q[1] - q[0]) * np.linalg.norm(q[3] - q[0]) for q in polygons[1:]]
-        assert densities == [500.0 if a < 1.1 * CUBE**2 else 1000.0 for a in areas]
-        assert np.allclose(np.sort(np.abs(polygons[0]).ravel()), CUBE / 2)

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 import dexsingrasp_ms
-from dexsingrasp_ms.eval.policies import make_policy
 from dexsingrasp_ms.hand_options import check_env, hand_of_options
+from dexsingrasp_ms.policies.specs import make_policy
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 MANIFEST = json.load(open(os.path.join(ROOT, "checkpoints", "MANIFEST.json")))
@@ -46,7 +46,9 @@ def test_a_listed_file_loads_and_runs_on_its_task_and_hand(entry):
     policy = make_policy(entry["spec"].replace("checkpoints/", os.path.join(ROOT, "checkpoints") + "/"), 1)
     assert hand_of_options(policy.env_kwargs) == hand_of_options(entry["hand"])
     kwargs = dict(render_backend="cpu") if entry["observation"] == "pointcloud" else dict(render_backend="none")
-    defaults = gym.make(dexsingrasp_ms.tasks.env_id(entry["task"]), **kwargs)
+    # the defaults of the hand (a student also needs the point clouds it reads, which check_env checks too)
+    seen = dict(obs_mode="pointcloud") if entry["observation"] == "pointcloud" else {}
+    defaults = gym.make(dexsingrasp_ms.tasks.env_id(entry["task"]), **kwargs, **seen)
     try:
         if entry["default_hand"]:
             check_env(policy, defaults)

@@ -15,7 +15,7 @@ import torch
 
 from dexsingrasp_ms.envs.observation import OBS_SLICES
 from dexsingrasp_ms.eval.paper import ROWS, TABLES, markdown, side_by_side
-from dexsingrasp_ms.eval.policies import make_policy
+from dexsingrasp_ms.policies.specs import make_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("paper_tables", ROOT / "scripts" / "paper_tables.py")
@@ -122,7 +122,7 @@ def test_a_baseline_row_is_placed_beside_the_papers():
 
 
 def test_the_xarm_rows_run_the_hand_on_the_arm():
-    from dexsingrasp_ms.eval.policies import spec_env_kwargs
+    from dexsingrasp_ms.policies.specs import spec_env_kwargs
 
     for table in ("dense", "random"):
         (row,) = [r for r in ROWS[table] if "xArm6" in r.name]

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from dexsingrasp_ms.policies.checkpoint import FORMAT, atomic_save, load_checkpoint
+from dexsingrasp_ms.policies.networks import ActorCritic, RunningMeanStd
+from dexsingrasp_ms.policies.state_policy import StatePolicy
 from dexsingrasp_ms.rl import PPOConfig, load_policy, ppo, train
-from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_save, export_policy, load_checkpoint
-from dexsingrasp_ms.rl.networks import ActorCritic, RunningMeanStd
-from dexsingrasp_ms.rl.policy import EnsembleActor, PPOPolicy, ensemble_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(actor_hidden=(32, 32), critic_hidden=(32, 32), horizon=4, progress=False, eval_episodes=0)
@@ -125,50 +125,12 @@ def test_checkpoint_round_trip_gives_identical_actions(tmp_path, cli_run):
     obs = torch.randn(7, 168) * 2
     loaded = load_policy(tmp_path / "p.pt")
     assert (loaded.obs_dim, loaded.act_dim) == (168, 22)
-    assert torch.equal(loaded(obs), PPOPolicy(model)(obs))
+    assert torch.equal(loaded(obs), StatePolicy(model)(obs))
     assert loaded(obs[0]).shape == (22,)
     # the trainer's own checkpoint: loading twice (and the numbered copy) acts identically
     a = load_policy(cli_run / "checkpoints" / "latest.pt")(obs)
     assert torch.equal(a, load_policy(cli_run / "checkpoints" / "iter_000002.pt")(obs))
     assert a.abs().max() <= 1.0
-
-
-def test_ensemble_checkpoint_acts_with_the_mean_of_its_members(tmp_path):
-    """An ensemble file acts with the mean of its members' mean actions (then clipped), each member with
-    its own normaliser; it survives export; warm starts read member 0; mismatched members are refused."""
-    cfg = replace(PPOConfig(), actor_hidden=(16, 16), critic_hidden=(8,)).to_dict()
-    torch.manual_seed(3)
-    models, ckpts = [], []
-    for i in range(3):
-        m = ActorCritic(168, 22, (16, 16), (8,))
-        m.obs_rms.update(torch.randn(50, 168) * (i + 1) + i)  # different statistics per member
-        for layer in m.actor:
-            if isinstance(layer, torch.nn.Linear):
-                torch.nn.init.normal_(layer.weight, std=0.2)
-        models.append(m)
-        ckpts.append(dict(format=FORMAT, iteration=i, config=cfg, obs_dim=168, act_dim=22, model=m.state_dict()))
-    atomic_save(ensemble_checkpoint(ckpts), tmp_path / "ens.pt")
-    export_policy(tmp_path / "ens.pt", tmp_path / "shipped.pt", command="test")
-    obs = torch.randn(9, 168) * 2
-    with torch.no_grad():
-        want = sum(m.mean_action(obs) for m in models) / 3
-    for path in ("ens.pt", "shipped.pt"):
-        policy = load_policy(tmp_path / path)
-        assert isinstance(policy.model, EnsembleActor) and len(policy.model.members) == 3
-        torch.testing.assert_close(policy(obs), want.clamp(-1, 1), rtol=0, atol=1e-6)
-    stored = load_checkpoint(tmp_path / "shipped.pt")
-    assert not any(k.startswith("critic.") for m in stored["members"] for k in m)  # members keep no critic
-    assert all(torch.equal(stored["model"][k], v) for k, v in models[0].state_dict().items())  # warm start: member 0
-    other = dict(ckpts[1], act_dim=19)
-    with pytest.raises(ValueError, match="b.pt does not match a.pt in \\['act_dim'\\]"):
-        ensemble_checkpoint([ckpts[0], other], ["a.pt", "b.pt"])
-    with pytest.raises(ValueError, match="at least 2"):
-        ensemble_checkpoint(ckpts[:1])
-    broken = load_checkpoint(tmp_path / "ens.pt")
-    broken["members"][1] = {k: v for k, v in broken["members"][1].items() if not k.startswith("obs_rms.")}
-    atomic_save(broken, tmp_path / "broken.pt")
-    with pytest.raises(ValueError, match="broken.pt: ensemble member 1 lacks \\['obs_rms.'\\]"):
-        load_policy(tmp_path / "broken.pt")
 
 
 def test_resume_continues_exactly(tmp_path):

@@ -8,8 +8,8 @@ import torch
 
 import dexsingrasp_ms  # noqa: F401
 from dexsingrasp_ms.envs.observation import OBS_DIM, OBS_SLICES
-from dexsingrasp_ms.eval.policies import spec_env_kwargs
 from dexsingrasp_ms.policies import SingulateGraspParams, SingulateGraspPolicy
+from dexsingrasp_ms.policies.specs import spec_env_kwargs
 
 _ENVS = {}
 
@@ -119,8 +119,8 @@ def test_scripted_xarm_tips_both_side_neighbours_and_lifts_the_target_on_d4():
     """The arm's press and timing model (``for_arm``): a stiff palm presses by position, and its slower
     approaches get time to arrive (with 1.8 cm presses and the floating hand's timing the arm solved 0 of
     6 D-4 training seeds)."""
-    from dexsingrasp_ms.eval.policies import make_policy
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+    from dexsingrasp_ms.policies.specs import make_policy
 
     policy = make_policy("scripted-xarm", 1)
     assert policy.env_kwargs == {"robot_uids": "xarm6_leap_hand"}
@@ -132,8 +132,8 @@ def test_scripted_locked_tips_the_minus_x_block_where_the_default_thumb_press_fa
     """On a locked palm (``lock_rotation``) the default thumb press lets the -x block fall back
     (D-4 training seed 7004: the +x block tipped, the -x one moved 2 mm); ``for_locked_palm``'s
     straighter thumb tips it and the target is lifted. The spec runs on a locked palm by itself."""
-    from dexsingrasp_ms.eval.policies import make_policy
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+    from dexsingrasp_ms.policies.specs import make_policy
 
     locked = {"action_config": {"lock_rotation": True}}
     policy = make_policy("scripted-locked", 1)
@@ -172,7 +172,7 @@ def test_scripted_fast_ends_the_minus_x_drag_after_16_cm_and_succeeds_sooner():
     is past it (~19 cm on D-8 training seed 7001). ``SingulateGraspParams.fast`` (spec ``scripted-fast``)
     ends it after ``drag_travel_max`` = 16 cm (plus the last step's < 1 cm), and the episode succeeds
     sooner with the same presses."""
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
 
     env = get_env("D8")
     travel, first = {}, {}
@@ -216,22 +216,6 @@ def test_random_presses_follow_the_side_pieces_distances():
     default = SingulateGraspPolicy(2)
     default(obs)
     assert default.press_shift.abs().max() == 0.0
-
-
-def test_inner_random_spec_moves_only_the_plus_x_press_inwards():
-    """``scripted-random-inner`` is ``scripted-random`` with the +x press's palm 1 cm further in (0.058 m
-    from the target instead of 0.068); on the same observation its +x press goal is 1 cm short of
-    ``scripted-random``'s and every other phase's goal is the same."""
-    from dataclasses import asdict
-
-    from dexsingrasp_ms.eval.policies import make_policy
-
-    inner, rnd = make_policy("scripted-random-inner", 1), make_policy("scripted-random", 1)
-    a, b = asdict(inner.p), asdict(rnd.p)
-    assert {k for k in a if a[k] != b[k]} == {"xp_x"} and inner.p.xp_x == pytest.approx(rnd.p.xp_x - 0.01)
-    dx = (inner.goal_x - rnd.goal_x).nan_to_num(0.0)
-    moved = {name for name, d in zip(inner.phase_names, dx.tolist(), strict=True) if d != 0}
-    assert moved == {"xp_approach", "xp_press"} and dx.min().item() == pytest.approx(-0.01)
 
 
 def test_a_drag_that_tipped_nothing_is_retried_once_with_the_press_raised():
@@ -297,7 +281,7 @@ def test_the_turn_spec_runs_with_the_rotation_action_and_turns_the_palm():
     """``scripted-random-turn`` asks for the rotation action (its env options), and on an R-4 layout with a
     radial ±x piece (the tight arrangements it was made for, train split, seed 7005) the palm's yaw joint
     reaches a quarter turn before the +x press and holds it."""
-    from dexsingrasp_ms.eval.policies import make_policy, spec_env_kwargs
+    from dexsingrasp_ms.policies.specs import make_policy, spec_env_kwargs
 
     kwargs = spec_env_kwargs("scripted-random-turn")
     assert kwargs == {"action_config": {"enable_rotation": True}}
@@ -322,7 +306,7 @@ def _palm_tilt_during_presses(env_kwargs: dict, spec: str, seed: int = 7001) -> 
     """Largest angle (rad) between the palm link's orientation and its orientation at reset while the ``spec``
     controller presses and drags the ±x blocks of D-4 training seed ``seed`` (its fingertips, then its thumb,
     pushing down on a block's top with up to ~10 N: the finger joints' 0.95 N m)."""
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
 
     env = gym.make("DexSinGrasp-D4", obs_mode="state", num_envs=1, render_backend="none", **env_kwargs)
     try:

@@ -10,10 +10,17 @@ from dataclasses import replace
 import pytest
 import torch
 
-from dexsingrasp_ms.rl import dapg, load_policy
-from dexsingrasp_ms.rl.checkpoint import load_checkpoint
-from dexsingrasp_ms.rl.demos import LabelledSteps, labelled_rollouts, load_steps, make_rollout_env, save_steps
-from dexsingrasp_ms.rl.networks import RunningMeanStd
+from dexsingrasp_ms.policies.checkpoint import load_checkpoint
+from dexsingrasp_ms.policies.networks import RunningMeanStd
+from dexsingrasp_ms.rl import behaviour_cloning as bcl
+from dexsingrasp_ms.rl import load_policy
+from dexsingrasp_ms.rl.labelled_rollouts import (
+    LabelledSteps,
+    labelled_rollouts,
+    load_steps,
+    make_rollout_env,
+    save_steps,
+)
 from dexsingrasp_ms.rl.teacher import TeacherConfig, train_teacher
 
 # ------------------------------------------------------------------------------------ pure pieces
@@ -23,42 +30,42 @@ def test_bc_loss_is_summed_squared_error_averaged_over_samples():
     pred = torch.tensor([[1.0, 0.0], [0.5, -1.0]])
     label = torch.tensor([[0.0, 0.0], [0.0, 1.0]])
     # sample 0: 1^2 = 1; sample 1: 0.5^2 + 2^2 = 4.25; mean 2.625
-    assert dapg.bc_loss(pred, label).item() == pytest.approx(2.625)
+    assert bcl.bc_loss(pred, label).item() == pytest.approx(2.625)
     with pytest.raises(ValueError, match="shape"):
-        dapg.bc_loss(pred, label[:, :1])
+        bcl.bc_loss(pred, label[:, :1])
 
 
 def test_dagger_beta_schedule():
-    assert dapg.dagger_beta(0, 0.5, 0.5) == 1.0  # round 0: the expert's own demonstrations
-    assert [dapg.dagger_beta(r, 0.5, 0.5) for r in (1, 2, 3)] == [0.5, 0.25, 0.125]
-    assert dapg.dagger_beta(4, 0.0, 0.5) == 0.0
+    assert bcl.dagger_beta(0, 0.5, 0.5) == 1.0  # round 0: the expert's own demonstrations
+    assert [bcl.dagger_beta(r, 0.5, 0.5) for r in (1, 2, 3)] == [0.5, 0.25, 0.125]
+    assert bcl.dagger_beta(4, 0.0, 0.5) == 0.0
     with pytest.raises(ValueError, match="round_index"):
-        dapg.dagger_beta(-1, 0.5, 0.5)
+        bcl.dagger_beta(-1, 0.5, 0.5)
 
 
 def test_demo_weight_decays_geometrically():
-    assert dapg.demo_weight(0, 2.0, 0.9) == 2.0
-    assert dapg.demo_weight(3, 2.0, 0.9) == pytest.approx(2.0 * 0.729)
+    assert bcl.demo_weight(0, 2.0, 0.9) == 2.0
+    assert bcl.demo_weight(3, 2.0, 0.9) == pytest.approx(2.0 * 0.729)
 
 
 def test_demo_batch_is_seeded_uniform_and_of_the_online_minibatch_size():
     obs = torch.arange(10.0)[:, None].repeat(1, 3)
     label = -obs[:, :2]
-    a = dapg.sample_demo_batch(obs, label, 75, torch.Generator().manual_seed(3))
-    b = dapg.sample_demo_batch(obs, label, 75, torch.Generator().manual_seed(3))
+    a = bcl.sample_demo_batch(obs, label, 75, torch.Generator().manual_seed(3))
+    b = bcl.sample_demo_batch(obs, label, 75, torch.Generator().manual_seed(3))
     assert a[0].shape == (75, 3) and a[1].shape == (75, 2)  # 1:1 with an online minibatch of 75
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], -a[0][:, :2])  # pairs stay aligned
-    many = dapg.sample_demo_batch(obs, label, 20000, torch.Generator().manual_seed(0))[0][:, 0]
+    many = bcl.sample_demo_batch(obs, label, 20000, torch.Generator().manual_seed(0))[0][:, 0]
     counts = torch.bincount(many.long(), minlength=10).float() / 20000
     assert torch.allclose(counts, torch.full((10,), 0.1), atol=0.015)
     with pytest.raises(ValueError, match="empty"):
-        dapg.sample_demo_batch(obs[:0], label[:0], 4, torch.Generator())
+        bcl.sample_demo_batch(obs[:0], label[:0], 4, torch.Generator())
 
 
 def test_fit_normalizer_sets_population_statistics():
     rms = RunningMeanStd(2)
     x = torch.tensor([[1.0, 10.0], [3.0, 10.0]])
-    dapg.fit_normalizer(rms, x)
+    bcl.fit_normalizer(rms, x)
     assert rms.mean.tolist() == [2.0, 10.0] and rms.var.tolist() == [1.0, 0.0] and rms.count.item() == 2
     out = rms(torch.tensor([[3.0, 11.0]]))
     assert out[0, 0].item() == pytest.approx(1.0, abs=1e-6)  # (3 - 2) / 1
@@ -73,7 +80,7 @@ def test_fit_bc_fits_a_linear_map_with_denormals_flushed():
     w = torch.tensor([[1.0, -2.0, 0.5], [0.0, 1.0, 1.0]])
     x = torch.randn(256, 3)
     opt = torch.optim.Adam(net.parameters(), lr=0.05)
-    loss = dapg.fit_bc(net, net, x, x @ w.T, 400, opt, 64, 0.05, 0.0, torch.Generator().manual_seed(0))
+    loss = bcl.fit_bc(net, net, x, x @ w.T, 400, opt, 64, 0.05, 0.0, torch.Generator().manual_seed(0))
     assert loss < 1e-4 and torch.allclose(net.weight, w, atol=1e-2)
     # denormals (|x| < 1.2e-38) are flushed to zero: they made a trained teacher's backward pass 3x slower
     assert torch.tensor([1e-40]).item() == 0.0
@@ -228,18 +235,18 @@ def test_tiny_so_run_learns_the_expert_and_loads_as_a_policy(tmp_path):
     demonstrations and 60 BC steps is a lottery that CPU models' float differences decide: on one
     machine the run lifted the cube on both selection episodes, on another on neither.)"""
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
-    from dexsingrasp_ms.rl.networks import ActorCritic
-    from dexsingrasp_ms.rl.policy import PPOPolicy
+    from dexsingrasp_ms.policies.networks import ActorCritic
+    from dexsingrasp_ms.policies.state_policy import StatePolicy
 
     cfg = tiny(tmp_path)
     ecfg = EvalConfig(episodes=2, seed_offset=cfg.eval_seed, split="train", progress=False)
-    untrained = PPOPolicy(ActorCritic(168, 22, cfg.actor_hidden, cfg.critic_hidden))
+    untrained = StatePolicy(ActorCritic(168, 22, cfg.actor_hidden, cfg.critic_hidden))
     assert evaluate_task("SO", untrained, ecfg)["sr"] == 0.0  # an untrained network lifts nothing
     result = train_teacher(cfg, log=lambda *_: None)
     assert 0.0 <= result.best_eval["success_rate"] <= 1.0 and result.best_eval["episodes"] == 2
     policy = load_policy(result.best)  # a plain PPO-format checkpoint: ckpt:PATH works
     from dexsingrasp_ms.policies import SingulateGraspPolicy
-    from dexsingrasp_ms.rl.demos import labelled_rollouts, make_rollout_env
+    from dexsingrasp_ms.rl.labelled_rollouts import labelled_rollouts, make_rollout_env
 
     env = make_rollout_env("SO")  # an expert episode on a seed no trainer uses
     try:
@@ -251,7 +258,7 @@ def test_tiny_so_run_learns_the_expert_and_loads_as_a_policy(tmp_path):
     assert err["trained"] < 0.25 * err["init"], err
     assert evaluate_task("SO", policy, ecfg)["sr"] == 100.0 * result.best_eval["success_rate"]
     # the shippable export: no optimizer or RNG state, the same actions
-    from dexsingrasp_ms.rl.checkpoint import export_policy
+    from dexsingrasp_ms.policies.checkpoint import export_policy
 
     shipped = export_policy(result.best, tmp_path / "teacher_SO.pt", command="train_teacher ...")
     small = load_checkpoint(shipped)
@@ -359,7 +366,7 @@ def test_worker_processes_give_the_same_rounds_and_selections_for_any_count(tmp_
     """workers=1 and workers=2 collect identical rounds (one RNG stream per episode), select identically,
     and a pool's evaluation equals the in-process one; the DAPG phase steps rl_num_envs worker envs."""
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
-    from dexsingrasp_ms.rl.policy import PPOPolicy
+    from dexsingrasp_ms.policies.state_policy import StatePolicy
     from dexsingrasp_ms.rl.rollout_workers import RolloutWorkers
 
     runs = {n: train_teacher(tiny(tmp_path / f"w{n}", workers=n), log=lambda *_: None) for n in (1, 2)}
@@ -372,7 +379,7 @@ def test_worker_processes_give_the_same_rounds_and_selections_for_any_count(tmp_
 
     model = load_policy(runs[2].best).model
     ecfg = EvalConfig(episodes=3, seed_offset=900_000, split="train", progress=False)
-    here = evaluate_task("SO", PPOPolicy(model), ecfg)
+    here = evaluate_task("SO", StatePolicy(model), ecfg)
     with RolloutWorkers("SO", {}, "scripted", 2) as pool:
         there = pool.evaluate(model, ecfg)
     for k in ("seeds", "first_success_step", "sr", "as", "episodes"):
@@ -386,7 +393,7 @@ def test_worker_processes_give_the_same_rounds_and_selections_for_any_count(tmp_
 
 
 def _steps(seeds_firsts: list[tuple[int, int]], length: int = 3, offset: float = 0.0) -> LabelledSteps:
-    from dexsingrasp_ms.rl.demos import LabelledSteps
+    from dexsingrasp_ms.rl.labelled_rollouts import LabelledSteps
 
     n = len(seeds_firsts)
     ep = torch.tensor([s for s, _ in seeds_firsts for _ in range(length)])
@@ -417,21 +424,6 @@ def test_self_imitation_keeps_per_seed_the_fastest_noisy_success_that_beats_the_
     sample = mixture_sampler(clean, noisy[0], 0.25)
     x, y = sample(8, torch.Generator().manual_seed(0))
     assert x.shape == (8, 168) and (y[:, 0] == 1000.0).sum() == 2
-
-
-def test_success_weighted_minibatches_draw_their_share_from_the_successful_episodes():
-    from dexsingrasp_ms.rl.teacher import success_sampler
-
-    data = _steps([(1, 100), (2, -1), (3, -1), (4, -1)])  # steps 0-2 belong to the only success (seed 1)
-    assert success_sampler(data, 0.0) is None  # uniform minibatches, as before the option
-    x, _ = success_sampler(data, 0.5)(1000, torch.Generator().manual_seed(0))
-    won = x[:, 0] < 3
-    # 500 drawn from seed 1's steps, the other 500 uniform over all 12 steps (a quarter of them seed 1's)
-    assert 575 <= int(won.sum()) <= 675 and won[500:].all()
-    with pytest.raises(ValueError, match="none of the 2 episodes succeeded"):
-        success_sampler(_steps([(1, -1), (2, -1)]), 0.3)
-    with pytest.raises(ValueError, match="bc_success_fraction"):
-        replace(TeacherConfig(), bc_success_fraction=1.0).validate()
 
 
 def test_self_imitation_stage_runs_once_and_is_recorded(tmp_path):
@@ -505,7 +497,7 @@ def test_a_checkpoint_trained_with_an_action_config_is_evaluated_with_it():
     """A checkpoint states its palm (``hand_env_kwargs``); one that does not was made on its trainer's env options
     (none: the env defaults)."""
     from dexsingrasp_ms.hand_options import hand_to_record
-    from dexsingrasp_ms.rl.policy import hand_env_kwargs
+    from dexsingrasp_ms.policies.state_policy import hand_env_kwargs
 
     cfg = {"env_kwargs": '{"action_config": {"lock_rotation": false}, "reward_mode": "sparse"}'}
     assert hand_env_kwargs({"config": cfg}) == {"action_config": {"lock_rotation": False}}
@@ -520,8 +512,8 @@ def test_obs_norm_min_var_only_centres_near_constant_features_and_travels_with_t
     """A feature that barely varies in training (a locked palm's rotation: variance ~1e-5) is only
     centred under ``obs_norm_min_var`` 1e-4, not blown up by 1 / std; the setting is rebuilt from a
     checkpoint's config."""
-    from dexsingrasp_ms.rl.networks import ActorCritic
-    from dexsingrasp_ms.rl.policy import model_from_checkpoint
+    from dexsingrasp_ms.policies.networks import ActorCritic
+    from dexsingrasp_ms.policies.state_policy import model_from_checkpoint
 
     x = torch.zeros(1000, 3)
     x[:, 0] = torch.linspace(-1.0, 1.0, 1000)  # variance ~0.33: scaled
@@ -576,8 +568,8 @@ def test_the_shipped_dense_teachers_are_made_on_the_default_palm_and_solve_where
     """``teacher_D*.pt`` were made on the default (locked) palm from ``scripted-locked`` and say so;
     ``teacher_compliant_D4.pt`` was made on the compliant palm and, moved to the locked one, fails D-4 selection
     seed 900000, which the default D-4 teacher solves."""
-    from dexsingrasp_ms.eval.policies import make_policy
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
+    from dexsingrasp_ms.policies.specs import make_policy
 
     root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
     for task in ("SO", "D4", "D6", "D8"):

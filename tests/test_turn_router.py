@@ -4,7 +4,6 @@ student; a turned episode starts with the teachers' quarter turn."""
 import pytest
 import torch
 
-from dexsingrasp_ms.distill.networks import ACT_DIM, STUDENT_DIM, StudentMLP
 from dexsingrasp_ms.distill.turn_router import (
     PREV_ROTATION,
     ROTATION_ACTIONS,
@@ -20,6 +19,7 @@ from dexsingrasp_ms.distill.turn_router import (
     turn_length,
     turn_value,
 )
+from dexsingrasp_ms.policies.student_networks import ACT_DIM, STUDENT_DIM, StudentMLP
 
 
 def test_bev_image_marks_occupied_cells_and_top_heights_on_a_batch():
@@ -138,8 +138,8 @@ def test_routed_actions_on_a_batch():
 def _routed_checkpoint(path, bias: float, turn_steps: int = 32):
     """A routed checkpoint of two small random students (one encoder) whose classifier always (bias > 0) or never
     turns; the turn student carries the R-n teachers' rotation palm."""
+    from dexsingrasp_ms.cloud_encoder import PointNetEncoder
     from dexsingrasp_ms.distill.bc import student_checkpoint
-    from dexsingrasp_ms.distill.encoder import PointNetEncoder
     from dexsingrasp_ms.distill.turn_router import router_entry
     from dexsingrasp_ms.io_utils import torch_save_atomic
 
@@ -160,7 +160,7 @@ def _routed_checkpoint(path, bias: float, turn_steps: int = 32):
 
 
 def test_the_policy_decides_once_per_episode_and_counts_its_steps(tmp_path):
-    from dexsingrasp_ms.distill.policy import StudentPolicy
+    from dexsingrasp_ms.policies.student import StudentPolicy
 
     policy = StudentPolicy(_routed_checkpoint(tmp_path / "r.pt", bias=5.0, turn_steps=2))
     assert policy.routed and policy.env_kwargs["action_config"] == {"enable_rotation": True}
@@ -181,9 +181,8 @@ def test_the_policy_decides_once_per_episode_and_counts_its_steps(tmp_path):
 
 
 def test_a_bad_router_entry_names_the_file(tmp_path):
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
-    from dexsingrasp_ms.distill.policy import StudentPolicy
     from dexsingrasp_ms.io_utils import torch_save_atomic
+    from dexsingrasp_ms.policies.student import StudentPolicy, load_student_checkpoint
 
     ckpt = load_student_checkpoint(_routed_checkpoint(tmp_path / "r.pt", bias=1.0))
     ckpt["turn_router"]["classifier_config"] = dict(cells=3)
@@ -199,7 +198,7 @@ def test_a_routed_episode_turns_the_palm_a_quarter_turn_only_where_routed(tmp_pa
     import gymnasium as gym
 
     import dexsingrasp_ms  # noqa: F401
-    from dexsingrasp_ms.distill.policy import StudentPolicy
+    from dexsingrasp_ms.policies.student import StudentPolicy
 
     policy = StudentPolicy(_routed_checkpoint(tmp_path / "r.pt", bias=bias))
     env = gym.make("DexSinGrasp-R4", num_envs=1, **policy.env_kwargs)
@@ -222,8 +221,8 @@ def test_the_script_refuses_bad_arguments_before_reading_data(tmp_path):
     import importlib.util
     import os
 
+    from dexsingrasp_ms.cloud_encoder import PointNetEncoder
     from dexsingrasp_ms.distill.bc import student_checkpoint
-    from dexsingrasp_ms.distill.encoder import PointNetEncoder
     from dexsingrasp_ms.io_utils import torch_save_atomic
 
     spec = importlib.util.spec_from_file_location(
@@ -257,8 +256,8 @@ def test_the_shipped_routed_student_acts_from_its_checkpoint_alone():
     import gymnasium as gym
 
     import dexsingrasp_ms  # noqa: F401
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
     ckpt = load_student_checkpoint(os.path.join(root, "student_R.pt"))
@@ -291,8 +290,8 @@ def test_the_straight_route_on_the_rotation_palm_is_the_straight_student_on_its_
     exactly as checkpoints/student.pt does on the palm without rotation: the same actions, bit for bit."""
     import os
 
-    from dexsingrasp_ms.distill.policy import StudentPolicy
     from dexsingrasp_ms.eval.runner import EvalConfig, make_env
+    from dexsingrasp_ms.policies.student import StudentPolicy
 
     root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
     runs = []
@@ -341,7 +340,7 @@ def test_a_collection_for_one_route_runs_only_the_attempts_routed_that_way(tmp_p
     learner."""
     from dexsingrasp_ms.distill import trajectories as tj
     from dexsingrasp_ms.distill.collect import check_route
-    from dexsingrasp_ms.distill.policy import StudentPolicy
+    from dexsingrasp_ms.policies.student import StudentPolicy
 
     never = _route_collection(tmp_path, -5.0, "never")
     assert never["kept"] == 0 and never["attempts"] == 2 and never["attempts_this_run"] == 0
@@ -367,8 +366,8 @@ def test_the_scripts_cache_encodes_only_new_or_changed_folders(tmp_path, turned_
     import importlib.util
     import shutil
 
-    from dexsingrasp_ms.distill.bc import load_student_checkpoint
     from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
+    from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     spec = importlib.util.spec_from_file_location("train_turn_router", "scripts/train_turn_router.py")
     script = importlib.util.module_from_spec(spec)
@@ -409,8 +408,8 @@ def test_the_script_fits_the_classifier_on_router_data_and_the_turn_student_on_d
     student's episodes and their weights from ``--data`` (a DAgger round collected on routed layouts only)."""
     import importlib.util
 
+    from dexsingrasp_ms.cloud_encoder import PointNetEncoder
     from dexsingrasp_ms.distill.bc import student_checkpoint
-    from dexsingrasp_ms.distill.encoder import PointNetEncoder
     from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
 
     spec = importlib.util.spec_from_file_location("train_turn_router", "scripts/train_turn_router.py")

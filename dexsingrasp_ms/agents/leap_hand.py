@@ -117,17 +117,16 @@ class ActionConfig:
     """lambda of the finger target smoothing."""
     lock_rotation: bool = ctl.LOCK_ROTATION
     """floating hand with ``enable_rotation`` off: lock the palm's roll, pitch and yaw joints (PhysX
-    limits [0, 0]; on by default). Their drives alone let a 10 N fingertip load tilt the palm by up to
-    0.32 rad (raising their stiffness 10-100x changes nothing; the load passes through the light dummy
-    links); locked, under 0.004 rad, at the same step time (D-4, ``scripts/benchmark.py --action-config``:
-    -2 / +5% under presses / random actions, within the runs' spread). ``False``: the compliant palm, on which the
-    shipped floating-hand policies (every one but the ``scripted-locked`` controller) were made; each
-    records it (:mod:`dexsingrasp_ms.hand_options`), and the evaluator and the trainers run it for them."""
+    limits [0, 0]; on by default), so that fingertip loads (the presses) do not tilt the palm: their
+    drives alone let the load tilt it, whatever their stiffness, since the load passes through the
+    light dummy links. ``False``: the compliant palm, held by those drives only. Each policy file
+    records the palm it expects (:mod:`dexsingrasp_ms.hand_options`), and the evaluator and the
+    trainers build the env with it (docs/notes/scripted_presets.md has the measured tilts)."""
     body_damping: float = sc.HAND_BODY_DAMPING
     """linear and angular damping (1/s) of the hand's bodies (every link of the floating hand, the palm and
-    finger links on the arm). 0 by default, what every shipped policy was made on; the original sets 100
-    (``scene_config.ORIGINAL_HAND_BODY_DAMPING``), which slows the floating palm about 3x under the same
-    actions (a 1 m palm-target lead moves it 8 cm in the first second against 23 cm undamped)."""
+    finger links on the arm). 0 by default (the shipped policies' setting); the original sets 100
+    (``scene_config.ORIGINAL_HAND_BODY_DAMPING``), which slows the floating palm under the same actions
+    (docs/notes/scripted_presets.md has the measurement)."""
 
     def __post_init__(self):
         for name, ok, need in (

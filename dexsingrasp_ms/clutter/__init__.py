@@ -2,7 +2,8 @@
 
 * ``specs``: piece sizes (1x1, 1x2, 1x3 cuboids of 9 cm), dense spacing, fingertip width.
 * ``layout``: the :class:`Layout` record, footprints (numpy and batched torch), array round trip.
-* ``geometry``: convex-polygon helpers (separating axes, gaps, ray casts).
+* ``geometry``: 2D polygon helpers: convex polygons (separating axes, gaps, ray casts), simple
+  polygons (area, containment, offsets, triangulation; the irregular pieces) and segments.
 * ``dense``: D-n layouts and the batched torch cell sampler used at reset.
 * ``snc``: :func:`certify_snc`, the paper's Singulation-Necessary-Clutter conditions.
 * ``loose_layout``: the seeded generator of the loose R-4 / R-6 (the tasks' default).

@@ -61,7 +61,21 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from .geometry import _cross, point_segment_distance
+from .geometry import (
+    clean_polygon,
+    convex_hull_2d,
+    inradius,
+    offset_polygon,
+    points_in_polygon,
+    polygon_area,
+    polygon_centroid,
+    polygon_is_simple,
+    polygon_segments,
+    segment_intersections,
+    segments_min_distance,
+    signed_distance,
+    triangulate_polygon,
+)
 
 GENERATOR_VERSION = 1
 NUM_PIECES = 7
@@ -217,168 +231,7 @@ class LayoutRejected(Exception):
     """A curve set that does not make the seven-piece arrangement (resampled by the generator)."""
 
 
-# --------------------------------------------------------------------------------- 2D helpers
-def polygon_area(poly: np.ndarray) -> float:
-    """Signed area (positive for CCW)."""
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
-
-
-def polygon_centroid(poly: np.ndarray) -> np.ndarray:
-    x, y = poly[:, 0], poly[:, 1]
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
-    c = x * y1 - x1 * y
-    a = 0.5 * c.sum()
-    return np.array([((x + x1) * c).sum(), ((y + y1) * c).sum()]) / (6.0 * a)
-
-
-def points_in_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Even-odd test of points (N, 2) against a simple polygon (V, 2) -> (N,) bool."""
-    p = np.asarray(points, dtype=np.float64)[:, None]
-    a, b = poly[None], np.roll(poly, -1, axis=0)[None]
-    straddle = (a[..., 1] > p[..., 1]) != (b[..., 1] > p[..., 1])
-    dy = np.where(straddle, b[..., 1] - a[..., 1], 1.0)
-    x_at = a[..., 0] + (p[..., 1] - a[..., 1]) * (b[..., 0] - a[..., 0]) / dy
-    return (straddle & (p[..., 0] < x_at)).sum(-1) % 2 == 1
-
-
-def points_polygon_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Distance (N,) from points to the boundary of a (possibly concave) polygon."""
-    p = np.asarray(points, dtype=np.float64)[:, None]
-    return point_segment_distance(p, poly[None], np.roll(poly, -1, axis=0)[None]).min(-1)
-
-
-def signed_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Signed distance (N,) to a polygon: negative inside, positive outside."""
-    d = points_polygon_distance(points, poly)
-    return np.where(points_in_polygon(points, poly), -d, d)
-
-
-def inradius(poly: np.ndarray, step: float = 0.0015) -> float:
-    """Approximate radius of the largest circle inside a polygon (grid search)."""
-    lo, hi = poly.min(0), poly.max(0)
-    xs = np.arange(lo[0], hi[0] + step, step)
-    ys = np.arange(lo[1], hi[1] + step, step)
-    g = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
-    g = g[points_in_polygon(g, poly)]
-    return float(points_polygon_distance(g, poly).max()) if len(g) else 0.0
-
-
-def _segments(poly: np.ndarray, closed: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    return (poly, np.roll(poly, -1, axis=0)) if closed else (poly[:-1], poly[1:])
-
-
-def _segment_intersections(a0, a1, b0, b1):
-    """Proper intersections of segments a (n) and b (m): (i, j, s, t) with points a0 + s (a1 - a0)."""
-    da, db = a1 - a0, b1 - b0
-    den = _cross(da[:, None], db[None])
-    r = b0[None] - a0[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = _cross(r, db[None]) / den
-        t = _cross(r, da[:, None]) / den
-    hit = (np.abs(den) > 1e-18) & (s >= 0) & (s < 1) & (t >= 0) & (t < 1)
-    i, j = np.nonzero(hit)
-    return i, j, s[i, j], t[i, j]
-
-
-def segments_min_distance(a0, a1, b0, b1) -> float:
-    """Smallest distance between two sets of segments (0 if any pair intersects)."""
-    if len(_segment_intersections(a0, a1, b0, b1)[0]):
-        return 0.0
-
-    def pt_seg(p, s0, s1):
-        return point_segment_distance(p[:, None], s0[None], s1[None]).min()
-
-    return float(min(pt_seg(a0, b0, b1), pt_seg(b0, a0, a1)))
-
-
-def polygon_is_simple(poly: np.ndarray) -> bool:
-    """No two non-adjacent edges of the closed polygon intersect."""
-    a0, a1 = _segments(poly)
-    n = len(poly)
-    i, j, _, _ = _segment_intersections(a0, a1, a0, a1)
-    bad = (i != j) & ((i - j) % n != 1) & ((j - i) % n != 1)
-    return not bad.any()
-
-
-def offset_polygon(poly: np.ndarray, delta: float) -> np.ndarray:
-    """Mitred inward offset of a CCW polygon by ``delta`` (small against the polygon's size).
-
-    Every edge moves ``delta`` along its inward normal; consecutive offset edges meet at their
-    lines' intersection. An edge that the offset reverses (a short edge next to an acute corner)
-    is dropped and its neighbours are intersected instead, until no edge is reversed."""
-    p0 = np.asarray(poly, dtype=np.float64)
-    d = np.roll(p0, -1, axis=0) - p0
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    nrm = np.stack([-d[:, 1], d[:, 0]], -1)
-    base = p0 + delta * nrm  # a point on each offset edge's line
-    keep = list(range(len(p0)))
-
-    def vertices(ids):
-        out = []
-        for k, i in enumerate(ids):
-            h = ids[k - 1]  # edge before vertex i
-            den = _cross(d[h], d[i])
-            if abs(den) < 1e-9:
-                out.append(p0[i] + delta * nrm[i])
-            else:
-                t = _cross(base[i] - base[h], d[i]) / den
-                out.append(base[h] + t * d[h])
-        return np.asarray(out)
-
-    while True:
-        v = vertices(keep)
-        e = np.roll(v, -1, axis=0) - v
-        rev = [k for k, i in enumerate(keep) if float(e[k] @ d[i]) <= 0.0]
-        if not rev or len(keep) - len(rev) < 3:
-            return v
-        drop = set(rev)
-        keep = [i for k, i in enumerate(keep) if k not in drop]
-
-
-def clean_polygon(poly: np.ndarray, min_edge: float = 2e-4) -> np.ndarray:
-    """Drop vertices closer than ``min_edge`` to the previous kept one (and a duplicate closing point)."""
-    keep = [poly[0]]
-    for p in poly[1:]:
-        if np.linalg.norm(p - keep[-1]) >= min_edge:
-            keep.append(p)
-    while len(keep) > 3 and np.linalg.norm(keep[-1] - keep[0]) < min_edge:
-        keep.pop()
-    return np.asarray(keep)
-
-
-def triangulate_polygon(poly: np.ndarray) -> np.ndarray:
-    """Ear-clipping triangulation (F, 3) of a simple CCW polygon (indices into ``poly``)."""
-    idx = list(range(len(poly)))
-    tris = []
-    guard = 0
-    while len(idx) > 3:
-        n = len(idx)
-        found = False
-        for k in range(n):
-            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % n]
-            a, b, c = poly[i0], poly[i1], poly[i2]
-            if _cross(b - a, c - b) <= 1e-14:
-                continue  # reflex or flat vertex
-            others = np.array([j for j in idx if j not in (i0, i1, i2)])
-            if len(others):
-                p = poly[others]
-                d1 = _cross(b - a, p - a)
-                d2 = _cross(c - b, p - b)
-                d3 = _cross(a - c, p - c)
-                if ((d1 >= -1e-14) & (d2 >= -1e-14) & (d3 >= -1e-14)).any():
-                    continue
-            tris.append((i0, i1, i2))
-            del idx[k]
-            found = True
-            break
-        guard += 1
-        if not found or guard > 10 * len(poly):
-            raise ValueError("polygon could not be triangulated (not simple?)")
-    tris.append(tuple(idx))
-    return np.asarray(tris, dtype=np.int64)
-
-
+# ------------------------------------------------------------------------------------ meshes
 def prism_mesh(poly: np.ndarray, height: float) -> trimesh.Trimesh:
     """Closed prism over a simple CCW polygon, from z = -height/2 to +height/2."""
     n = len(poly)
@@ -560,7 +413,7 @@ def _crossings(curves: list[np.ndarray], p: IrregularParams):
     crossings = []
     for i, j in ((0, 1), (0, 2), (1, 2)):
         ci, cj = curves[i], curves[j]
-        si, sj, s, t = _segment_intersections(ci[:-1], ci[1:], cj[:-1], cj[1:])
+        si, sj, s, t = segment_intersections(ci[:-1], ci[1:], cj[:-1], cj[1:])
         if len(si) != 1:
             raise LayoutRejected(f"curves {i} and {j} cross {len(si)} times")
         q = ci[si[0]] + s[0] * (ci[si[0] + 1] - ci[si[0]])
@@ -663,7 +516,7 @@ def _kerf_polygons(faces_sorted: list[np.ndarray], p: IrregularParams) -> list[n
         polys.append(q)
     for i in range(NUM_PIECES):
         for j in range(i + 1, NUM_PIECES):
-            d = segments_min_distance(*_segments(polys[i]), *_segments(polys[j]))
+            d = segments_min_distance(*polygon_segments(polys[i]), *polygon_segments(polys[j]))
             if d < 0.999 * p.kerf:
                 raise LayoutRejected("pieces closer than the kerf")
     return polys
@@ -709,24 +562,7 @@ def run_coacd(mesh: trimesh.Trimesh, params: CoacdParams) -> list[tuple[np.ndarr
 
 def hull_footprints(hulls) -> list[np.ndarray]:
     """2D convex outlines (CCW) of hulls' vertices."""
-    return [_convex_hull_2d(v[:, :2]) for v, _ in hulls]
-
-
-def _convex_hull_2d(pts: np.ndarray) -> np.ndarray:
-    pts = np.unique(np.round(pts, 12), axis=0)
-    if len(pts) < 3:
-        return pts
-
-    def half(points):
-        h = []
-        for q in points:
-            while len(h) >= 2 and _cross(h[-1] - h[-2], q - h[-2]) <= 0:
-                h.pop()
-            h.append(q)
-        return h
-
-    lower, upper = half(pts), half(pts[::-1])
-    return np.asarray(lower[:-1] + upper[:-1])
+    return [convex_hull_2d(v[:, :2]) for v, _ in hulls]
 
 
 def _hull_excess(hulls, poly_local: np.ndarray, step: float = 0.0005) -> float:
@@ -734,7 +570,7 @@ def _hull_excess(hulls, poly_local: np.ndarray, step: float = 0.0005) -> float:
     hulls' vertices lie on the piece; their edges bridge its concave stretches)."""
     worst = 0.0
     for fp in hull_footprints(hulls):
-        a, b = _segments(fp)
+        a, b = polygon_segments(fp)
         n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step)).astype(int)
         pts = np.concatenate(
             [a[i] + np.linspace(0, 1, n[i], endpoint=False)[:, None] * (b[i] - a[i]) for i in range(len(a))]
@@ -757,7 +593,7 @@ def _hull_clearances(pieces: list[IrregularPiece]) -> dict[tuple[int, int], floa
                     if box_gap > 0.01:
                         best = min(best, float(box_gap))
                         continue
-                    d = segments_min_distance(*_segments(a), *_segments(b))
+                    d = segments_min_distance(*polygon_segments(a), *polygon_segments(b))
                     if d == 0.0 or points_in_polygon(a[:1], b)[0] or points_in_polygon(b[:1], a)[0]:
                         d = 0.0
                     best = min(best, d)

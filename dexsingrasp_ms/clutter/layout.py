@@ -99,7 +99,7 @@ def side_piece_types(xy, types):
     ``xy`` (B, m, 2) neighbour centres relative to the target, ``types`` (B, m) with -1 on unused
     slots. A side piece is the neighbour whose centre's bearing from the target is nearest the
     direction (0 for +x, pi for -x); -1 where a layout has no neighbour. These are the pieces the
-    scripted controller's presses must tip before its grasp (``docs/teacher_training.md``, "The R-n
+    scripted controller's presses must tip before its grasp (``docs/notes/teacher_training.md``, "The R-n
     teachers: the demonstrator's reach")."""
     import torch
 

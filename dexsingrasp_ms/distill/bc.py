@@ -8,7 +8,7 @@ an output folder that already has ``last.pt`` resumes from it (weights, optimize
 
 A student checkpoint embeds the frozen encoder (``encoder`` / ``encoder_config``), so it alone is
 enough to act: the env loads the encoder from it (``student_encoder=PATH``) and the policy the
-network (:mod:`dexsingrasp_ms.distill.policy`).
+network (:mod:`dexsingrasp_ms.policies.student`).
 """
 
 from __future__ import annotations
@@ -21,14 +21,12 @@ from dataclasses import asdict, dataclass, field
 
 import torch
 
+from dexsingrasp_ms.cloud_encoder import load_encoder
 from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset, trajectory_batch
-from dexsingrasp_ms.distill.networks import build_student
-from dexsingrasp_ms.distill.pretrain import load_encoder
 from dexsingrasp_ms.envs.observation import STUDENT_DIM, STUDENT_STATE_PIECES
-from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
-
-CHECKPOINT_KIND = "dexsingrasp_student"
-FORMAT_VERSION = 1
+from dexsingrasp_ms.io_utils import torch_save_atomic
+from dexsingrasp_ms.policies.student import CHECKPOINT_KIND, FORMAT_VERSION, load_student_checkpoint
+from dexsingrasp_ms.policies.student_networks import build_student
 
 
 @dataclass
@@ -81,34 +79,14 @@ def evaluate_mse(model, ds: StudentDataset, idx: list[int], batch: int, device) 
     return total / max(steps, 1)
 
 
-def load_student_checkpoint(path: str, device="cpu") -> dict:
-    """A student checkpoint, checked. Missing: FileNotFoundError; unreadable / not a student:
-    ValueError (both name the file)."""
-    ckpt = load_torch_file(path, map_location=device, weights_only=True)
-    if not isinstance(ckpt, dict) or ckpt.get("kind") != CHECKPOINT_KIND:
-        raise ValueError(f"{path} is not a dexsingrasp_ms student checkpoint (kind {CHECKPOINT_KIND!r})")
-    if ckpt.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: student checkpoint format {ckpt.get('format_version')!r}, expected {FORMAT_VERSION}")
-    return ckpt
-
-
 def student_checkpoint(model, network: str, encoder, encoder_path, extra: dict | None = None) -> dict:
-    """The dict a student checkpoint holds: what :class:`~dexsingrasp_ms.distill.policy.StudentPolicy` and the env's
+    """The dict a student checkpoint holds: what :class:`~dexsingrasp_ms.policies.student.StudentPolicy` and the env's
     ``student_encoder=PATH`` read (network, weights, the frozen encoder) plus ``extra`` (training state, provenance)."""
     return dict(
         kind=CHECKPOINT_KIND, format_version=FORMAT_VERSION, network=network, network_config=model.config,
         model=model.state_dict(), encoder=encoder.state_dict(), encoder_config=encoder.config,
         encoder_path=str(encoder_path), student_state_pieces=STUDENT_STATE_PIECES, **(extra or {}),
     )  # fmt: skip
-
-
-def model_from_checkpoint(ckpt: dict, path: str = "<checkpoint>"):
-    model = build_student(ckpt["network"], **ckpt["network_config"])
-    try:
-        model.load_state_dict(ckpt["model"])
-    except RuntimeError as e:
-        raise ValueError(f"student checkpoint {path} does not match the network it describes: {e}") from e
-    return model
 
 
 def train_student(

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from dexsingrasp_ms import seeds
 from dexsingrasp_ms.distill import trajectories as tj
 from dexsingrasp_ms.io_utils import write_json_atomic
 from dexsingrasp_ms.tasks import env_id, normalize_task, task_spec, uses_split
@@ -53,7 +54,7 @@ class CollectConfig:
     """per-task policy specs that override ``dense_teacher`` / ``random_teacher`` (e.g. ``{"D4":
     "ckpt:checkpoints/teacher_D4.pt"}``: a curriculum's last teacher may have forgotten the first tasks)."""
     keep_failures: bool = False
-    seed_offset: int = 100_000
+    seed_offset: int = seeds.STUDENT_COLLECTION
     chunk_size: int = 10
     max_attempts_factor: float = 5.0
     """give up on a task after ``ceil(factor * target)`` attempts (a weak teacher)."""
@@ -141,7 +142,7 @@ def make_collection_env(task: str, cfg: CollectConfig, hand_kwargs: dict | None 
     import gymnasium as gym
     from mani_skill.utils.gym_utils import find_max_episode_steps_value
 
-    import dexsingrasp_ms  # noqa: F401
+    import dexsingrasp_ms.envs  # noqa: F401  (registers the tasks)
 
     kwargs = dict(
         obs_mode="pointcloud",
@@ -282,7 +283,7 @@ def _check_settings(cfg: CollectConfig) -> None:
 
 def collect(cfg: CollectConfig, log=print) -> dict:
     """Collect (or resume collecting) teacher data; returns per-task counts and success rates."""
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
 
     targets = episode_targets(cfg.episodes, cfg.mix)
     if cfg.chunk_size < 1:
@@ -293,7 +294,7 @@ def collect(cfg: CollectConfig, log=print) -> dict:
     if cfg.learner is not None:
         if not 0.0 <= cfg.beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {cfg.beta}")
-        from dexsingrasp_ms.distill.policy import StudentPolicy
+        from dexsingrasp_ms.policies.student import StudentPolicy
 
         learner = StudentPolicy(cfg.learner)
     check_route(learner, cfg.learner_route)
@@ -373,15 +374,15 @@ def _collect_attempts(job: tuple[str, list[int]], cfg: CollectConfig, cwd: str):
     """Run the attempts ``job = (task, attempts)`` here (what each Ray task of :func:`collect_on_ray`
     runs): ``(env_info, [(attempt, success, Episode if kept else None), ...])``."""
     task, attempts = job
-    from dexsingrasp_ms.cluster import enter_driver_cwd
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.ray_jobs import enter_driver_cwd
 
     enter_driver_cwd(cwd)
     spec = teacher_spec(cfg, task)
     teacher = make_policy(spec, 1)
     learner = None
     if cfg.learner is not None:
-        from dexsingrasp_ms.distill.policy import StudentPolicy
+        from dexsingrasp_ms.policies.student import StudentPolicy
 
         learner = StudentPolicy(cfg.learner)
     check_route(learner, cfg.learner_route)
@@ -407,8 +408,8 @@ def collect_on_ray(cfg: CollectConfig, address: str | None = None, max_retries: 
     flight). Chunks are taken in attempt order and the one that reaches a task's target is cut at
     that attempt, so the files are the ones :func:`collect` writes; the collection resumes from the
     same chunk files either way. A chunk whose worker dies is re-run by Ray."""
-    from dexsingrasp_ms.cluster import init_ray
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.ray_jobs import init_ray
 
     targets = episode_targets(cfg.episodes, cfg.mix)
     if cfg.chunk_size < 1:
@@ -418,7 +419,7 @@ def collect_on_ray(cfg: CollectConfig, address: str | None = None, max_retries: 
     if cfg.learner is not None and not 0.0 <= cfg.beta <= 1.0:
         raise ValueError(f"beta must be in [0, 1], got {cfg.beta}")
     if cfg.learner_route is not None:
-        from dexsingrasp_ms.distill.policy import StudentPolicy
+        from dexsingrasp_ms.policies.student import StudentPolicy
 
         check_route(StudentPolicy(cfg.learner) if cfg.learner is not None else None, cfg.learner_route)
     os.makedirs(cfg.out_dir, exist_ok=True)
@@ -433,7 +434,7 @@ def collect_on_ray(cfg: CollectConfig, address: str | None = None, max_retries: 
 
 
 def _collect_task_on_ray(remote, task: str, target: int, cfg: CollectConfig, t0: float, log) -> dict:
-    from dexsingrasp_ms.cluster import run_jobs
+    from dexsingrasp_ms.ray_jobs import run_jobs
 
     task_dir = os.path.join(cfg.out_dir, task)
     attempt, kept, _ = task_progress(task_dir, task)

@@ -4,13 +4,13 @@ Behaviour cloning of teacher episodes alone leaves the student on states the tea
 within a few dozen steps, where it was never labelled. DAgger (Ross et al., 2011) fixes that by
 aggregation: round 0 is the teacher's own episodes (with DART action noise, Laskey et al., 2017);
 round ``r >= 1`` is driven by the student of round ``r - 1``, the teacher's action executed instead
-at each step with probability ``beta_r`` (:func:`~dexsingrasp_ms.rl.dapg.dagger_beta`), and every
+at each step with probability ``beta_r`` (:func:`~dexsingrasp_ms.rl.behaviour_cloning.dagger_beta`), and every
 step of every episode, failed ones included, is labelled with the teacher's mean action on the
 privileged 168-D state the env returns beside the student's observation. After each round a
 fresh student is fitted on all rounds so far.
 
 Each task has its own teacher (``teachers``): a curriculum's last teacher can forget the first
-tasks (the D-8 teacher solves 20% of D-4 on train seeds; the D-4 teacher 95%).
+tasks (docs/notes/student_dagger.md).
 
 Run layout (``out_dir``)::
 
@@ -37,6 +37,8 @@ from dataclasses import asdict, dataclass, field
 
 import torch
 
+from dexsingrasp_ms import seeds
+from dexsingrasp_ms.cloud_encoder import load_encoder
 from dexsingrasp_ms.distill import trajectories as tj
 from dexsingrasp_ms.distill.bc import student_checkpoint
 from dexsingrasp_ms.distill.collect import (
@@ -48,11 +50,12 @@ from dexsingrasp_ms.distill.collect import (
     teacher_spec,
 )
 from dexsingrasp_ms.distill.dataset import StudentDataset, build_student_dataset, load_clouds
-from dexsingrasp_ms.distill.networks import build_student
-from dexsingrasp_ms.distill.pretrain import PretrainConfig, load_encoder, pretrain_autoencoder
+from dexsingrasp_ms.distill.pretrain import PretrainConfig, pretrain_autoencoder
 from dexsingrasp_ms.envs.observation import STUDENT_DIM
 from dexsingrasp_ms.io_utils import copy_atomic, torch_save_atomic, write_json_atomic
-from dexsingrasp_ms.rl import dapg
+from dexsingrasp_ms.policies.student_networks import build_student
+from dexsingrasp_ms.rl import behaviour_cloning as bcl
+from dexsingrasp_ms.tasks import RANDOM_TASKS
 
 
 @dataclass
@@ -75,8 +78,8 @@ class DaggerConfig:
     beta0: float = 0.5
     beta_decay: float = 0.0
     """round r >= 1 executes the teacher with probability beta0 * beta_decay^(r-1)."""
-    seed_offset: int = 200_000
-    round_seed_stride: int = 10_000
+    seed_offset: int = seeds.DAGGER
+    round_seed_stride: int = seeds.ROUND_STRIDE
     chunk_size: int = 10
     encoder: str | None = None
     """a pre-trained encoder checkpoint; None: pre-train one on round 0's clouds."""
@@ -110,13 +113,16 @@ class DaggerConfig:
                 f"({self.max_attempts()}): rounds would share seeds"
             )
         episode_targets(max(self.round0_episodes, self.round_episodes), self.mix)  # checks the mix
+        kept = os.path.isfile(os.path.join(self.out_dir, "encoder.pt"))  # (a resumed run keeps its copy)
+        if self.encoder is not None and not kept and not os.path.isfile(self.encoder):  # (fail now, not after round 0)
+            raise FileNotFoundError(f"encoder checkpoint {self.encoder!r} does not exist")
 
     def max_attempts(self) -> int:
         """The most attempts a round's collection may use (the collector's give-up factor)."""
         return math.ceil(CollectConfig.max_attempts_factor * max(self.round0_episodes, self.round_episodes))
 
     def beta(self, r: int) -> float:
-        return dapg.dagger_beta(r, self.beta0, self.beta_decay)
+        return bcl.dagger_beta(r, self.beta0, self.beta_decay)
 
     def round_dir(self, r: int) -> str:
         return os.path.join(self.out_dir, "rounds", f"round_{r:03d}")
@@ -144,7 +150,7 @@ class DaggerConfig:
 
 
 #: ``scripts/train_dagger.py --preset NAME``: the D-n student (the default, ``checkpoints/student.pt``) and an
-#: R-n student (not shipped: docs/student_dagger.md): R-4 / R-6 / R-8 in the paper's shares (1 : 2 : 2), each
+#: R-n student (not shipped: docs/notes/student_dagger.md): R-4 / R-6 / R-8 in the paper's shares (1 : 2 : 2), each
 #: labelled by its shipped teacher, which runs with the rotation action on, so this student runs on that palm too;
 #: it starts from the D-n student's encoder (end-to-end fine-tuned on D-n clouds) instead of pre-training one.
 PRESETS = {
@@ -152,10 +158,10 @@ PRESETS = {
     "random": DaggerConfig(
         out_dir=os.path.join("runs", "student_R"),
         mix={"R4": 1.0, "R6": 2.0, "R8": 2.0},
-        teachers={t: f"ckpt:checkpoints/teacher_{t}.pt" for t in ("R4", "R6", "R8")},
+        teachers={t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM_TASKS},
         round0_episodes=150,
         round_episodes=120,
-        seed_offset=300_000,
+        seed_offset=seeds.DAGGER_RANDOM,
         encoder=os.path.join("checkpoints", "student.pt"),
     ),
 }
@@ -165,7 +171,7 @@ def mix_hand_kwargs(cfg: DaggerConfig) -> dict:
     """The hand options (:func:`~dexsingrasp_ms.distill.collect.hand_kwargs_of`) the mix's teachers share: the
     student is collected, recorded and evaluated on them. ValueError where two tasks' teachers need different
     ones (the D-n teachers' palm without rotation, the R-n teachers' with it): distil those into two students."""
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
     from dexsingrasp_ms.tasks import normalize_task
 
     ccfg = cfg.collect_config(0)
@@ -222,7 +228,7 @@ def fit_student(
     opt = torch.optim.Adam(model.parameters(), lr=cfg.bc_lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     model.train()
-    loss = dapg.fit_bc(model, model, obs, label, cfg.bc_steps, opt, cfg.bc_batch, cfg.bc_lr, cfg.bc_ema, gen, sample)
+    loss = bcl.fit_bc(model, model, obs, label, cfg.bc_steps, opt, cfg.bc_batch, cfg.bc_lr, cfg.bc_ema, gen, sample)
     model.eval()
     ckpt = student_checkpoint(model, "mlp", encoder, encoder_path, dict(extra, bc_loss=loss, steps=int(len(obs))))
     return ckpt, loss

@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from dexsingrasp_ms import scene_config as sc
+from dexsingrasp_ms.cloud_encoder import encode_clouds
 from dexsingrasp_ms.distill import trajectories as tj
-from dexsingrasp_ms.distill.pretrain import encode_clouds
 from dexsingrasp_ms.envs.observation import STUDENT_DIM, STUDENT_STATE_DIM
 
 

@@ -8,7 +8,7 @@ a trained student on its DAgger rounds' labelled steps in one of two arms with t
   encoder and the policy together (separate learning rates);
 * ``end_to_end=False``: the encoder stays frozen, only the policy trains (the control arm).
 
-Both use :func:`dexsingrasp_ms.rl.dapg.fit_bc` (cosine lr, weight EMA): its minibatches are step
+Both use :func:`dexsingrasp_ms.rl.behaviour_cloning.fit_bc` (cosine lr, weight EMA): its minibatches are step
 *indices*, which the prediction function turns into (student state, cloud) pairs. The output is
 a regular student checkpoint whose embedded encoder is the trained one, so ``student:PATH`` and
 the env's ``student_encoder=PATH`` use it unchanged. ``scripts/finetune_student.py`` is the command line.
@@ -22,11 +22,12 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from dexsingrasp_ms.distill.bc import load_student_checkpoint, model_from_checkpoint, student_checkpoint
+from dexsingrasp_ms.cloud_encoder import PointNetEncoder
+from dexsingrasp_ms.distill.bc import student_checkpoint
 from dexsingrasp_ms.distill.dataset import load_cloud_steps
-from dexsingrasp_ms.distill.encoder import PointNetEncoder
 from dexsingrasp_ms.io_utils import torch_save_atomic
-from dexsingrasp_ms.rl import dapg
+from dexsingrasp_ms.policies.student import load_student_checkpoint, model_from_checkpoint
+from dexsingrasp_ms.rl import behaviour_cloning as bcl
 
 
 @dataclass
@@ -88,7 +89,7 @@ def finetune_student(cfg: FinetuneConfig, log=print) -> dict:
         if (step + 1) % every == 0 or step + 1 == cfg.steps:
             log(f"[finetune] step {step + 1}/{cfg.steps}: loss {float(loss):.4f}, {time.time() - t0:.0f} s")
 
-    loss = dapg.fit_bc(both, predict, index, labels, cfg.steps, opt, cfg.batch, cfg.lr, cfg.ema, gen, on_step=report)
+    loss = bcl.fit_bc(both, predict, index, labels, cfg.steps, opt, cfg.batch, cfg.lr, cfg.ema, gen, on_step=report)
     model.eval()
     encoder.eval().requires_grad_(False)
     extra = dict(finetune=asdict(cfg), bc_loss=loss, steps=int(len(state)), finetuned_from=cfg.student)

@@ -1,7 +1,8 @@
-"""Pre-training of the point-cloud autoencoder and loading of the frozen encoder.
+"""Pre-training of the point-cloud autoencoder.
 
 :func:`pretrain_autoencoder` trains a :class:`PointCloudAutoencoder` on a tensor of clouds with Adam on the Chamfer
-loss, checkpointing atomically and resuming from its own checkpoint. :func:`load_encoder` rebuilds the frozen
+loss, checkpointing atomically and resuming from its own checkpoint. :func:`dexsingrasp_ms.cloud_encoder.load_encoder`
+rebuilds the frozen
 :class:`PointNetEncoder` from such a checkpoint, or from any checkpoint dict with ``"encoder"`` and
 ``"encoder_config"`` keys (e.g. a student checkpoint that embeds its encoder).
 
@@ -19,13 +20,11 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from dexsingrasp_ms import scene_config as sc
-from dexsingrasp_ms.distill.encoder import PointCloudAutoencoder, PointNetEncoder
+from dexsingrasp_ms.cloud_encoder import PointCloudAutoencoder
 from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
 
 CHECKPOINT_KIND = "pointnet_autoencoder"
@@ -97,53 +96,16 @@ def pretrain_autoencoder(
 
     start, history = 0, []
     if resume and out_path.exists():
-        ckpt = load_torch_file(out_path, device, weights_only=True)
-        if ckpt.get("kind") != CHECKPOINT_KIND or ckpt.get("num_points") != num_points:
-            raise ValueError(
-                f"cannot resume from {out_path}: kind={ckpt.get('kind')!r}, num_points={ckpt.get('num_points')!r} "
-                f"(expected {CHECKPOINT_KIND!r}, {num_points})"
-            )
-        try:
-            model.encoder.load_state_dict(ckpt["encoder"])
-            model.decoder.load_state_dict(ckpt["decoder"])
-            optim.load_state_dict(ckpt["optimizer"])
-            gen.set_state(ckpt["rng"])
-        except (KeyError, RuntimeError, ValueError, TypeError) as e:
-            raise ValueError(f"cannot resume from {out_path}: {type(e).__name__}: {e}") from e
-        start, history = int(ckpt["epoch"]), list(ckpt.get("history", []))
+        start, history = _resume(out_path, model, optim, gen, num_points, device)
         log(f"resuming autoencoder pre-training from {out_path} at epoch {start}/{cfg.epochs}")
 
     def save(epoch: int) -> None:
-        torch_save_atomic(
-            {
-                "kind": CHECKPOINT_KIND,
-                "format_version": FORMAT_VERSION,
-                "encoder_config": dict(model.encoder.config),
-                "num_points": num_points,
-                "encoder": model.encoder.state_dict(),
-                "decoder": model.decoder.state_dict(),
-                "optimizer": optim.state_dict(),
-                "epoch": epoch,
-                "history": history,
-                "rng": gen.get_state(),
-                "config": asdict(cfg),
-            },
-            out_path,
-        )
+        _save(out_path, model, optim, gen, epoch, history, cfg)
 
     bar = tqdm(range(start, cfg.epochs), initial=start, total=cfg.epochs, disable=not progress, unit="epoch")
     bar.set_description("pretrain autoencoder")
     for epoch in bar:
-        model.train()
-        total = 0.0
-        for idx in torch.randperm(len(train), generator=gen).split(cfg.batch_size):
-            batch = train[idx.to(device)]
-            loss = model.loss(batch)
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            optim.step()
-            total += float(loss.detach()) * len(batch)
-        train_cd = total / len(train)
+        train_cd = _train_epoch(model, optim, train, cfg.batch_size, gen)
         val_cd = _evaluate(model, val, cfg.batch_size) if len(val) else None
         if not math.isfinite(train_cd):
             raise FloatingPointError(f"autoencoder pre-training diverged at epoch {epoch + 1} (loss {train_cd})")
@@ -171,30 +133,53 @@ def pretrain_autoencoder(
     return summary
 
 
-def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") -> PointNetEncoder:
-    """The frozen (eval mode, ``requires_grad_(False)``) encoder stored in ``path``.
-
-    Accepts an autoencoder checkpoint of :func:`pretrain_autoencoder` or any checkpoint dict with ``"encoder"``
-    (state_dict) and ``"encoder_config"`` (PointNetEncoder kwargs). Missing file: FileNotFoundError; unreadable,
-    truncated, not a dict, missing keys or mismatching shapes: ValueError. Both name ``path``.
-    """
+def _resume(path: Path, model: PointCloudAutoencoder, optim, gen: torch.Generator, num_points: int, device):
+    """Restore a pre-training checkpoint into ``model``, ``optim`` and ``gen``; returns (epoch, history)."""
     ckpt = load_torch_file(path, device, weights_only=True)
-    missing = [k for k in ("encoder", "encoder_config") if k not in ckpt]
-    if missing:
-        raise ValueError(f"checkpoint file {path} has no encoder (missing keys {missing})")
+    if ckpt.get("kind") != CHECKPOINT_KIND or ckpt.get("num_points") != num_points:
+        raise ValueError(
+            f"cannot resume from {path}: kind={ckpt.get('kind')!r}, num_points={ckpt.get('num_points')!r} "
+            f"(expected {CHECKPOINT_KIND!r}, {num_points})"
+        )
     try:
-        encoder = PointNetEncoder(**ckpt["encoder_config"])
-        encoder.load_state_dict(ckpt["encoder"])
-    except (TypeError, RuntimeError, ValueError, KeyError, AttributeError) as e:
-        raise ValueError(f"checkpoint file {path} holds an invalid encoder: {type(e).__name__}: {e}") from e
-    return encoder.to(device).eval().requires_grad_(False)
+        model.encoder.load_state_dict(ckpt["encoder"])
+        model.decoder.load_state_dict(ckpt["decoder"])
+        optim.load_state_dict(ckpt["optimizer"])
+        gen.set_state(ckpt["rng"])
+    except (KeyError, RuntimeError, ValueError, TypeError) as e:
+        raise ValueError(f"cannot resume from {path}: {type(e).__name__}: {e}") from e
+    return int(ckpt["epoch"]), list(ckpt.get("history", []))
 
 
-@torch.no_grad()
-def encode_clouds(encoder, clouds: np.ndarray | torch.Tensor, batch_size: int = 256) -> torch.Tensor:
-    """(T, 128) features of clouds (T, N, 3) (world frame, any float dtype, on the encoder's device)
-    by the frozen encoder, measured from the table top: the one place the student's feature is
-    computed, for training data and for the env's ``student_encoder`` observation alike."""
-    x = torch.as_tensor(clouds).to(torch.float32)
-    x = x - x.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT])
-    return torch.cat([encoder(x[i : i + batch_size]) for i in range(0, len(x), batch_size)])
+def _save(path: Path, model: PointCloudAutoencoder, optim, gen: torch.Generator, epoch: int, history: list,
+          cfg: PretrainConfig) -> None:  # fmt: skip
+    torch_save_atomic(
+        {
+            "kind": CHECKPOINT_KIND,
+            "format_version": FORMAT_VERSION,
+            "encoder_config": dict(model.encoder.config),
+            "num_points": model.num_points,
+            "encoder": model.encoder.state_dict(),
+            "decoder": model.decoder.state_dict(),
+            "optimizer": optim.state_dict(),
+            "epoch": epoch,
+            "history": history,
+            "rng": gen.get_state(),
+            "config": asdict(cfg),
+        },
+        path,
+    )
+
+
+def _train_epoch(model: PointCloudAutoencoder, optim, train: Tensor, batch_size: int, gen: torch.Generator) -> float:
+    """One shuffled pass over ``train``; returns the mean Chamfer loss."""
+    model.train()
+    total = 0.0
+    for idx in torch.randperm(len(train), generator=gen).split(batch_size):
+        batch = train[idx.to(train.device)]
+        loss = model.loss(batch)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        total += float(loss.detach()) * len(batch)
+    return total / len(train)

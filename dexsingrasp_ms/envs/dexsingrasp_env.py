@@ -37,7 +37,7 @@ student observation, computed by the same code for data, evaluation and deployme
 ``privileged_state=True`` adds the teacher's 168-D vector as ``obs["state"]`` (data collection).
 
 **Reproducibility.** On ``physx_cpu`` a seeded ``reset(seed=s)`` rebuilds the scene (ManiSkill's
-``reconfigure``, ~0.4 s), so seed ``s`` gives the same episode whatever ran before: PhysX keeps
+``reconfigure``; its cost: docs/environment.md), so seed ``s`` gives the same episode whatever ran before: PhysX keeps
 contact state across pose-only resets (the same seed and actions after another episode match
 bit for bit until the first finger contact, then drift apart), and neither waking, re-adding the
 bodies nor PhysX's enhanced determinism clears it. ``rebuild_on_seeded_reset=False`` keeps
@@ -157,7 +157,7 @@ class DexSinGraspEnv(BaseEnv):
         self.student_encoder_path = student_encoder
         self._student_encoder = None
         if student_encoder is not None:
-            from dexsingrasp_ms.distill.pretrain import load_encoder
+            from dexsingrasp_ms.cloud_encoder import load_encoder
 
             self._student_encoder = load_encoder(student_encoder)  # errors name the file
         self.layout = layout
@@ -173,6 +173,7 @@ class DexSinGraspEnv(BaseEnv):
             if unknown:
                 raise ValueError(f"unknown domain_randomization keys {sorted(unknown)}; known: {sorted(self.dr)}")
             self.dr.update(domain_randomization)
+        self.dr.update(dr_physics.check_noises(self.dr))
         self._physics_ranges = dr_physics.check_ranges(self.dr)
         self.physics_draws: dict[str, torch.Tensor] = {}
         if isinstance(num_points, bool) or not isinstance(num_points, (int, np.integer)) or num_points < 1:
@@ -760,7 +761,7 @@ class DexSinGraspEnv(BaseEnv):
 
     def student_feature(self, xyz: torch.Tensor) -> torch.Tensor:
         """(B, 128) feature of clouds (B, N, 3) from the frozen ``student_encoder``."""
-        from dexsingrasp_ms.distill.pretrain import encode_clouds
+        from dexsingrasp_ms.cloud_encoder import encode_clouds
 
         enc = self._student_encoder
         if next(enc.parameters()).device != xyz.device:

@@ -36,6 +36,24 @@ PAPER_PHYSICS_DR: dict[str, tuple[float, float]] = {
     "joint_damping_scale": (0.75, 1.25),
 }
 PHYSICS_KEYS = tuple(PAPER_PHYSICS_DR)
+#: the pose noises (uniform half-widths, m / rad; 0: off)
+NOISE_KEYS = ("object_pos_noise", "object_yaw_noise", "hand_pos_noise")
+
+
+def check_noises(dr: Mapping) -> dict[str, float]:
+    """The pose-noise entries of ``dr`` as floats; a value that is not a finite number >= 0 raises ValueError
+    naming the key."""
+    out = {}
+    for key in NOISE_KEYS:
+        value = dr.get(key, 0.0)
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"domain_randomization[{key!r}] must be a number >= 0, got {value!r}") from None
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"domain_randomization[{key!r}] must be a number >= 0, got {value!r}")
+        out[key] = v
+    return out
 
 
 def check_ranges(dr: Mapping) -> dict[str, tuple[float, float] | None]:

@@ -4,7 +4,6 @@
 (:func:`write_reports`). The command line is ``scripts/evaluate.py``.
 """
 
-from dexsingrasp_ms.eval.policies import PolicySpecError, ZeroPolicy, make_policy, policy_label  # noqa: F401
 from dexsingrasp_ms.eval.report import (  # noqa: F401
     bar_plot,
     csv_table,
@@ -23,3 +22,4 @@ from dexsingrasp_ms.eval.runner import (  # noqa: F401
     normalize_task,
     task_unavailable,
 )
+from dexsingrasp_ms.policies.specs import PolicySpecError, ZeroPolicy, make_policy, policy_label  # noqa: F401

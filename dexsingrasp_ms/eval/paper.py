@@ -13,6 +13,8 @@ import csv
 import io
 from dataclasses import dataclass, field
 
+from dexsingrasp_ms.tasks import DENSE_TASKS, RANDOM_TASKS
+
 
 @dataclass(frozen=True)
 class PaperTable:
@@ -25,7 +27,7 @@ class PaperTable:
     """paper row -> AS per task (empty: the paper gives SR only)"""
 
 
-DENSE, RANDOM = ("D4", "D6", "D8"), ("R4", "R6", "R8")
+DENSE, RANDOM = DENSE_TASKS, RANDOM_TASKS
 TABLES = {
     "dense": PaperTable(
         "dense", "Evaluation on dense arrangements", DENSE,
@@ -118,21 +120,21 @@ ROWS: dict[str, list[Row]] = {
             "the R-n stages cloned from scripted-random-turn (rotation action on; 400 demonstrations, RL off), "
             "R-8 warm-started twice from the R-8 stage before, R-4 from the first of these, R-6 from the second, all "
             "on the tight arrangements; their demonstrator is the quarter-turn row below "
-            "(docs/teacher_training.md, \"A quarter turn\")"),
+            "(docs/notes/teacher_training.md, \"A quarter turn\")"),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT_R for t in RANDOM},
             "checkpoints/student_R.pt (point clouds): a turn classifier on the first cloud routes each episode "
             "to the teachers' quarter turn and a student distilled from the R-n teachers (with a DAgger round on "
-            "the layouts it turns), or to checkpoints/student.pt (docs/student_dagger.md, \"The routed student\")"),
+            "the layouts it turns), or to checkpoints/student.pt (docs/notes/student_dagger.md)"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in RANDOM}, "no training"),
         Row("Scripted controller, random (ours)", None, {t: "scripted-random" for t in RANDOM},
             "no training; SingulateGraspParams.for_random(), presses made for the R-n pieces"),
         Row("Scripted controller, quarter turn (ours)", None, {t: "scripted-random-turn" for t in RANDOM},
             "no training; for_random(turn_to_y=True), rotation action on: where a ±x piece lies radially and "
             "both ±y pieces along the target, the palm turns a quarter turn and tips the ±y pieces "
-            "(docs/teacher_training.md, \"A quarter turn\")"),
+            "(docs/notes/teacher_training.md, \"A quarter turn\")"),
         Row("Scripted controller, xArm6 (ours)", None, {t: "scripted-xarm" for t in RANDOM},
             _XARM_NOTE + "; its stiff palm tips pieces the floating palm's ~9 N spring cannot "
-            "(docs/teacher_training.md, \"The R-n pieces on the xArm6\")"),
+            "(docs/notes/teacher_training.md, \"The R-n pieces on the xArm6\")"),
     ],
     "curriculum": [
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
@@ -153,7 +155,7 @@ ROWS: dict[str, list[Row]] = {
         Row("Ours (Teacher, D-8, zero-shot)", "Ours (Teacher, D-8 Finetuned)",
             {"Irregular": "ckpt:checkpoints/teacher_D8.pt"},
             "not fine-tuned on the 200 train instances (no demonstrator yet: at the pieces' density the scripted x "
-            "pinch is within the hand's forces on 37 of these 50, scripts/pinch_reach.py, but none is built)",
+            "pinch is within the hand's forces on 37 of these 50, research/pinch_reach.py, but none is built)",
             missing="the fine-tuning on the 200 train instances"),
         Row("Ours (Student, zero-shot)", "Ours (Student, D-8 Finetuned)", {"Irregular": STUDENT},
             "checkpoints/student.pt, distilled from the D-n teachers, not fine-tuned on irregular clutter",

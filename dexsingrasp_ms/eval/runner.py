@@ -10,7 +10,7 @@ last round are ignored); a round stops once all its envs succeeded (success is l
 needs the first success step). The random (R-n) and irregular tasks use ``split="test"``
 arrangements by default.
 
-On the CPU simulator every round is **reconfigured** (the scene rebuilt, about 0.7 s) by default:
+On the CPU simulator every round is **reconfigured** (the scene rebuilt) by default:
 PhysX keeps contact state across a plain reset, so without it an episode's outcome depends on the
 episodes run before it, and the same seed can end differently. The GPU simulator is not
 reconfigured by default (``reconfigure=True`` forces it).
@@ -30,7 +30,8 @@ from dataclasses import asdict, dataclass, field
 import gymnasium as gym
 import torch
 
-import dexsingrasp_ms  # noqa: F401  (registers the tasks)
+import dexsingrasp_ms.envs  # noqa: F401  (registers the tasks)
+from dexsingrasp_ms import seeds
 from dexsingrasp_ms.eval.report import write_json
 from dexsingrasp_ms.hand_options import check_env
 from dexsingrasp_ms.policies.dexterity import adapt_to_env
@@ -48,7 +49,7 @@ from dexsingrasp_ms.tasks import (  # noqa: F401  (re-exported: the eval layer's
 @dataclass
 class EvalConfig:
     episodes: int = 100
-    seed_offset: int = 0
+    seed_offset: int = seeds.TEST
     """episode ``i`` uses seed ``seed_offset + i``."""
     num_envs: int = 1
     sim_backend: str = "physx_cpu"
@@ -138,7 +139,7 @@ def _run_round(env, policy, seeds: list[int], reconfigure: bool, max_steps: int,
 
 def evaluate_task(task: str, policy, cfg: EvalConfig | None = None, method: str | None = None) -> dict:
     """Evaluate ``policy`` (an object with ``reset`` / ``__call__``, or a spec string for
-    :func:`~dexsingrasp_ms.eval.policies.make_policy`) on one task; returns the per-task result dict
+    :func:`~dexsingrasp_ms.policies.specs.make_policy`) on one task; returns the per-task result dict
     (``sr`` in %, ``as`` in steps, per-episode ``seeds`` / ``success`` / ``first_success_step``).
 
     The caller's torch RNG streams are left as they were (a trainer's resume stays exact)."""
@@ -177,7 +178,7 @@ def _evaluate_task(task: str, policy, cfg: EvalConfig | None, method: str | None
         raise RuntimeError(f"task {task} cannot be evaluated: {why}")
     spec = policy if isinstance(policy, str) else None
     if spec is not None:
-        from dexsingrasp_ms.eval.policies import make_policy
+        from dexsingrasp_ms.policies.specs import make_policy
 
         policy = make_policy(spec, cfg.num_envs, device=cfg.device)
     n = cfg.num_envs
@@ -265,7 +266,7 @@ def evaluate(
     (e.g. missing random arrangements) are skipped and listed under ``skipped``. With ``out_dir``
     each task's result is written to ``out_dir/<task>.json`` as soon as it is done and the whole
     run to ``out_dir/results.json`` (atomically)."""
-    from dexsingrasp_ms.eval.policies import make_policy, policy_label
+    from dexsingrasp_ms.policies.specs import make_policy, policy_label
 
     cfg = cfg or EvalConfig()
     spec = policy if isinstance(policy, str) else None

@@ -5,7 +5,7 @@ round rebuilds the scene (:mod:`.runner`), so an episode's outcome depends on it
 of episodes ``[start, start + count)`` run by any worker gives the same first-success steps as the
 local run, and :func:`merge_chunks` joins the chunks of a task into exactly the local result (SR,
 AS, per-episode lists; only ``wall_time_s`` is the sum of the chunks' times). A worker that dies
-mid-chunk makes Ray re-run the chunk (:func:`dexsingrasp_ms.cluster.run_jobs`); the merge checks
+mid-chunk makes Ray re-run the chunk (:func:`dexsingrasp_ms.ray_jobs.run_jobs`); the merge checks
 that every episode appears exactly once. Outputs are the local run's: ``OUT/<task>.json`` as soon as
 a task's chunks are all in, then ``results.json`` (:func:`.runner.add_task_result`).
 
@@ -79,7 +79,7 @@ def merge_chunks(parts: list[dict], cfg: EvalConfig, method: str, spec: str) -> 
 
 
 def _eval_chunk(chunk: Chunk, cfg: EvalConfig, cwd: str) -> dict:
-    from dexsingrasp_ms.cluster import enter_driver_cwd
+    from dexsingrasp_ms.ray_jobs import enter_driver_cwd
 
     enter_driver_cwd(cwd)
     return run_chunk(chunk, cfg)
@@ -97,8 +97,8 @@ def evaluate_on_ray(
 ) -> list[dict]:
     """Evaluate every ``(method, spec)`` of ``policies`` on ``tasks`` with Ray; returns one run
     record per policy, as :func:`.runner.evaluate` would (``out_dirs[method]``: its output folder)."""
-    from dexsingrasp_ms.cluster import init_ray, run_jobs
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
+    from dexsingrasp_ms.ray_jobs import init_ray, run_jobs
 
     if cfg.video_episodes:
         raise ValueError("videos are recorded by the local evaluator only: drop --video or --ray")

@@ -166,29 +166,8 @@ def icp(
     ``num_correspondences`` (kept pairs), plus ``iterations`` (updates done) and ``converged``.
     With fewer than 3 pairs it stops early and keeps the last T (``converged`` False).
     """
-    src = check_shape(as_float64(source, "source"), "source", (None, 3))
-    tgt = check_shape(as_float64(target, "target", src.device), "target", (None, 3))
-    if src.shape[0] < 3 or tgt.shape[0] < 3:
-        raise ValueError(f"source and target need >= 3 points, got {src.shape[0]} and {tgt.shape[0]}")
-    t = torch.eye(4, dtype=torch.float64, device=src.device)
-    if init is not None:
-        t = check_pose(as_float64(init, "init", src.device), "init").clone()
-    if max_iterations < 0:
-        raise ValueError(f"max_iterations must be >= 0, got {max_iterations}")
-    if not max_correspondence_distance > 0:
-        raise ValueError(f"max_correspondence_distance must be > 0, got {max_correspondence_distance}")
-    if not 0 < trim <= 1:
-        raise ValueError(f"trim must be in (0, 1], got {trim}")
-    if method not in ("point_to_point", "point_to_plane"):
-        raise ValueError(f"method must be 'point_to_point' or 'point_to_plane', got {method!r}")
-    normals = None
-    if method == "point_to_plane":
-        if target_normals is None:
-            normals = estimate_normals(tgt)
-        else:
-            normals = check_shape(
-                as_float64(target_normals, "target_normals", src.device), "target_normals", (tgt.shape[0], 3)
-            )
+    src, tgt, t = _icp_inputs(source, target, init, max_iterations, max_correspondence_distance, trim, method)
+    normals = _icp_normals(tgt, method, target_normals)
 
     def pairs(t_cur: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
         moved = _apply(t_cur, src)
@@ -225,3 +204,34 @@ def icp(
         converged=converged,
     )
     return t, info
+
+
+def _icp_inputs(
+    source, target, init, max_iterations: int, max_correspondence_distance: float, trim: float, method: str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`icp`'s checked inputs: source (P, 3) and target (Q, 3) float64 and the initial transform."""
+    src = check_shape(as_float64(source, "source"), "source", (None, 3))
+    tgt = check_shape(as_float64(target, "target", src.device), "target", (None, 3))
+    if src.shape[0] < 3 or tgt.shape[0] < 3:
+        raise ValueError(f"source and target need >= 3 points, got {src.shape[0]} and {tgt.shape[0]}")
+    t = torch.eye(4, dtype=torch.float64, device=src.device)
+    if init is not None:
+        t = check_pose(as_float64(init, "init", src.device), "init").clone()
+    if max_iterations < 0:
+        raise ValueError(f"max_iterations must be >= 0, got {max_iterations}")
+    if not max_correspondence_distance > 0:
+        raise ValueError(f"max_correspondence_distance must be > 0, got {max_correspondence_distance}")
+    if not 0 < trim <= 1:
+        raise ValueError(f"trim must be in (0, 1], got {trim}")
+    if method not in ("point_to_point", "point_to_plane"):
+        raise ValueError(f"method must be 'point_to_point' or 'point_to_plane', got {method!r}")
+    return src, tgt, t
+
+
+def _icp_normals(tgt: torch.Tensor, method: str, target_normals) -> torch.Tensor | None:
+    """The target's normals (Q, 3) for point-to-plane ICP (given, or estimated); None for point-to-point."""
+    if method != "point_to_plane":
+        return None
+    if target_normals is None:
+        return estimate_normals(tgt)
+    return check_shape(as_float64(target_normals, "target_normals", tgt.device), "target_normals", (tgt.shape[0], 3))

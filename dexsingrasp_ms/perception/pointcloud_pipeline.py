@@ -139,18 +139,61 @@ def fuse_rgbd(
 
     ICP can only refine what the views share. The simulated envs' two cameras face each other
     across the clutter and share little besides the table plane and the cube tops, which leave x, y
-    and yaw weakly constrained: there, with exact extrinsics, the refinement moves camera 1 by
-    ~4 mm / 0.2-0.7 deg (and cannot undo a 1 deg + 5 mm error). Pass ``refine_with_icp=False``
+    and yaw weakly constrained: there the refinement moves even exact extrinsics by millimetres and
+    fractions of a degree, and cannot undo a degree-sized error. Pass ``refine_with_icp=False``
     when the extrinsics are exact (simulation) or the views barely overlap.
     """
     _check_frames(frames)
     box = CropBox() if box is None else box
+    _check_fuse_options(num_points, sampler, icp_method)
+    clouds = _backproject_frames(frames)
+    device = clouds[0].device
+    clouds = [c.to(device) for c in clouds]
+    cam2world = [as_float64(f["cam2world"], "cam2world", device) for f in frames]
+    robot_keep = _robot_filter(robot_boxes, robot_box_margin, device)
+
+    eye = torch.eye(4, dtype=torch.float64, device=device)
+    corrections = [eye.clone() for _ in frames]
+    infos: list[dict[str, Any]] = []
+    if refine_with_icp and len(frames) > 1:
+        icp_box = CropBox(x=box.x, y=box.y, z=(-icp_table_band, box.z[1]))
+
+        def icp_points(p: torch.Tensor) -> torch.Tensor:
+            p = p[crop_mask(p, icp_box, table_height) & robot_keep(p)]
+            return p[voxel_downsample(p, icp_voxel)]
+
+        icp_options = dict(
+            max_iterations=icp_max_iterations,
+            max_correspondence_distance=icp_max_correspondence_distance,
+            trim=icp_trim,
+            method=icp_method,
+        )
+        infos = _refine_onto_first(
+            clouds, cam2world, corrections, icp_points, icp_options, icp_min_fitness, icp_max_correction
+        )
+
+    xyz = torch.cat(clouds, dim=0)
+    valid = crop_mask(xyz, box, table_height) & (xyz[:, 2] - table_height >= table_margin) & robot_keep(xyz)
+    return FusedCloud(
+        points=_sample_points(xyz, valid, num_points, box, table_height, sampler),
+        cam2world=cam2world,
+        icp_transforms=corrections,
+        icp_info=infos,
+        candidates=xyz[valid].to(torch.float32),
+    )
+
+
+def _check_fuse_options(num_points: int, sampler: str, icp_method: str) -> None:
     if not isinstance(num_points, int) or num_points <= 0:
         raise ValueError(f"num_points must be a positive int, got {num_points!r}")
     if sampler not in SAMPLERS:
         raise ValueError(f"sampler must be 'voxel' or 'fps', got {sampler!r}")
     if icp_method not in ("point_to_point", "point_to_plane"):
         raise ValueError(f"icp_method must be 'point_to_point' or 'point_to_plane', got {icp_method!r}")
+
+
+def _backproject_frames(frames: Sequence[Mapping[str, Any]]) -> list[torch.Tensor]:
+    """Each frame's world points (:func:`backproject` with the frame's options); errors name the frame."""
     clouds = []
     for i, f in enumerate(frames):
         try:
@@ -166,10 +209,11 @@ def fuse_rgbd(
             )
         except ValueError as err:
             raise ValueError(f"frames[{i}]: {err}") from err
-    device = clouds[0].device
-    clouds = [c.to(device) for c in clouds]
-    cam2world = [as_float64(f["cam2world"], "cam2world", device) for f in frames]
+    return clouds
 
+
+def _robot_filter(robot_boxes: tuple[Any, Any] | None, margin: float, device: torch.device):
+    """``keep(points (P, 3)) -> (P,) bool``: the points outside every robot box (all, without boxes)."""
     robot_poses = None
     if robot_boxes is not None:
         robot_poses = as_float64(robot_boxes[0], "robot_boxes poses", device)
@@ -179,46 +223,48 @@ def fuse_rgbd(
     def robot_keep(p: torch.Tensor) -> torch.Tensor:
         if robot_poses is None:
             return torch.ones(p.shape[0], dtype=torch.bool, device=p.device)
-        return remove_points_in_boxes(p, robot_poses, robot_boxes[1], margin=robot_box_margin)
+        return remove_points_in_boxes(p, robot_poses, robot_boxes[1], margin=margin)
 
-    eye = torch.eye(4, dtype=torch.float64, device=device)
-    corrections = [eye.clone() for _ in frames]
+    return robot_keep
+
+
+def _refine_onto_first(
+    clouds: list[torch.Tensor],
+    cam2world: list[torch.Tensor],
+    corrections: list[torch.Tensor],
+    icp_points,
+    icp_options: dict[str, Any],
+    min_fitness: float,
+    max_correction: tuple[float, float],
+) -> list[dict[str, Any]]:
+    """ICP of each frame ``i >= 1``'s ``icp_points`` onto frame 0's; an accepted result (fitness at least
+    ``min_fitness``, correction within ``max_correction``) is applied in place to ``clouds[i]``,
+    ``cam2world[i]`` and ``corrections[i]``. Returns one info dict per refined frame."""
     infos: list[dict[str, Any]] = []
-    if refine_with_icp and len(frames) > 1:
-        icp_box = CropBox(x=box.x, y=box.y, z=(-icp_table_band, box.z[1]))
+    target = icp_points(clouds[0])
+    target_normals = None
+    if icp_options["method"] == "point_to_plane" and target.shape[0] >= 3:
+        target_normals = estimate_normals(target)
+    for i in range(1, len(clouds)):
+        source = icp_points(clouds[i])
+        if source.shape[0] < 3 or target.shape[0] < 3:
+            infos.append(dict(accepted=False, reason="too few points in the crop"))
+            continue
+        t, info = icp(source, target, target_normals=target_normals, **icp_options)
+        small = float(t[:3, 3].norm()) <= max_correction[0] and rotation_angle(t) <= max_correction[1]
+        info["accepted"] = bool(info["fitness"] >= min_fitness and small)
+        infos.append(info)
+        if info["accepted"]:
+            corrections[i] = t
+            clouds[i] = clouds[i] @ t[:3, :3].T + t[:3, 3]
+            cam2world[i] = t @ cam2world[i]
+    return infos
 
-        def icp_points(p: torch.Tensor) -> torch.Tensor:
-            p = p[crop_mask(p, icp_box, table_height) & robot_keep(p)]
-            return p[voxel_downsample(p, icp_voxel)]
 
-        target = icp_points(clouds[0])
-        target_normals = None
-        if icp_method == "point_to_plane" and target.shape[0] >= 3:
-            target_normals = estimate_normals(target)
-        for i in range(1, len(frames)):
-            source = icp_points(clouds[i])
-            if source.shape[0] < 3 or target.shape[0] < 3:
-                infos.append(dict(accepted=False, reason="too few points in the crop"))
-                continue
-            t, info = icp(
-                source,
-                target,
-                max_iterations=icp_max_iterations,
-                max_correspondence_distance=icp_max_correspondence_distance,
-                trim=icp_trim,
-                method=icp_method,
-                target_normals=target_normals,
-            )
-            small = float(t[:3, 3].norm()) <= icp_max_correction[0] and rotation_angle(t) <= icp_max_correction[1]
-            info["accepted"] = bool(info["fitness"] >= icp_min_fitness and small)
-            infos.append(info)
-            if info["accepted"]:
-                corrections[i] = t
-                clouds[i] = clouds[i] @ t[:3, :3].T + t[:3, 3]
-                cam2world[i] = t @ cam2world[i]
-
-    xyz = torch.cat(clouds, dim=0)
-    valid = crop_mask(xyz, box, table_height) & (xyz[:, 2] - table_height >= table_margin) & robot_keep(xyz)
+def _sample_points(
+    xyz: torch.Tensor, valid: torch.Tensor, num_points: int, box: CropBox, table_height: float, sampler: str
+) -> torch.Tensor:
+    """(num_points, 3) float32: the envs' sampler on the fused points, only the ``valid`` ones eligible."""
     xyzw = torch.cat([xyz, valid[:, None].to(xyz.dtype)], dim=-1).to(torch.float32)
     if xyzw.shape[0] < num_points:  # the samplers return min(N, num_points) rows: pad with invalid points
         xyzw = torch.cat([xyzw, xyzw.new_zeros(num_points - xyzw.shape[0], 4)])
@@ -230,13 +276,7 @@ def fuse_rgbd(
         torch.zeros(0, dtype=torch.long),
         sampler=sampler,
     )
-    return FusedCloud(
-        points=out["xyzw"][0, :, :3].contiguous(),
-        cam2world=cam2world,
-        icp_transforms=corrections,
-        icp_info=infos,
-        candidates=xyz[valid].to(torch.float32),
-    )
+    return out["xyzw"][0, :, :3].contiguous()
 
 
 def process_rgbd(

@@ -94,3 +94,17 @@ class TopDownGraspPolicy:
         fingers = torch.where(closing, self.close_action.expand(b, 16), self.open_action.expand(b, 16))
         self.t = self.t + 1
         return torch.cat([a_palm, torch.zeros(b, 3, device=self.device), fingers], dim=1)
+
+
+class ZeroPolicy:
+    """All-zero actions: the palm target and the fingers stay where they are."""
+
+    def __init__(self, num_envs: int, act_dim: int = 22, device="cpu"):
+        self.num_envs, self.act_dim, self.device = num_envs, act_dim, torch.device(device)
+
+    def reset(self, env_idx=None):
+        pass
+
+    def __call__(self, obs):
+        obs = torch.as_tensor(obs)
+        return torch.zeros(obs.shape[0], self.act_dim, device=obs.device)

@@ -39,9 +39,11 @@ lead the palm PD target ahead of the goal (fast position control), ``PRESS`` pha
 PD target, whose offset from the palm sets the force. Palm position comes from the root joints
 (``joint_pos[:3]``, exact under palm tilt), the target from ``object_pos``.
 
-Made for the full floating hand (``floating_leap_hand``, the tasks' default agent); on D-n its
-timing is ~60 steps on SO, ~160-200 on D-4/6, ~205 on D-8. The R-n pieces (1x2 and 1x3 pieces are
-2-3 times heavier, at arbitrary offsets and yaw) mostly defeat its fixed press positions.
+Made for the full floating hand (``floating_leap_hand``, the tasks' default agent) and the D-n
+layouts, whose side blocks sit where its fixed presses land. The R-n pieces (1x2 and 1x3 pieces are
+2-3 times heavier, at arbitrary offsets and yaw) need the presses of
+:meth:`SingulateGraspParams.for_random`. The presets, and the measurements behind them:
+docs/notes/scripted_presets.md.
 """
 
 from __future__ import annotations
@@ -194,26 +196,21 @@ class SingulateGraspParams:
         ``scripted-xarm``): palm position from the palm point, targets clamped to the arm controller's
         palm workspace, and a press model for a stiff, slower palm.
 
-        * **Presses.** The floating palm is a 50 / 150 N/m spring, so its presses set a force by
-          putting the PD target far below the contact. The arm is IK-driven and stiff, and its palm
-          target runs at most ``max_lead`` (5 cm) ahead of the palm, so a press is a position: the +x
-          press goes 4.8 cm below the tips' contact height (``xp_press_z`` 0.175; at 0.205, 1.8 cm, the
-          tips slid over the block on 5 of 6 D-4 seeds). The thumb presses 3.3 cm below its contact
-          (``xm_press_z`` 0.14; at 0.155 the tipping block's edge lifted the stiff palm off it and the
-          block fell back on 3 of 30 D-8 seeds; at 0.13 half of 30 D-4 seeds failed), and 1 cm further
-          out than the floating hand's (``xm_x`` 0.055: at 0.045 the thumb's far end sat too far inside
-          the block, which then did not tip on 5 of 30 D-4 seeds).
-        * **Moves.** The arm's palm moves more slowly than the floating one (the IK lead cap and the arm's
-          joint speed): the thumb's approach, 22 steps on the floating hand, ended 4 cm short of its
-          press point, and the grasp's 24-step approach 5 cm short of the target, so the grasp closed
-          off-centre and too high. The approaches are capped at 40 / 45 steps (they end as soon as the palm
-          has arrived) and the descent before the close takes 20 steps instead of 10.
+        * **Presses are positions.** The floating palm is a 50 / 150 N/m spring, so its presses set a
+          force by putting the PD target far below the contact. The arm is IK-driven and stiff, and its
+          palm target runs at most ``max_lead`` (5 cm) ahead of the palm, so a press depth is how far the
+          palm goes: the +x press goes 4.8 cm below the tips' contact height (``xp_press_z`` 0.175), the
+          thumb 3.3 cm below its contact (``xm_press_z`` 0.14) and 1 cm further out than the floating
+          hand's (``xm_x`` 0.055), so that the thumb's far end sits near the -x block's outer edge.
+        * **Longer moves.** The arm's palm moves more slowly than the floating one (the IK lead cap and
+          the arm's joint speed), so the thumb's approach may take 40 steps (default 22) and the grasp's
+          45 (24); both still end as soon as the palm has arrived. The descent before the close takes
+          20 steps (10), so that the grasp closes centred and low enough.
         * **Fingers settle** before an approach or press counts as arrived (``finger_settle_tol``
-          0.1 rad): where the +x cell is empty, the palm reached the thumb's press point while the thumb
-          had swung half of its 2 rad under the palm, and pressed with the side of it.
+          0.1 rad): the thumb has swung under the palm before it presses, also where the palm reaches
+          the thumb's press point quickly (an empty +x cell).
 
-        Tuned on training seeds 7000-7129; ``python scripts/evaluate.py --policy scripted-xarm`` measures it on
-        the test seeds (docs/teacher_training.md, "The xArm6 hand")."""
+        How these values were chosen: docs/notes/scripted_presets.md."""
         from dexsingrasp_ms.agents.controllers import PalmEEControllerConfig as arm
 
         base = dict(
@@ -237,22 +234,19 @@ class SingulateGraspParams:
           not of the goal: the default thumb press (DIP -1.2, tip -0.34 rad) then ends with both
           joints near 0 instead of near -0.8, and the -x press misses.
         * **The +x press**: the default bends one knuckle (MCP 0.9 rad) with the other joints straight,
-          so the tips lean outwards and the press itself pushes the block's top outwards. Its projection
-          curls every joint ~0.3 rad and tips few blocks. Here the fingers curl evenly at normalised
-          target -0.45 (MCP 0.39, PIP 0.15, DIP 0.30 rad, 0.84 rad in all, close to the default's 0.9).
-          Their lowest point lies 9.8 cm in x and 10.2 cm below the palm_lower origin (forward
-          kinematics), and the palm presses so that it lands 0.7 cm inside the block's outer edge, as the
-          default's does. The curled tips slip off the block's top under the default's load, so the palm's
-          PD target goes 9.8 cm below the contact height (default 8.3: ~2 N more), and since the fingers
-          give more under it, a press counts as "found no block" only 4.5 cm below the block's top
-          (default 3 cm).
+          so the tips lean outwards and the press itself pushes the block's top outwards; its projection
+          curls every joint ~0.3 rad instead. Here the fingers curl evenly at normalised target -0.45
+          (MCP 0.39, PIP 0.15, DIP 0.30 rad, 0.84 rad in all, close to the default's 0.9). Their lowest
+          point lies 9.8 cm in x and 10.2 cm below the palm_lower origin (forward kinematics), and the
+          palm presses so that it lands 0.7 cm inside the block's outer edge, as the default's does. The
+          curled tips slip off the block's top under the default's load, so the palm's PD target goes
+          9.8 cm below the contact height (default 8.3: ~2 N more), and since the fingers give more under
+          it, a press counts as "found no block" only 4.5 cm below the block's top (default 3 cm).
         * **The grasp** closes harder than the projection of the default close: index and middle at
           normalised target 0.3 (MCP 1.34, PIP 1.05, DIP 1.20 rad) and the thumb's flexion at 0.6
-          (1.28, 1.24 rad). The projected close holds a lone cube, but under the demonstrations' action
-          noise (0.1) it dropped half of the SO cubes (training seeds 8000-8019); this one none.
+          (1.28, 1.24 rad), so that it holds the target under the demonstrations' action noise (0.1).
 
-        ``python scripts/evaluate.py --policy scripted-low --tasks D4 D6 D8`` measures it on the test seeds
-        (docs/teacher_training.md, "Lower-dexterity hands")."""
+        How these values were chosen: docs/notes/scripted_presets.md."""
         from dexsingrasp_ms.agents.leap_hand import coupling_matrix
 
         c = torch.as_tensor(coupling_matrix("low"))
@@ -285,21 +279,18 @@ class SingulateGraspParams:
     @classmethod
     def fast(cls, **overrides) -> SingulateGraspParams:
         """The default controller with shorter phases (policy spec ``scripted-fast``): the same presses
-        and drags, 17-22 steps sooner to success on D-n.
+        and drags, with the -x drag, the grasp and the lift done sooner.
 
         * **The -x drag ends after 16 cm** (``drag_travel_max``). A tipped cube lands on its side, still
           9 cm tall, so the thumb rides over it and its drop (the default end signal) comes only once it
-          is past the fallen block, ~20 cm out; by 16 cm the block has long passed its balance point
-          (~6 cm). At 13 cm the thumb, ended too early, dragged a -x block back on 4 of 40 D-4 seeds.
+          is past the fallen block, ~20 cm out; by 16 cm the block is well past its balance point
+          (~6 cm), and the cap is long enough that the thumb does not drag the block back.
         * **Lift at 5 cm a step** (``lift_rate``, default 3), **close in 8 steps** (12) **after a 7-step
-          descent** (10): the grasp holds the cube through the faster lift.
-        * The fallen-tips margin stays at 3.5 cm: 1.5-2.5 cm ended the +x drag before the block had
-          fallen on 2 of 40 D-6 seeds.
+          descent** (10): the grasp still holds the cube through the faster lift.
+        * The fallen-tips margin stays at the default 3.5 cm: a smaller one can end the +x drag before
+          the block has fallen.
 
-        Chosen on training seeds 7000-7039 (never test, selection or demonstration seeds): SR 100 / 100
-        / 100% and AS 155.9 / 172.2 / 183.7 on D-4 / D-6 / D-8, against the default's 100 / 100 / 100%
-        and 173.0 / 192.4 / 205.7. ``python scripts/evaluate.py --policy scripted-fast`` measures it on
-        the test seeds (docs/teacher_training.md, "A faster demonstrator")."""
+        How these values were chosen, and what they gain: docs/notes/scripted_presets.md."""
         base = dict(drag_travel_max=0.16, lift_rate=0.05, grasp_close_steps=8, grasp_descend=7)
         return cls(**dict(base, **overrides))
 
@@ -309,30 +300,27 @@ class SingulateGraspParams:
         strategy (tip the ±x side pieces over, grasp top-down), with presses that find the R-n pieces.
 
         * **The ±x presses follow the pieces** (``press_shift_max`` 1.5 cm): an R-n side piece sits
-          1.0-1.8 cm from the target (a D-n block 1 cm), shifted and turned, so the fixed presses landed
+          1.0-1.8 cm from the target (a D-n block 1 cm), shifted and turned, so fixed presses can land
           up to 2 cm inside its outer edge. The press moves out by the piece's centre distance (the
           observation's ``singulation_dist`` slots 0 and 2, the +x and -x sides) beyond a D-n cell's 0.10 m.
         * **The +x press is harder** (``xp_press_z`` 0.11, default 0.14: ~4.5 N more). A 1x2 lying along
-          the side (1.46 kg) needs ~7.8 N of drag to tip, and under the default press the tips slid over
-          its top: it tipped none of 9 such pieces on R-4 training seeds, this press 7 (the palm's x spring
-          gives at most ~9 N, so a 1x3 along a side, ~11 N, stays out of reach). The harder press sinks the
-          tips deeper, so "found no block" needs 4.5 cm of sinking (``probe_margin``, default 3), and a
-          drag counts as done only after 9 cm (``fallen_travel``, default 6): the heavier piece rolls more slowly.
-        * **Fingers settle before an approach counts as arrived** (``finger_settle_tol`` 0.1 rad): where the
-          +x drag held the palm in place (a piece too heavy to tip), the thumb's approach arrived in 2
-          steps, before the thumb had swung under the palm, and pressed with the side of it.
+          the side (1.46 kg) needs ~7.8 N of drag to tip, and under the default press the tips slide over
+          its top (the palm's x spring gives at most ~9 N, so a 1x3 along a side, ~11 N, stays out of
+          reach). The harder press sinks the tips deeper, so "found no block" needs 4.5 cm of sinking
+          (``probe_margin``, default 3), and a drag counts as done only after 9 cm (``fallen_travel``,
+          default 6): the heavier piece rolls more slowly.
+        * **Fingers settle before an approach counts as arrived** (``finger_settle_tol`` 0.1 rad): where
+          the +x drag held the palm in place (a piece too heavy to tip), the thumb's approach would
+          otherwise arrive before the thumb had swung under the palm, and press with the side of it.
         * **A drag that tipped nothing is tried once more** (``retry_press_dz``): no neighbour's centre
-          distance grew by 4 cm, so the tips stuck or slid over the top; the +x retry presses at the
-          default height (3 cm higher), the -x retry as before. It rescued 4 of 6 such failures on R-4
-          training seeds 7040-7139.
+          distance grew by ``tipped_rise`` (4 cm), so the tips stuck or slid over the top; the +x retry
+          presses at the default height (3 cm higher), the -x retry as before.
 
-        The thumb cannot tip a 1x2 or 1x3 at -x (its press buckles at ~7 N; 1 of 9 R-4 pieces tipped
-        under any press tried), nor can any press tip a radial 1x2 (~14 N). So this controller solves the
-        layouts whose -x piece is a 1x1 and whose +x piece a 1x1 or a 1x2 along the side. Chosen on
-        training seeds 7000-7139 (never test, selection, validation or demonstration seeds): SR 24 / 14 / 27%
-        on R-4 / R-6 / R-8 (seeds 7040-7139), against ``scripted-fast``'s 16 / 6 / 24%.
-        ``python scripts/evaluate.py --policy scripted-random --tasks R4 R6 R8`` measures it on the test
-        seeds (docs/teacher_training.md, "A demonstrator made for the R-n pieces")."""
+        The thumb cannot tip a 1x2 or 1x3 at -x (its press buckles at ~7 N), nor can any press tip a
+        radial 1x2 (~14 N). So this controller is for the layouts whose -x piece is a 1x1 and whose +x
+        piece a 1x1 or a 1x2 along the side (``turn_to_y=True`` adds a quarter turn of the palm to tip the
+        ±y pieces instead where a ±x piece lies radially). How these values were chosen:
+        docs/notes/scripted_presets.md."""
         base = dict(
             xp_press_z=0.11, probe_margin=0.045, fallen_travel=0.09, finger_settle_tol=0.1, press_shift_max=0.015,
             retry_press_dz=(0.03, 0.0),
@@ -343,22 +331,51 @@ class SingulateGraspParams:
     def for_locked_palm(cls, **overrides) -> SingulateGraspParams:
         """Parameters for the floating hand with its palm rotation locked (the env's default,
         ``action_config={"lock_rotation": True}``; policy spec ``scripted-locked``, which runs on such
-        an env by itself). The other parameter sets were tuned on the compliant palm
-        (``lock_rotation=False``), which their specs run.
+        an env by itself). The other parameter sets are for the compliant palm (``lock_rotation=False``),
+        which their specs run.
 
-        The compliant palm tilts ~0.09 rad in pitch and ~0.06 in roll under the thumb's -x press and
-        sits ~1 cm lower; the locked palm holds the thumb ~1 cm higher and further out. With the
-        default thumb press (joint 14 at -1.2 rad) the -x block then tilts ~0.3 rad, the thumb slides off its
-        outer corner and the block falls back: the locked palm tipped no -x block on 10 of D-4's 40
-        training seeds 7000-7039 (SR 75%) and solved 23% of D-8's 7000-7029. A straighter thumb (joint 14
-        at -0.95 rad) and a press target 1 cm higher (``xm_press_z`` 0.13) keep the tip on the block's
-        top until it rolls over. Chosen on training seeds 7000-7039 from joint 14 at -0.8 / -0.9 /
-        -0.95 / -1.0 / -1.2 and press heights 0.10 / 0.12 / 0.13: SR 97.5 / 95 / 97.5% on D-4 / D-6 / D-8
-        (-0.9: 90 / 100 / 97.5%; -0.8: 70% on D-4)."""
+        The compliant palm tilts in pitch and roll under the thumb's -x press and sits lower; the
+        locked palm holds the thumb higher and further out, so that with the default thumb press
+        (joint 14 at -1.2 rad) the -x block tilts, the thumb slides off its outer corner and the block
+        falls back. This set straightens the thumb (joint 14 at -0.95 rad) and raises its press target
+        1 cm (``xm_press_z`` 0.13), which keeps the tip on the block's top until it rolls over. How
+        these values were chosen: docs/notes/scripted_presets.md."""
         d = cls()
         thumb = list(d.xm_fingers)
         thumb[14] = -0.95
         return cls(**dict(dict(xm_fingers=thumb, xm_press_z=0.13), **overrides))
+
+
+#: the phases that also end once the palm has arrived (MOVE: at the goal and slow; PRESS: stopped sinking)
+_ARRIVE_PHASES = ("xp_approach", "xm_raise", "xm_approach", "grasp_raise", "grasp_approach", "xp_press", "xm_press",
+                  "turn")  # fmt: skip
+
+
+def _phase_table(p: SingulateGraspParams) -> list[tuple]:
+    """The controller's phases in order, one row each: name, duration (steps), palm goal x relative to
+    the target (None: hold the palm x the phase began at) and palm goal z, palm mode (``MOVE`` /
+    ``PRESS``), the 16 finger goals, the PRESS rate (m a step), and the palm z below which the phase
+    ends (NaN: none; the drags end there). ``turn_to_y`` puts a ``turn`` phase first."""
+    nan = float("nan")
+    top = p.block_top
+    rest = p.rest_fingers
+    turn = [("turn", p.turn_steps, p.xp_x, p.xp_hover_z, MOVE, p.xp_fingers, 0.0, nan)] if p.turn_to_y else []
+    return turn + [
+        ("xp_approach", p.xp_approach, p.xp_x, p.xp_hover_z, MOVE, p.xp_fingers, 0.0, nan),
+        ("xp_press", p.xp_press, p.xp_x, p.xp_press_z, PRESS, p.xp_fingers, p.press_rate, nan),
+        ("xp_drag", p.xp_drag, p.xp_drag_x, p.xp_press_z, PRESS, p.xp_fingers, p.drag_rate,
+         top + p.xp_tip_below_palm - p.fallen_margin),
+        ("xm_raise", p.xm_raise, None, p.xm_hover_z, MOVE, rest, 0.0, nan),
+        ("xm_approach", p.xm_approach, p.xm_x, p.xm_hover_z, MOVE, p.xm_fingers, 0.0, nan),
+        ("xm_press", p.xm_press, p.xm_x, p.xm_press_z, PRESS, p.xm_fingers, p.press_rate, nan),
+        ("xm_drag", p.xm_drag, p.xm_drag_x, p.xm_press_z, PRESS, p.xm_fingers, p.drag_rate,
+         top + p.xm_tip_below_palm - p.fallen_margin),
+        ("grasp_raise", p.grasp_raise, None, p.raise_z, MOVE, p.grasp_open, 0.0, nan),
+        ("grasp_approach", p.grasp_approach, p.grasp_x, p.raise_z, MOVE, p.grasp_open, 0.0, nan),
+        ("grasp_descend", p.grasp_descend, p.grasp_x, p.grasp_z, MOVE, p.grasp_open, 0.0, nan),
+        ("grasp_close", p.grasp_close_steps, p.grasp_x, p.grasp_z, MOVE, p.grasp_close, 0.0, nan),
+        ("lift", p.lift_steps, p.grasp_x, nan, PRESS, p.grasp_close, p.lift_rate, nan),  # servoed
+    ]  # fmt: skip
 
 
 class SingulateGraspPolicy:
@@ -372,29 +389,7 @@ class SingulateGraspPolicy:
         self.num_envs = num_envs
         self.device = dev = torch.device(device)
         nan = float("nan")
-        top = p.block_top
-        rest = p.rest_fingers
-        # name, duration, palm goal x (None: hold) and z, mode, fingers, rate, exit when palm z below;
-        # MOVE phases listed in ``arrive`` also end once the palm has arrived
-        arrive = ("xp_approach", "xm_raise", "xm_approach", "grasp_raise", "grasp_approach", "xp_press", "xm_press",
-                  "turn")  # fmt: skip
-        turn = [("turn", p.turn_steps, p.xp_x, p.xp_hover_z, MOVE, p.xp_fingers, 0.0, nan)] if p.turn_to_y else []
-        phases = turn + [
-            ("xp_approach", p.xp_approach, p.xp_x, p.xp_hover_z, MOVE, p.xp_fingers, 0.0, nan),
-            ("xp_press", p.xp_press, p.xp_x, p.xp_press_z, PRESS, p.xp_fingers, p.press_rate, nan),
-            ("xp_drag", p.xp_drag, p.xp_drag_x, p.xp_press_z, PRESS, p.xp_fingers, p.drag_rate,
-             top + p.xp_tip_below_palm - p.fallen_margin),
-            ("xm_raise", p.xm_raise, None, p.xm_hover_z, MOVE, rest, 0.0, nan),
-            ("xm_approach", p.xm_approach, p.xm_x, p.xm_hover_z, MOVE, p.xm_fingers, 0.0, nan),
-            ("xm_press", p.xm_press, p.xm_x, p.xm_press_z, PRESS, p.xm_fingers, p.press_rate, nan),
-            ("xm_drag", p.xm_drag, p.xm_drag_x, p.xm_press_z, PRESS, p.xm_fingers, p.drag_rate,
-             top + p.xm_tip_below_palm - p.fallen_margin),
-            ("grasp_raise", p.grasp_raise, None, p.raise_z, MOVE, p.grasp_open, 0.0, nan),
-            ("grasp_approach", p.grasp_approach, p.grasp_x, p.raise_z, MOVE, p.grasp_open, 0.0, nan),
-            ("grasp_descend", p.grasp_descend, p.grasp_x, p.grasp_z, MOVE, p.grasp_open, 0.0, nan),
-            ("grasp_close", p.grasp_close_steps, p.grasp_x, p.grasp_z, MOVE, p.grasp_close, 0.0, nan),
-            ("lift", p.lift_steps, p.grasp_x, nan, PRESS, p.grasp_close, p.lift_rate, nan),  # servoed
-        ]  # fmt: skip
+        phases = _phase_table(p)
         self.phase_names = [ph[0] for ph in phases]
         self._idx = {name: i for i, name in enumerate(self.phase_names)}
         dur = torch.tensor([ph[1] for ph in phases], dtype=torch.long, device=dev)
@@ -406,7 +401,7 @@ class SingulateGraspPolicy:
         self.fingers = torch.tensor([ph[5] for ph in phases], dtype=torch.float32, device=dev)
         self.rate = torch.tensor([ph[6] for ph in phases], device=dev)
         self.exit_z = torch.tensor([ph[7] for ph in phases], device=dev)
-        self.arrive = torch.tensor([ph[0] in arrive for ph in phases], device=dev)
+        self.arrive = torch.tensor([ph[0] in _ARRIVE_PHASES for ph in phases], device=dev)
         self.palm_y = p.palm_y
         self.flim = _FINGER_LIMITS.to(dev)
         self.ylim = _YAW_LIMITS.to(dev)  # (1, 2): the yaw joint's (lower, upper)
@@ -473,71 +468,137 @@ class SingulateGraspPolicy:
     def _denorm(x: torch.Tensor, lim: torch.Tensor) -> torch.Tensor:
         return unscale_joint_pos(x, lim[:, 0], 0.5 * (lim[:, 1] - lim[:, 0]))
 
+    # ------------------------------------------------------------------------------------------
+    # One step: read the palm, start new episodes, latch the phase's start, aim the palm, command
+    # palm, fingers and yaw, then move each env's step counter on (events may skip or end phases).
     @torch.no_grad()
     def __call__(self, obs: torch.Tensor) -> torch.Tensor:
         obs = torch.as_tensor(obs).to(self.device, torch.float32)
-        p, b = self.p, obs.shape[0]
         jp = obs[:, OBS_SLICES["joint_pos"]]
-        yaw = self._denorm(jp[:, 5:6], self.ylim)[:, 0] if p.turn_to_y else None  # the palm's yaw joint
-        if p.palm_from_joints:
-            q_palm = self._denorm(jp[:, :3], self.rlim)
-        else:  # the palm's own position is the controlled coordinate (root offset 0)
-            q_palm = obs[:, OBS_SLICES["palm_pos"]] - PALM_POINT_OFFSET.to(self.device)
+        yaw = self._observed_yaw(jp)
+        q_palm = self._observed_palm(obs, jp)
         first = self.t == 0
         if bool(first.any()):
-            # the controllers restart their targets at the current joint positions
-            palm_origin = obs[:, OBS_SLICES["palm_pos"]] - PALM_POINT_OFFSET.to(self.device)
-            f = first[:, None]
-            self.root = torch.where(f, palm_origin - q_palm, self.root)
-            self.palm_target = torch.where(f, q_palm, self.palm_target)
-            self.finger_target = torch.where(f, self._denorm(jp[:, 6:], self.flim), self.finger_target)
-            # no side neighbour: nothing to tip, go straight to the grasp
-            d = obs[:, OBS_SLICES["singulation_dist"]]
-            no_side = ~((d > 0) & (d < p.side_radius)).any(-1)
-            skip_to = "grasp_raise" if p.singulation_only else "grasp_approach"
-            self.t = torch.where(first & no_side, self.start[self._idx[skip_to]], self.t)
-            if p.turn_to_y:  # a radial ±x piece and two ±y pieces along the target's sides: tip those
-                dy = d[:, list(p.side_slots_y)]
-                turned = (d[:, list(p.side_slots)].amax(-1) > p.turn_radius) & (dy > 0).all(-1)
-                turned = turned & (dy.amax(-1) < p.turn_radius)
-                self.turned = torch.where(first, turned, self.turned)
-                self.yaw_target = torch.where(first, yaw, self.yaw_target)
-                straight = first & ~no_side & ~turned
-                self.t = torch.where(straight, self.start[self._idx["xp_approach"]], self.t)
-            if p.press_shift_max > 0:  # the ±x side pieces' distances beyond a D-n cell's
-                side = d[:, list(p.side_slots)]
-                if p.turn_to_y:
-                    side = torch.where(self.turned[:, None], d[:, list(p.side_slots_y)], side)
-                sp, sm = ((side - p.side_ref).clamp(0.0, p.press_shift_max)).unbind(-1)
-                shift = sp[:, None] * self._xp_phases - sm[:, None] * self._xm_phases
-                self.press_shift = torch.where(f, shift, self.press_shift)
+            self._start_episodes(obs, jp, q_palm, yaw, first)
         pos = q_palm + self.root  # palm_lower origin, table frame
-        yaw_goal = self.turned.float() * (torch.pi / 2) if p.turn_to_y else None  # +pi/2 turned, else 0
+        yaw_goal = self._yaw_goal()
+        k, entering = self._latch_phase_start(obs, pos, first)
+        goal = self._palm_goal(obs, pos, k)
+        self._targets_before = (self.palm_target.clone(), self.finger_target.clone())  # for executed()
+        a_palm, cur = self._palm_action(goal, pos, k)
+        a_fingers, want = self._finger_action(k)
+        a_rot = self._rotation_action(obs.shape[0], yaw_goal)
+        self.t = self._next_step(obs, k, entering, pos, goal, cur, want, yaw, yaw_goal)
+        return torch.cat([a_palm, a_rot, a_fingers], dim=1)
+
+    # -- the palm as observed
+    def _observed_palm(self, obs: torch.Tensor, jp: torch.Tensor) -> torch.Tensor:
+        """(B, 3) the palm's controlled coordinates: the root joints (floating hand), or the palm point
+        less its offset (a hand on an arm, whose controlled coordinate is the palm's own position)."""
+        if self.p.palm_from_joints:
+            return self._denorm(jp[:, :3], self.rlim)
+        return obs[:, OBS_SLICES["palm_pos"]] - PALM_POINT_OFFSET.to(self.device)
+
+    def _observed_yaw(self, jp: torch.Tensor) -> torch.Tensor | None:
+        """(B,) the palm's yaw joint (``turn_to_y`` only; else None)."""
+        return self._denorm(jp[:, 5:6], self.ylim)[:, 0] if self.p.turn_to_y else None
+
+    # -- episode start
+    def _start_episodes(self, obs: torch.Tensor, jp: torch.Tensor, q_palm: torch.Tensor, yaw, first: torch.Tensor):
+        """Envs at step 0: restart the tracked controller targets at the current joint positions (as the
+        controllers do), pick the first phase from the neighbours, and set the presses' shifts."""
+        p = self.p
+        palm_origin = obs[:, OBS_SLICES["palm_pos"]] - PALM_POINT_OFFSET.to(self.device)
+        f = first[:, None]
+        self.root = torch.where(f, palm_origin - q_palm, self.root)
+        self.palm_target = torch.where(f, q_palm, self.palm_target)
+        self.finger_target = torch.where(f, self._denorm(jp[:, 6:], self.flim), self.finger_target)
+        d = obs[:, OBS_SLICES["singulation_dist"]]
+        # no side neighbour: nothing to tip, go straight to the grasp
+        no_side = ~((d > 0) & (d < p.side_radius)).any(-1)
+        skip_to = "grasp_raise" if p.singulation_only else "grasp_approach"
+        self.t = torch.where(first & no_side, self.start[self._idx[skip_to]], self.t)
+        if p.turn_to_y:
+            turned = self._turn_wanted(d)
+            self.turned = torch.where(first, turned, self.turned)
+            self.yaw_target = torch.where(first, yaw, self.yaw_target)
+            straight = first & ~no_side & ~turned  # skip the turn phase
+            self.t = torch.where(straight, self.start[self._idx["xp_approach"]], self.t)
+        if p.press_shift_max > 0:  # the side pieces' centre distances beyond a D-n cell's
+            sp, sm = ((self._side_dists(d) - p.side_ref).clamp(0.0, p.press_shift_max)).unbind(-1)
+            shift = sp[:, None] * self._xp_phases - sm[:, None] * self._xm_phases
+            self.press_shift = torch.where(f, shift, self.press_shift)
+
+    # -- turn_to_y: the quantities that depend on whether an env tips its ±x or its ±y pieces
+    def _turn_wanted(self, d: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: a radial ±x piece and two ±y pieces along the target's sides: tip the ±y pieces."""
+        p = self.p
+        dy = d[:, list(p.side_slots_y)]
+        turned = (d[:, list(p.side_slots)].amax(-1) > p.turn_radius) & (dy > 0).all(-1)
+        return turned & (dy.amax(-1) < p.turn_radius)
+
+    def _side_dists(self, d: torch.Tensor) -> torch.Tensor:
+        """(B, 2) centre distances of the side pieces the hand tips: the +x and -x ones, or for turned
+        envs the +y and -y ones."""
+        side = d[:, list(self.p.side_slots)]
+        if self.p.turn_to_y:
+            side = torch.where(self.turned[:, None], d[:, list(self.p.side_slots_y)], side)
+        return side
+
+    def _yaw_goal(self) -> torch.Tensor | None:
+        """(B,) the palm's yaw goal: +pi/2 turned, else 0 (``turn_to_y`` only; else None)."""
+        return self.turned.float() * (torch.pi / 2) if self.p.turn_to_y else None
+
+    def _turned_goal(self, goal: torch.Tensor, hold: torch.Tensor, gx: torch.Tensor, shift_x: torch.Tensor):
+        """``goal`` (B, 3) with the phase's x offsets run along +y for turned envs: (hx, hy) -> (-hy, hx)."""
+        if not self.p.turn_to_y:
+            return goal
+        hx = torch.where(hold, self.hold_xy[:, 1] - self.target_xy[:, 1], gx + shift_x)
+        turned_goal = torch.stack([self.target_xy[:, 0] - self.palm_y, self.target_xy[:, 1] + hx, goal[:, 2]], 1)
+        return torch.where(self.turned[:, None], turned_goal, goal)
+
+    def _dragged(self, pos: torch.Tensor) -> torch.Tensor:
+        """(B,) how far the palm has moved along the hand's x (+y turned) since the phase began."""
+        dragged = (pos[:, 0] - self.hold_xy[:, 0]).abs()
+        if self.p.turn_to_y:
+            dragged = torch.where(self.turned, (pos[:, 1] - self.hold_xy[:, 1]).abs(), dragged)
+        return dragged
+
+    # -- phase and palm goal
+    def _latch_phase_start(self, obs: torch.Tensor, pos: torch.Tensor, first: torch.Tensor):
+        """The phase ``k`` (B,) of every env and whether it starts now (``entering``); records what a phase
+        measures from: the palm x, y and the target where it began, the neighbours' distances where a press
+        began, and the grasp's aim (the target where it is until the descent: tipping may have nudged it)."""
         target = obs[:, OBS_SLICES["object_pos"]]
         k = self._phase_index()
         self._last_phase = k
         entering = self.t == self.start[k]
-        # the grasp aims at the target where it is until the descent (tipping may have nudged it)
         aim = first | (k == self._idx["grasp_raise"]) | (k == self._idx["grasp_approach"])
         self.target_xy = torch.where(aim[:, None], target[:, :2], self.target_xy)
         self.hold_xy = torch.where(entering[:, None], pos[:, :2], self.hold_xy)
         self.phase_target = torch.where(entering[:, None], target, self.phase_target)
-        sing = obs[:, OBS_SLICES["singulation_dist"]]
         pressing = entering & ((k == self._idx["xp_press"]) | (k == self._idx["xm_press"]))
-        self.press_sing = torch.where(pressing[:, None], sing, self.press_sing)
+        self.press_sing = torch.where(pressing[:, None], obs[:, OBS_SLICES["singulation_dist"]], self.press_sing)
+        return k, entering
+
+    def _palm_goal(self, obs: torch.Tensor, pos: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """(B, 3) the palm's goal in the table frame: the phase's offsets from the target (shifted per env
+        for the presses), or its held x; in ``lift`` a servo that takes the held target to the goal."""
         gx = self.goal_x[k]
         shift_x, shift_z = self.press_shift.gather(1, k[:, None])[:, 0], self.press_dz.gather(1, k[:, None])[:, 0]
         hold = torch.isnan(gx)
         goal = torch.stack([torch.where(hold, self.hold_xy[:, 0], gx + self.target_xy[:, 0] + shift_x),
                             self.target_xy[:, 1] + self.palm_y, self.goal_z[k] + shift_z], dim=1)  # fmt: skip
-        if p.turn_to_y:  # the same offsets with the hand's x along +y (turned envs): (hx, hy) -> (-hy, hx)
-            hx = torch.where(hold, self.hold_xy[:, 1] - self.target_xy[:, 1], gx + shift_x)
-            turned_goal = torch.stack([self.target_xy[:, 0] - self.palm_y, self.target_xy[:, 1] + hx, goal[:, 2]], 1)
-            goal = torch.where(self.turned[:, None], turned_goal, goal)
+        goal = self._turned_goal(goal, hold, gx, shift_x)
         # lift: servo the palm so that the held target goes to the goal (the grasp holds it off-centre)
         lifting = (k == self._idx["lift"])[:, None]
-        goal = torch.where(lifting, pos + obs[:, OBS_SLICES["goal_rel"]], goal)
-        # MOVE: the PD target leads the goal; PRESS: the raw target walks to the goal at a fixed rate
+        return torch.where(lifting, pos + obs[:, OBS_SLICES["goal_rel"]], goal)
+
+    # -- actions (each also steps its tracked controller target)
+    def _palm_action(self, goal: torch.Tensor, pos: torch.Tensor, k: torch.Tensor):
+        """(B, 3) palm action and the PD target before it (table frame). MOVE: the PD target leads the goal;
+        PRESS: the raw PD target walks to the goal at the phase's rate."""
+        p = self.p
         move_target = goal + (p.lead * (goal - pos)).clamp(-p.lead_cap, p.lead_cap)
         cur = self.palm_target + self.root
         rate = self.rate[k][:, None]
@@ -546,31 +607,60 @@ class SingulateGraspPolicy:
         new = torch.maximum(torch.minimum(new, self.rlim[:, 1]), self.rlim[:, 0])
         step = ctl.PALM_STEP
         a_palm = ((new - self.palm_target) / step).clamp(-1.0, 1.0)
-        self._targets_before = (self.palm_target.clone(), self.finger_target.clone())
         self.palm_target = self.palm_target + a_palm * step
-        # fingers: reach the goal as fast as the 0.1 smoothing allows
+        return a_palm, cur
+
+    def _finger_action(self, k: torch.Tensor):
+        """(B, 16) finger action that reaches the phase's finger goals as fast as the smoothing allows,
+        and those goals."""
         want = self.fingers[k]
         lam = ctl.FINGER_SMOOTHING
         mapped = ((want - (1.0 - lam) * self.finger_target) / lam).clamp(self.flim[:, 0], self.flim[:, 1])
         self.finger_target = lam * mapped + (1.0 - lam) * self.finger_target
-        a_fingers = finger_action(mapped)
+        return finger_action(mapped), want
+
+    def _rotation_action(self, b: int, yaw_goal) -> torch.Tensor:
+        """(B, 3) rotation action: zero, but for ``turn_to_y`` the yaw target walking to its goal at the
+        action's full rate."""
         a_rot = torch.zeros(b, 3, device=self.device)
-        if p.turn_to_y:  # the yaw target walks to the goal (+pi/2 turned, else 0) at the action's full rate
+        if self.p.turn_to_y:
             a_rot[:, 2] = ((yaw_goal - self.yaw_target) / ctl.ROT_STEP).clamp(-1.0, 1.0)
             self._yaw_before = self.yaw_target.clone()
             self.yaw_target = self.yaw_target + a_rot[:, 2] * ctl.ROT_STEP
-        # events: a press that sinks too deep found an empty cell and skips its drag; a drag ends
-        # once its block fell
-        t_next = self.t + 1
+        return a_rot
+
+    # -- events: each env's next step
+    def _next_step(self, obs, k, entering, pos, goal, cur, want, yaw, yaw_goal) -> torch.Tensor:
+        """(B,) every env's step counter after this step: one on, or a jump where an event skips or ends
+        its phase (an empty cell, an arrival, a fallen block, a retry; singulation-only holds before the grasp)."""
+        p = self.p
+        t_next = self._skip_empty_presses(k, pos, self.t + 1)
+        arrived = self._arrived(obs, k, pos, goal, cur, want, yaw, yaw_goal)
+        t_next = torch.where(self.arrive[k] & arrived & ~entering, self.end[k], t_next)
+        t_next = torch.where(self._drag_over(obs, k, pos), self.end[k], t_next)
+        if p.retry_press_dz is not None:
+            t_next = self._retry_drags(obs, k, t_next)
+        if p.singulation_only:  # hover in grasp_raise: never start the grasp
+            t_next = torch.minimum(t_next, self.end[self._idx["grasp_raise"]] - 1)
+        return t_next
+
+    def _skip_empty_presses(self, k: torch.Tensor, pos: torch.Tensor, t_next: torch.Tensor) -> torch.Tensor:
+        """A press whose tips sink too deep found an empty cell: skip its drag."""
+        p = self.p
         for press, tip_below, skip_to in (
             ("xp_press", p.xp_tip_below_palm, "xm_raise"),
             ("xm_press", p.xm_tip_below_palm, "grasp_raise"),
         ):
             empty = (k == self._idx[press]) & (pos[:, 2] - tip_below < p.block_top - p.probe_margin)
             t_next = torch.where(empty, self.start[self._idx[skip_to]], t_next)
+        return t_next
+
+    def _arrived(self, obs, k, pos, goal, cur, want, yaw, yaw_goal) -> torch.Tensor:
+        """(B,) bool: MOVE phases: the palm is at the goal and slow; PRESS phases: the PD target is at the
+        goal and the palm stopped sinking; and (if set) the fingers at their goals, the turn's yaw at its goal."""
+        p = self.p
         v = obs[:, OBS_SLICES["joint_vel"]][:, :3] / ctl.VELOCITY_OBS_SCALE
         arrived = ((goal - pos).abs().amax(-1) < p.arrive_tol) & (v.abs().amax(-1) < p.arrive_speed)
-        # a press has arrived once its PD target is at the goal and the palm stopped sinking
         pressed = ((goal - cur).abs().amax(-1) < 1e-4) & (v[:, 2].abs() < p.press_settle_speed)
         arrived = torch.where(self.mode[k] == PRESS, pressed, arrived)
         if p.finger_settle_tol is not None:
@@ -578,30 +668,34 @@ class SingulateGraspPolicy:
         if p.turn_to_y:
             yaw_err = (yaw - yaw_goal).abs()
             arrived = arrived & ((k != self._idx["turn"]) | (yaw_err < p.turn_tol))
-        t_next = torch.where(self.arrive[k] & arrived & ~entering, self.end[k], t_next)
+        return arrived
+
+    def _drag_over(self, obs: torch.Tensor, k: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: a drag is over once its block fell (the tips dropped after ``fallen_travel``), the
+        target itself moved, or (if set) the palm dragged ``drag_travel_max``."""
+        p = self.p
         exit_z = self.exit_z[k]
-        dragged = (pos[:, 0] - self.hold_xy[:, 0]).abs()
-        if p.turn_to_y:
-            dragged = torch.where(self.turned, (pos[:, 1] - self.hold_xy[:, 1]).abs(), dragged)
+        dragged = self._dragged(pos)
         travelled = dragged > p.fallen_travel
+        target = obs[:, OBS_SLICES["object_pos"]]
         dragging_target = (target - self.phase_target).norm(dim=-1) > p.target_moved
         ended = ((pos[:, 2] < exit_z) & travelled) | dragging_target
         if p.drag_travel_max is not None:
             ended = ended | (dragged > p.drag_travel_max)
-        done = ~torch.isnan(exit_z) & ended
-        t_next = torch.where(done, self.end[k], t_next)
-        if p.retry_press_dz is not None:  # a drag that tipped nothing (ended or timed out) is tried once more
-            over = t_next >= self.end[k]
-            tipped = (sing - self.press_sing).amax(-1) > p.tipped_rise
-            for side, (drag, approach, press) in enumerate((("xp_drag", "xp_approach", "xp_press"),
-                                                             ("xm_drag", "xm_approach", "xm_press"))):
-                retry = over & (k == self._idx[drag]) & ~tipped & ~self.retried[:, side]
-                # one step into the approach: t = 0 means a new episode
-                t_next = torch.where(retry, self.start[self._idx[approach]] + 1, t_next)
-                self.retried[:, side] |= retry
-                col = self.press_dz[:, self._idx[press]]
-                self.press_dz[:, self._idx[press]] = torch.where(retry, col + p.retry_press_dz[side], col)
-        if p.singulation_only:  # hover in grasp_raise: never start the grasp
-            t_next = torch.minimum(t_next, self.end[self._idx["grasp_raise"]] - 1)
-        self.t = t_next
-        return torch.cat([a_palm, a_rot, a_fingers], dim=1)
+        return ~torch.isnan(exit_z) & ended
+
+    def _retry_drags(self, obs: torch.Tensor, k: torch.Tensor, t_next: torch.Tensor) -> torch.Tensor:
+        """A drag that tipped nothing (ended or timed out) is tried once more from its approach, its press
+        ``retry_press_dz`` higher."""
+        p = self.p
+        over = t_next >= self.end[k]
+        tipped = (obs[:, OBS_SLICES["singulation_dist"]] - self.press_sing).amax(-1) > p.tipped_rise
+        for side, (drag, approach, press) in enumerate((("xp_drag", "xp_approach", "xp_press"),
+                                                         ("xm_drag", "xm_approach", "xm_press"))):
+            retry = over & (k == self._idx[drag]) & ~tipped & ~self.retried[:, side]
+            # one step into the approach: t = 0 means a new episode
+            t_next = torch.where(retry, self.start[self._idx[approach]] + 1, t_next)
+            self.retried[:, side] |= retry
+            col = self.press_dz[:, self._idx[press]]
+            self.press_dz[:, self._idx[press]] = torch.where(retry, col + p.retry_press_dz[side], col)
+        return t_next

@@ -31,9 +31,9 @@ from typing import Literal
 from dexsingrasp_ms.eval.report import write_reports
 from dexsingrasp_ms.eval.runner import EvalConfig, evaluate
 from dexsingrasp_ms.io_utils import write_json_atomic
+from dexsingrasp_ms.policies.multi_stage import MultiStagePolicy
+from dexsingrasp_ms.policies.state_policy import load_policy
 from dexsingrasp_ms.rl.config import PPOConfig
-from dexsingrasp_ms.rl.multi_stage import MultiStagePolicy
-from dexsingrasp_ms.rl.policy import load_policy
 from dexsingrasp_ms.rl.teacher import TeacherConfig
 from dexsingrasp_ms.tasks import DENSE_TASKS, RANDOM_TASKS
 
@@ -171,7 +171,7 @@ def run_multi_stage(cfg: MultiStageConfig, train_fn=None) -> dict:
         replace(cfg.grasp, env_id="DexSinGrasp-SO", run_dir=str(run_dir / "grasp")), singulation=False
     )
     if cfg.sing_spec:
-        from dexsingrasp_ms.eval.policies import make_policy
+        from dexsingrasp_ms.policies.specs import make_policy
 
         sing_best, sing_policy = cfg.sing_spec, make_policy(cfg.sing_spec, cfg.eval.num_envs, device=cfg.eval.device)
     else:

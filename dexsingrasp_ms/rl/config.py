@@ -6,21 +6,12 @@ Every field is a command-line flag of ``scripts/train_ppo.py`` (tyro), e.g. ``--
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 
 import torch
 
-
-def parse_env_kwargs(text: str) -> dict:
-    """The ``--env-kwargs`` JSON object as a dict (empty text: {}); anything else: ValueError naming it."""
-    try:
-        kwargs = json.loads(text) if text else {}
-    except json.JSONDecodeError as e:
-        raise ValueError(f"--env-kwargs must be a JSON object, got {text!r}: {e}") from e
-    if not isinstance(kwargs, dict):
-        raise ValueError(f"--env-kwargs must be a JSON object, got {text!r}")
-    return kwargs
+from dexsingrasp_ms import seeds
+from dexsingrasp_ms.hand_options import parse_env_kwargs
 
 
 @dataclass
@@ -63,7 +54,7 @@ class PPOConfig:
     """episodes per evaluation (0: no evaluation; best.pt is then the final checkpoint)"""
     eval_num_envs: int = 0
     """parallel eval envs (0: 1 on physx_cpu, min(eval_episodes, 256) on physx_cuda)"""
-    eval_seed: int = 10_000
+    eval_seed: int = seeds.PPO_EVAL
     """seed of the first evaluation episode (fixed seeds, so evaluations are comparable)"""
     eval_env_id: str | None = None
     """task to evaluate on (default: env_id)"""

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Literal
 
 from dexsingrasp_ms.io_utils import write_json_atomic
-from dexsingrasp_ms.rl.checkpoint import atomic_copy
+from dexsingrasp_ms.policies.checkpoint import atomic_copy
 from dexsingrasp_ms.rl.config import PPOConfig
 from dexsingrasp_ms.rl.teacher import TeacherConfig
 from dexsingrasp_ms.tasks import CUBOID_TASKS, DENSE_TASKS, RANDOM_TASKS, TASK_SPECS, random_data_available  # noqa: F401

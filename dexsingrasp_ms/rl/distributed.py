@@ -32,8 +32,10 @@ from dataclasses import dataclass
 
 import torch
 
+from dexsingrasp_ms import seeds
+
 #: env seeds of rank r start at ``seed + r * RANK_SEED_STRIDE`` (disjoint from rank 0's episodes)
-RANK_SEED_STRIDE = 1_000_000
+RANK_SEED_STRIDE = seeds.RANK_STRIDE
 
 
 @dataclass(frozen=True)

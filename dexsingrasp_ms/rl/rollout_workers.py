@@ -5,7 +5,7 @@ its episodes over ``N`` processes (``concurrent.futures`` with the ``forkserver`
 holding one state-mode env and the expert, and joins the results in seed order:
 
 * labelled rollouts (:meth:`RolloutWorkers.labelled`): contiguous chunks of a round's seeds, each
-  episode with its own RNG stream (:func:`dexsingrasp_ms.rl.demos.episode_stream_seed`), so the
+  episode with its own RNG stream (:func:`dexsingrasp_ms.rl.labelled_rollouts.episode_stream_seed`), so the
   round's steps are the same for any number of workers;
 * evaluations (:meth:`RolloutWorkers.evaluate`): chunks of episodes through
   :func:`dexsingrasp_ms.eval.runner.evaluate_task`, joined by
@@ -26,8 +26,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import torch
 
-from dexsingrasp_ms.rl.demos import LabelledSteps
-from dexsingrasp_ms.rl.networks import ActorCritic
+from dexsingrasp_ms.policies.networks import ActorCritic
+from dexsingrasp_ms.rl.labelled_rollouts import LabelledSteps
 
 _WORKER: dict = {}  # per worker process: the env and the expert
 
@@ -61,8 +61,8 @@ def _exit_with(pid: int, period_s: float = 2.0) -> None:
 
 def _worker_env_and_expert():
     if "env" not in _WORKER:
-        from dexsingrasp_ms.eval.policies import make_policy
-        from dexsingrasp_ms.rl.demos import make_rollout_env
+        from dexsingrasp_ms.policies.specs import make_policy
+        from dexsingrasp_ms.rl.labelled_rollouts import make_rollout_env
 
         _WORKER["env"] = make_rollout_env(_WORKER["task"], _WORKER["env_kwargs"])
         _WORKER["expert"] = make_policy(_WORKER["expert_spec"], 1, device="cpu")
@@ -72,17 +72,17 @@ def _worker_env_and_expert():
 def _model(arch: dict | None, state: dict | None):
     if arch is None:
         return None
-    from dexsingrasp_ms.rl.policy import PPOPolicy
+    from dexsingrasp_ms.policies.state_policy import StatePolicy
 
     model = ActorCritic(**arch)
     model.load_state_dict(state)
-    return PPOPolicy(model, "cpu")
+    return StatePolicy(model, "cpu")
 
 
 def _rollout_chunk(seeds: list[int], index_offset: int, arch, state, own: bool, kwargs: dict) -> LabelledSteps:
     """Labelled rollouts here: the expert labels with the network as learner, or (``own``) the
     network drives alone and its executed actions are the labels."""
-    from dexsingrasp_ms.rl.demos import labelled_rollouts
+    from dexsingrasp_ms.rl.labelled_rollouts import labelled_rollouts
 
     env, expert = _worker_env_and_expert()
     net = _model(arch, state)
@@ -131,7 +131,7 @@ class RolloutWorkers:
         self.task = task
 
     def labelled(self, seeds: list[int], learner: ActorCritic | None, episode_rng_seed: int, **kwargs) -> LabelledSteps:
-        """:func:`dexsingrasp_ms.rl.demos.labelled_rollouts` of ``seeds`` over the workers (per-episode
+        """:func:`dexsingrasp_ms.rl.labelled_rollouts.labelled_rollouts` of ``seeds`` over the workers (per-episode
         RNG streams from ``episode_rng_seed``; ``kwargs``: its other options except ``generator``,
         ``progress``, ``index_offset``)."""
         return self._rollouts(seeds, learner, False, dict(kwargs, episode_rng_seed=episode_rng_seed))

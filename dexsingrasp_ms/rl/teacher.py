@@ -1,23 +1,7 @@
 """The CPU teacher trainer: a network policy on the 168-D state, learned from an expert's
-demonstrations (with DART noise or DAgger) and demo-augmented policy gradient (DAPG), on ``physx_cpu``.
-
-Why this method. A CPU runs one env at a few hundred steps per second, so PPO from scratch (the
-paper's 1000 GPU envs x 10k iterations) is out of reach; the scripted controller, which solves
-D-n, is free supervision. Rajeswaran et al. (2018, DAPG) showed that a behaviour-cloned start plus
-policy gradient with a decaying demonstration term learns dexterous-hand tasks from a few hundred
-demonstrations; Laskey et al. (2017, DART) that executing the expert with noise and labelling
-with its clean action teaches the recoveries plain cloning never sees; Ross et al. (2011,
-DAgger) that labelling the learner's own states removes compounding errors, which needs an
-expert whose label is a function of the state. Ours is not quite: the scripted controller keeps
-phase timers and event latches that the observation does not show, so on states the learner
-reached its labels can contradict its demonstrations (measured on D-4 with only 150
-demonstrations: DAgger rounds with per-step mixing made the BC loss rise round after round and
-the selection SR fall from 80% to 35%; docs/teacher_training.md). So the rounds start from many
-demonstrations, round 1 adds noisy demonstrations (beta 1: the expert drives), later rounds mix
-the learner in (beta 0.5, 0.25, ...) and, by default, keep a learner-driven step's label only
-where the expert declares it state-determined (``gate_labels``; the scripted lift servo). The
-cloned actor is the moving average of its weights (``bc_ema``): single BC weights gave selection
-SRs from 20% to 100% between rounds on the same data, the average 95% on held-out seeds.
+demonstrations (with DART noise or DAgger rounds), optionally refitted, self-imitated or fine-tuned by
+demo-augmented policy gradient (DAPG), on ``physx_cpu``. Why these choices and what each measured:
+docs/notes/teacher_training.md.
 
 1. **Round 0, demonstrations**: ``demo_episodes`` expert episodes, every ``demo_noisy_every``-th
    one executed with Gaussian action noise ``demo_noise`` and labelled with the expert's mean
@@ -34,30 +18,27 @@ SRs from 20% to 100% between rounds on the same data, the average 95% on held-ou
    training seeds, once clean and ``sil_samples`` times with small action noise; per seed the
    fastest noisy success that beats the clean episode is kept with its executed actions as labels,
    and the actor trains on minibatches mixing a ``sil_fraction`` of those with the expert's steps.
-   A success-time signal from the task itself, without the reward terms that make DAPG unlearn the
-   tipping (below); evaluated like a round (kind ``sil``, after a ``sil_start`` evaluation of the
-   starting network on the same selection seeds).
+   Evaluated like a round (kind ``sil``, after a ``sil_start`` evaluation of the starting network on
+   the same selection seeds).
 5. **DAPG fine-tuning** (``rl_iterations``, 0 to skip): PPO on the task's own reward (one CPU env,
    ``rl_horizon`` steps an iteration, time-outs bootstrapped), the actor's loss plus
    ``lambda0 * lambda1^k`` times the BC loss on a minibatch of the aggregated labelled steps; the
    critic is trained alone for the first ``rl_critic_warmup`` iterations; the observation
-   normaliser stays the one fitted to the round-0 demonstrations. Off by default: on D-4 it took
-   an 80% policy to 0-10% within 40-80 iterations while the return rose (the unified reward's
-   -2 d^P - d^J terms penalise the tipping strategy, whose palm works 7-14 cm from the target).
+   normaliser stays the one fitted to the round-0 demonstrations. Off by default.
 
 After every round (and every ``eval_every`` RL iterations) the deterministic policy is evaluated
 with :func:`dexsingrasp_ms.eval.runner.evaluate_task` on ``eval_episodes`` seeds from
 ``eval_seed`` (train arrangements for R-n), and the best (SR, then AS) is kept as ``best.pt``.
 
-Seeds: round r's episode i resets with ``seed_offset + 10_000 r + i`` (with ``layout_side_pieces``: the
-i-th seed from ``seed_offset + 10_000 r`` whose layout matches); RL episodes start from seed
-``seed_offset + 500_000``; selection uses ``eval_seed``.. (900_000..); ``scripts/evaluate.py``'s
-default test seeds 0..99 are never trained on.
+Seeds (:mod:`dexsingrasp_ms.seeds`): round r's episode i resets with ``seed_offset + ROUND_STRIDE r + i``
+(with ``layout_side_pieces``: the i-th seed from ``seed_offset + ROUND_STRIDE r`` whose layout matches); RL
+episodes start from seed ``seed_offset + TEACHER_RL``; selection uses ``eval_seed``.. (``SELECTION``); the test
+seeds are never trained on.
 
 Run layout (``run_dir``)::
 
     config.json                 the TeacherConfig of the (latest) launch
-    data/round_NNN.pt           labelled steps of each round (dexsingrasp_ms.rl.demos)
+    data/round_NNN.pt           labelled steps of each round (dexsingrasp_ms.rl.labelled_rollouts)
     checkpoints/latest.pt       newest checkpoint (``--resume``): after each collection, each BC round
                                 and every ``checkpoint_every`` RL iterations
     checkpoints/best.pt         the best evaluated policy (loads with ``load_policy`` / ``ckpt:PATH``)
@@ -82,15 +63,29 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dexsingrasp_ms.hand_options import hand_to_record
+from dexsingrasp_ms import seeds as seed_protocol
+from dexsingrasp_ms.hand_options import hand_to_record, parse_env_kwargs
 from dexsingrasp_ms.io_utils import write_json_atomic
-from dexsingrasp_ms.rl import dapg, ppo
-from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_copy, atomic_save, load_checkpoint, rng_state, set_rng_state
-from dexsingrasp_ms.rl.config import parse_env_kwargs
-from dexsingrasp_ms.rl.demos import LabelledSteps, labelled_rollouts, load_steps, make_rollout_env, save_steps
+from dexsingrasp_ms.policies.checkpoint import (
+    FORMAT,
+    atomic_copy,
+    atomic_save,
+    load_checkpoint,
+    rng_state,
+    set_rng_state,
+)
+from dexsingrasp_ms.policies.networks import ActorCritic
+from dexsingrasp_ms.policies.state_policy import StatePolicy
+from dexsingrasp_ms.rl import behaviour_cloning as bcl
+from dexsingrasp_ms.rl import ppo
+from dexsingrasp_ms.rl.labelled_rollouts import (
+    LabelledSteps,
+    labelled_rollouts,
+    load_steps,
+    make_rollout_env,
+    save_steps,
+)
 from dexsingrasp_ms.rl.logger import Logger
-from dexsingrasp_ms.rl.networks import ActorCritic
-from dexsingrasp_ms.rl.policy import PPOPolicy
 from dexsingrasp_ms.rl.trainer import (
     TrainResult,
     apply_warm_start,
@@ -123,7 +118,7 @@ class TeacherConfig:
     expert: str = "scripted-locked"
     """policy spec of the expert that labels states (must follow executed actions for DAgger); the default is
     the demonstrator of the default (locked) palm, and the run takes the expert's hand"""
-    seed_offset: int = 1_000_000
+    seed_offset: int = seed_protocol.TEACHER_DEMOS
     """round r's episode i resets with seed seed_offset + 10000 r + i; RL from seed_offset + 500000"""
     workers: int = 0
     """CPU worker processes for the rounds' rollouts and the selection evaluations. 0: all in this
@@ -166,10 +161,6 @@ class TeacherConfig:
     bc_batch: int = 512
     bc_lr: float = 1e-3
     """per round: cosine decay from bc_lr to bc_lr / 10"""
-    bc_success_fraction: float = 0.0
-    """share of every behaviour-cloning minibatch (rounds and refit) drawn from the steps of the episodes
-    that succeeded, the rest uniform over all steps (0: uniform over all steps). On R-n most demonstrations
-    fail on pieces no press moves, so uniform minibatches spend most of the fit on them"""
     bc_ema: float = 0.999
     """the actor kept after a round is the exponential moving average of its weights over that round's
     steps (decay per step; 0: the last weights): closed-loop success of cloned policies varies a lot
@@ -220,7 +211,7 @@ class TeacherConfig:
 
     # ------------------------------------------------------------------ evaluation, checkpoints
     eval_episodes: int = 30
-    eval_seed: int = 900_000
+    eval_seed: int = seed_protocol.SELECTION
     eval_every: int = 25
     """RL iterations between evaluations"""
     checkpoint_every: int = 5
@@ -238,10 +229,9 @@ class TeacherConfig:
     locked palm the palm's rotation features vary by ~1e-5 and 1 / std blows their solver jitter up)"""
 
     def env_kwargs_dict(self) -> dict:
-        """``env_kwargs`` as a dict, with the expert's palm lock where they do not choose one (the scripted
-        controllers were tuned on the compliant palm: ``--expert scripted-fast`` runs it, as before the lock
-        became the default)."""
-        from dexsingrasp_ms.eval.policies import spec_env_kwargs
+        """``env_kwargs`` as a dict, with the expert's palm lock where they do not choose one (an expert tuned on
+        the compliant palm, e.g. ``--expert scripted-fast``, runs on it)."""
+        from dexsingrasp_ms.policies.specs import spec_env_kwargs
 
         kw = parse_env_kwargs(self.env_kwargs)
         lock = (spec_env_kwargs(self.expert).get("action_config") or {}).get("lock_rotation")
@@ -264,8 +254,6 @@ class TeacherConfig:
                      "rl_num_envs"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.bc_success_fraction < 1.0:
-            raise ValueError(f"bc_success_fraction must be in [0, 1), got {self.bc_success_fraction}")
         if not 0.0 < self.sil_fraction < 1.0:
             raise ValueError(f"sil_fraction must be in (0, 1), got {self.sil_fraction}")
         for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations", "refit_steps",
@@ -279,12 +267,12 @@ class TeacherConfig:
             raise ValueError(f"refit_rounds {bad} outside the rounds 0..{self.rounds}")
         if self.rl_minibatches > self.rl_horizon:
             raise ValueError(f"rl_minibatches ({self.rl_minibatches}) > rl_horizon ({self.rl_horizon})")
-        if self.round_episodes >= 10_000 or self.demo_episodes >= 10_000:
+        if self.round_episodes >= seed_protocol.ROUND_STRIDE or self.demo_episodes >= seed_protocol.ROUND_STRIDE:
             raise ValueError("at most 9999 episodes a round (round seeds are 10000 apart)")
         normalize_task(self.env_id)
         self.side_piece_pairs()
         from dexsingrasp_ms.agents.leap_hand import DEFAULT_ROBOT_UID, resolve_robot_uid
-        from dexsingrasp_ms.eval.policies import spec_env_kwargs, spec_robot_uids
+        from dexsingrasp_ms.policies.specs import spec_env_kwargs, spec_robot_uids
 
         made_for = spec_robot_uids(self.expert)
         kw = self.env_kwargs_dict()
@@ -308,7 +296,8 @@ class TeacherConfig:
 
     def sil_seeds(self, k: int) -> list[int]:
         """Training seeds of self-imitation round k (disjoint from the rounds', RL's and selection's)."""
-        return [self.seed_offset + 700_000 + 10_000 * k + i for i in range(self.sil_episodes)]
+        start = self.seed_offset + seed_protocol.TEACHER_SIL + seed_protocol.ROUND_STRIDE * k
+        return [start + i for i in range(self.sil_episodes)]
 
     def side_piece_pairs(self) -> list[tuple[int, int]]:
         """``layout_side_pieces`` as (+x type, -x type) index pairs; a bad entry or task is a ValueError."""
@@ -332,7 +321,7 @@ class TeacherConfig:
         """Round r's episode seeds. With ``layout_side_pieces`` the first seeds from seed_offset + 10000 r
         whose layout (``env.unwrapped.episode_layout``, ``env`` a single env of the task) matches."""
         n = self.demo_episodes if r == 0 else self.round_episodes
-        base = self.seed_offset + 10_000 * r
+        base = self.seed_offset + seed_protocol.ROUND_STRIDE * r
         pairs = self.side_piece_pairs()
         if not pairs:
             return [base + i for i in range(n)]
@@ -341,7 +330,7 @@ class TeacherConfig:
         from dexsingrasp_ms.clutter.layout import side_piece_types
 
         seeds = []
-        for seed in range(base, base + 10_000):
+        for seed in range(base, base + seed_protocol.ROUND_STRIDE):
             xy, _yaw, types = env.unwrapped.episode_layout(seed)
             if tuple(side_piece_types(xy, types)[0].tolist()) in pairs:
                 seeds.append(seed)
@@ -361,27 +350,14 @@ def bc_fit(
     cfg: TeacherConfig,
     generator: torch.Generator,
 ) -> float:
-    """``steps`` Adam steps of :func:`dapg.bc_loss` on minibatches of ``data`` (uniform, or with a
-    ``bc_success_fraction`` share from its successful episodes; cosine lr from ``bc_lr`` to
+    """``steps`` Adam steps of :func:`bcl.bc_loss` on uniform minibatches of ``data`` (cosine lr from ``bc_lr`` to
     ``bc_lr / 10``); with ``bc_ema`` the actor ends as the moving average of its weights (torch's
     ``AveragedModel``). Returns the mean loss of the last 10% of steps."""
     model.train()
-    return dapg.fit_bc(
+    return bcl.fit_bc(
         model.actor, model.mean_action, data.obs, data.label, steps, optimizer, cfg.bc_batch, cfg.bc_lr, cfg.bc_ema,
-        generator, sample=success_sampler(data, cfg.bc_success_fraction),
+        generator,
     )  # fmt: skip
-
-
-def success_sampler(data: LabelledSteps, fraction: float):
-    """The minibatch sampler of :func:`bc_fit`: None (uniform over ``data``) when ``fraction`` is 0,
-    else :func:`mixture_sampler` of all steps and those of the successful episodes. ValueError when
-    ``fraction`` > 0 and no episode of ``data`` succeeded."""
-    if fraction == 0.0:
-        return None
-    won = data.episode_seed[data.episode_success].tolist()
-    if not won:
-        raise ValueError(f"bc_success_fraction={fraction} but none of the {len(data.episode_seed)} episodes succeeded")
-    return mixture_sampler(data, select_episodes(data, won), fraction)
 
 
 def evaluate_policy(model: ActorCritic, cfg: TeacherConfig, workers=None) -> dict:
@@ -396,7 +372,7 @@ def evaluate_policy(model: ActorCritic, cfg: TeacherConfig, workers=None) -> dic
     if workers is not None:
         res = workers.evaluate(model, ecfg)
     else:
-        res = evaluate_task(cfg.task, PPOPolicy(model, "cpu"), ecfg)
+        res = evaluate_task(cfg.task, StatePolicy(model, "cpu"), ecfg)
     model.train()
     return selection_metrics(res)
 
@@ -417,184 +393,216 @@ def train_teacher(cfg: TeacherConfig, log=print) -> TrainResult:
 
 def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
     torch.set_num_threads(1)  # physx_cpu shares the cores; more threads only contend
-    torch.set_flush_denormal(True)  # denormals slow the backward pass of trained weights 3x (dapg.fit_bc)
-    run_dir = Path(cfg.run_dir)
-    ckpt_dir, data_dir = run_dir / "checkpoints", run_dir / "data"
-    latest_path, best_path = ckpt_dir / "latest.pt", ckpt_dir / "best.pt"
-    env_kwargs = cfg.env_kwargs_dict()
-
-    resumed = start_run(run_dir, latest_path, cfg.resume, [best_path, *data_dir.glob("round_*.pt")])
-    warm = load_checkpoint(cfg.init_from) if (cfg.init_from and resumed is None) else None  # bad files fail here
-    seed_everything(cfg.seed)
-
-    env = make_rollout_env(cfg.task, env_kwargs)  # the rounds' rollouts run on it; closed before DAPG
-    obs_dim = int(np.prod(env.unwrapped.single_observation_space.shape))
-    act_dim = int(np.prod(env.unwrapped.single_action_space.shape))
-    model = ActorCritic(
-        obs_dim, act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs, cfg.obs_norm_clip,
-        cfg.obs_norm_min_var,
-    )  # fmt: skip
-    actor_params = [*model.actor.parameters(), model.log_std]
-    bc_opt = make_adam(model.actor.parameters(), cfg.bc_lr)
-    actor_opt = make_adam(actor_params, cfg.rl_actor_lr)
-    critic_opt = make_adam(model.critic.parameters(), cfg.rl_critic_lr)
-    demo_gen = torch.Generator().manual_seed(cfg.seed * 7919 + 17)
-    st = dict(collected=0, trained=0, refit=0, sil=0, rl=0, env_steps=0, wall=0.0)
-    best_eval, history = None, []
-    if resumed is not None:
-        model.load_state_dict(resumed["model"])
-        bc_opt.load_state_dict(resumed["bc_optimizer"])
-        actor_opt.load_state_dict(resumed["actor_optimizer"])
-        critic_opt.load_state_dict(resumed["critic_optimizer"])
-        demo_gen.set_state(resumed["demo_generator"])
-        st, best_eval, history = dict(resumed["progress"]), resumed.get("best"), list(resumed.get("history", []))
-        st.setdefault("refit", 0)  # (runs from before the refit stage)
-        st.setdefault("sil", 0)
-        set_rng_state(resumed["rng"])
-        log(f"[teacher] resuming {run_dir}: {st}")
-    elif warm is not None:
-        apply_warm_start(model, warm, cfg.init_from, obs_dim, act_dim)
-
-    def checkpoint(eval_metrics: dict | None = None) -> dict:
-        return dict(
-            format=FORMAT, algo=ALGO, iteration=st["trained"] + st["rl"], global_step=st["env_steps"], lr=cfg.bc_lr,
-            config=cfg.to_dict(), obs_dim=obs_dim, act_dim=act_dim, model=model.state_dict(),
-            bc_optimizer=bc_opt.state_dict(), actor_optimizer=actor_opt.state_dict(),
-            critic_optimizer=critic_opt.state_dict(), demo_generator=demo_gen.get_state(), rng=rng_state(),
-            progress=dict(st), best=best_eval, eval=eval_metrics, history=history, init_from=cfg.init_from,
-            hand_env_kwargs=hand_to_record(env_kwargs),
-        )  # fmt: skip
-
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
-    logger = Logger(run_dir / "tb")
-    t_launch = time.perf_counter() - st["wall"]
-
-    def record(kind: str, index: int, extra: dict) -> None:
-        nonlocal best_eval
-        st["wall"] = time.perf_counter() - t_launch
-        metrics = evaluate_policy(model, cfg, workers) if cfg.eval_episodes > 0 else None
-        entry = dict(kind=kind, index=index, env_steps=st["env_steps"], wall_s=round(st["wall"], 1), **extra)
-        if metrics is not None:
-            entry.update(sr=metrics["success_rate"], avg_steps=metrics["avg_steps"])
-            logger.log({f"eval/{k}": v for k, v in metrics.items()}, len(history))
-            if is_better(metrics, best_eval):
-                best_eval = dict(metrics, kind=kind, index=index)
-                atomic_save(checkpoint(metrics), best_path)
-        history.append(entry)
-        write_json_atomic(run_dir / "history.json", history)
-        log(f"[teacher] {cfg.task} {kind} {index}: " + ", ".join(f"{k}={v}" for k, v in entry.items()))
-
-    # ---------------------------------------------------------------- rounds: demos, DAgger, BC
-    rounds: list[LabelledSteps] = []  # each round file is read once
-
-    def rounds_upto(n: int) -> LabelledSteps:
-        while len(rounds) < n:
-            rounds.append(load_steps(data_dir / f"round_{len(rounds):03d}.pt")[0])
-        return LabelledSteps.cat(rounds[:n])
-
+    torch.set_flush_denormal(True)  # denormals slow the backward pass of trained weights 3x (bcl.fit_bc)
+    run = _TeacherRun(cfg, workers, log)
+    env = run.env  # the rounds' rollouts run on it; closed before DAPG
     try:
-        for r in range(st["trained"], cfg.rounds + 1):
-            path = data_dir / f"round_{r:03d}.pt"
-            if st["collected"] <= r:
-                expert = _make_expert(cfg.expert)
-                beta = dapg.dagger_beta(r, cfg.beta0, cfg.beta_decay)
-                learner = PPOPolicy(model, "cpu") if r > 0 else None
-                seeds = cfg.round_seeds(r, env)
-                t0 = time.perf_counter()
-                opts = dict(
-                    beta=beta, action_noise=cfg.demo_noise if r == 0 else cfg.round_noise,
-                    post_success_steps=cfg.post_success_steps, noisy_every=cfg.demo_noisy_every if r == 0 else 1,
-                    gate_labels=cfg.gate_labels and beta < 1.0,
-                )  # fmt: skip
-                if workers is not None:  # one RNG stream per episode (the same steps for any worker count)
-                    steps = workers.labelled(seeds, model if r > 0 else None, cfg.seed * 1000 + r, **opts)
-                else:
-                    steps = labelled_rollouts(
-                        env, expert, seeds, learner=learner,
-                        generator=torch.Generator().manual_seed(cfg.seed * 1000 + r),
-                        progress=_progress_printer(log, f"{cfg.task} round {r} (beta {beta:.2f})", cfg.progress),
-                        **opts,
-                    )  # fmt: skip
-                model.train()
-                save_steps(path, steps, dict(round=r, beta=beta, seeds=[seeds[0], seeds[-1]], task=cfg.task))
-                st["collected"], st["env_steps"] = r + 1, st["env_steps"] + len(steps)
-                st["wall"] = time.perf_counter() - t_launch
-                atomic_save(checkpoint(), latest_path)
-                log(f"[teacher] {cfg.task} round {r}: {len(steps)} steps, {len(seeds)} episodes, "
-                    f"executed-policy SR {steps.success_rate:.2f}, {time.perf_counter() - t0:.0f} s")  # fmt: skip
-            data = rounds_upto(r + 1)
-            if r == 0 and cfg.normalize_obs:
-                dapg.fit_normalizer(model.obs_rms, data.obs)
-            t0 = time.perf_counter()
-            loss = bc_fit(
-                model, data, cfg.bc_steps if r == 0 else cfg.bc_round_steps, bc_opt, cfg,
-                torch.Generator().manual_seed(cfg.seed * 1000 + 500 + r),
-            )  # fmt: skip
-            st["trained"] = r + 1
-            logger.log({"bc/loss": loss, "bc/steps": len(data)}, r)
-            bc_s = round(time.perf_counter() - t0)
-            record("round", r, dict(bc_loss=round(loss, 5), labelled_steps=len(data), bc_s=bc_s))
-            atomic_save(checkpoint(), latest_path)
+        for r in range(run.st["trained"], cfg.rounds + 1):
+            if run.st["collected"] <= r:
+                run.collect_round(r, env)
+            run.fit_round(r)
     finally:
         env.close()
+    if cfg.refit_steps > 0 and not run.st["refit"]:
+        run.refit()
+    run.self_imitate()
+    if run.st["rl"] < cfg.rl_iterations:
+        data = run.rounds_upto(cfg.rounds + 1)
+        _dapg(run.model, data, cfg, run.st, run.actor_opt, run.critic_opt, run.demo_gen, run.logger, run.record,
+              run.checkpoint, run.latest_path, log)  # fmt: skip
+    if not run.best_path.exists():
+        atomic_copy(run.latest_path, run.best_path)
+    run.logger.close()
+    return TrainResult(run.run_dir, run.latest_path, run.best_path, run.st["trained"] + run.st["rl"], run.best_eval)
 
-    # ---------------------------------------------------------------- refit from scratch
-    if cfg.refit_steps > 0 and not st["refit"]:
+
+class _TeacherRun:
+    """One teacher run's state (network, optimizers, progress counters, history) and its stages. Every stage
+    ends with ``latest.pt`` written, so a killed run resumes at the stage it was in."""
+
+    def __init__(self, cfg: TeacherConfig, workers, log):
+        self.cfg, self.workers, self.log = cfg, workers, log
+        self.run_dir = Path(cfg.run_dir)
+        self.ckpt_dir, self.data_dir = self.run_dir / "checkpoints", self.run_dir / "data"
+        self.latest_path, self.best_path = self.ckpt_dir / "latest.pt", self.ckpt_dir / "best.pt"
+        self.env_kwargs = cfg.env_kwargs_dict()
+        resumed = start_run(self.run_dir, self.latest_path, cfg.resume,
+                            [self.best_path, *self.data_dir.glob("round_*.pt")])  # fmt: skip
+        warm = load_checkpoint(cfg.init_from) if (cfg.init_from and resumed is None) else None  # bad files fail here
+        seed_everything(cfg.seed)
+        self.env = make_rollout_env(cfg.task, self.env_kwargs)
+        self.obs_dim = int(np.prod(self.env.unwrapped.single_observation_space.shape))
+        self.act_dim = int(np.prod(self.env.unwrapped.single_action_space.shape))
+        self.model = ActorCritic(
+            self.obs_dim, self.act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs,
+            cfg.obs_norm_clip, cfg.obs_norm_min_var,
+        )  # fmt: skip
+        self.bc_opt = make_adam(self.model.actor.parameters(), cfg.bc_lr)
+        self.actor_opt = make_adam([*self.model.actor.parameters(), self.model.log_std], cfg.rl_actor_lr)
+        self.critic_opt = make_adam(self.model.critic.parameters(), cfg.rl_critic_lr)
+        self.demo_gen = torch.Generator().manual_seed(cfg.seed * 7919 + 17)
+        self.st = dict(collected=0, trained=0, refit=0, sil=0, rl=0, env_steps=0, wall=0.0)
+        self.best_eval, self.history = None, []
+        if resumed is not None:
+            self._resume(resumed)
+        elif warm is not None:
+            apply_warm_start(self.model, warm, cfg.init_from, self.obs_dim, self.act_dim)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+        self.logger = Logger(self.run_dir / "tb")
+        self.t_launch = time.perf_counter() - self.st["wall"]
+        self.rounds: list[LabelledSteps] = []  # each round file is read once
+        self.sil_kept: list[LabelledSteps] = []
+
+    def _resume(self, resumed: dict) -> None:
+        self.model.load_state_dict(resumed["model"])
+        self.bc_opt.load_state_dict(resumed["bc_optimizer"])
+        self.actor_opt.load_state_dict(resumed["actor_optimizer"])
+        self.critic_opt.load_state_dict(resumed["critic_optimizer"])
+        self.demo_gen.set_state(resumed["demo_generator"])
+        self.st = dict(resumed["progress"])
+        self.best_eval, self.history = resumed.get("best"), list(resumed.get("history", []))
+        set_rng_state(resumed["rng"])
+        self.log(f"[teacher] resuming {self.run_dir}: {self.st}")
+
+    def checkpoint(self, eval_metrics: dict | None = None) -> dict:
+        st = self.st
+        return dict(
+            format=FORMAT, algo=ALGO, iteration=st["trained"] + st["rl"], global_step=st["env_steps"],
+            lr=self.cfg.bc_lr, config=self.cfg.to_dict(), obs_dim=self.obs_dim, act_dim=self.act_dim,
+            model=self.model.state_dict(), bc_optimizer=self.bc_opt.state_dict(),
+            actor_optimizer=self.actor_opt.state_dict(), critic_optimizer=self.critic_opt.state_dict(),
+            demo_generator=self.demo_gen.get_state(), rng=rng_state(), progress=dict(st), best=self.best_eval,
+            eval=eval_metrics, history=self.history, init_from=self.cfg.init_from,
+            hand_env_kwargs=hand_to_record(self.env_kwargs),
+        )  # fmt: skip
+
+    def save_latest(self) -> None:
+        atomic_save(self.checkpoint(), self.latest_path)
+
+    def record(self, kind: str, index: int, extra: dict) -> None:
+        """Evaluate the network on the selection seeds, keep it as ``best.pt`` if it is the best so far, and
+        append the entry to ``history.json``."""
+        cfg = self.cfg
+        self.st["wall"] = time.perf_counter() - self.t_launch
+        metrics = evaluate_policy(self.model, cfg, self.workers) if cfg.eval_episodes > 0 else None
+        entry = dict(kind=kind, index=index, env_steps=self.st["env_steps"], wall_s=round(self.st["wall"], 1), **extra)
+        if metrics is not None:
+            entry.update(sr=metrics["success_rate"], avg_steps=metrics["avg_steps"])
+            self.logger.log({f"eval/{k}": v for k, v in metrics.items()}, len(self.history))
+            if is_better(metrics, self.best_eval):
+                self.best_eval = dict(metrics, kind=kind, index=index)
+                atomic_save(self.checkpoint(metrics), self.best_path)
+        self.history.append(entry)
+        write_json_atomic(self.run_dir / "history.json", self.history)
+        self.log(f"[teacher] {cfg.task} {kind} {index}: " + ", ".join(f"{k}={v}" for k, v in entry.items()))
+
+    def rounds_upto(self, n: int) -> LabelledSteps:
+        while len(self.rounds) < n:
+            self.rounds.append(load_steps(self.data_dir / f"round_{len(self.rounds):03d}.pt")[0])
+        return LabelledSteps.cat(self.rounds[:n])
+
+    def collect_round(self, r: int, env) -> None:
+        """Round ``r``'s labelled episodes (round 0: the expert's demonstrations; then DAgger), saved."""
+        cfg, model = self.cfg, self.model
+        expert = _make_expert(cfg.expert)
+        beta = bcl.dagger_beta(r, cfg.beta0, cfg.beta_decay)
+        episode_seeds = cfg.round_seeds(r, env)
+        t0 = time.perf_counter()
+        opts = dict(
+            beta=beta, action_noise=cfg.demo_noise if r == 0 else cfg.round_noise,
+            post_success_steps=cfg.post_success_steps, noisy_every=cfg.demo_noisy_every if r == 0 else 1,
+            gate_labels=cfg.gate_labels and beta < 1.0,
+        )  # fmt: skip
+        if self.workers is not None:  # one RNG stream per episode (the same steps for any worker count)
+            steps = self.workers.labelled(episode_seeds, model if r > 0 else None, cfg.seed * 1000 + r, **opts)
+        else:
+            steps = labelled_rollouts(
+                env, expert, episode_seeds, learner=StatePolicy(model, "cpu") if r > 0 else None,
+                generator=torch.Generator().manual_seed(cfg.seed * 1000 + r),
+                progress=_progress_printer(self.log, f"{cfg.task} round {r} (beta {beta:.2f})", cfg.progress),
+                **opts,
+            )  # fmt: skip
+        model.train()
+        meta = dict(round=r, beta=beta, seeds=[episode_seeds[0], episode_seeds[-1]], task=cfg.task)
+        save_steps(self.data_dir / f"round_{r:03d}.pt", steps, meta)
+        self.st["collected"], self.st["env_steps"] = r + 1, self.st["env_steps"] + len(steps)
+        self.st["wall"] = time.perf_counter() - self.t_launch
+        self.save_latest()
+        self.log(f"[teacher] {cfg.task} round {r}: {len(steps)} steps, {len(episode_seeds)} episodes, "
+                 f"executed-policy SR {steps.success_rate:.2f}, {time.perf_counter() - t0:.0f} s")  # fmt: skip
+
+    def fit_round(self, r: int) -> None:
+        """Behaviour cloning on rounds 0..r (round 0 also fits the observation normaliser), then evaluation."""
+        cfg = self.cfg
+        data = self.rounds_upto(r + 1)
+        if r == 0 and cfg.normalize_obs:
+            bcl.fit_normalizer(self.model.obs_rms, data.obs)
+        t0 = time.perf_counter()
+        loss = bc_fit(
+            self.model, data, cfg.bc_steps if r == 0 else cfg.bc_round_steps, self.bc_opt, cfg,
+            torch.Generator().manual_seed(cfg.seed * 1000 + 500 + r),
+        )  # fmt: skip
+        self.st["trained"] = r + 1
+        self.logger.log({"bc/loss": loss, "bc/steps": len(data)}, r)
+        bc_s = round(time.perf_counter() - t0)
+        self.record("round", r, dict(bc_loss=round(loss, 5), labelled_steps=len(data), bc_s=bc_s))
+        self.save_latest()
+
+    def refit(self) -> None:
+        """A freshly initialised actor cloned on the chosen rounds' steps (the normaliser stays round 0's)."""
+        cfg, model = self.cfg, self.model
         chosen = list(cfg.refit_rounds) or list(range(cfg.rounds + 1))
-        rounds_upto(cfg.rounds + 1)
-        data = LabelledSteps.cat([rounds[r] for r in chosen])
+        self.rounds_upto(cfg.rounds + 1)
+        data = LabelledSteps.cat([self.rounds[r] for r in chosen])
         with torch.random.fork_rng():
             torch.manual_seed(cfg.seed * 1000 + 900)
-            fresh = ActorCritic(obs_dim, act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs)
-        model.actor.load_state_dict(fresh.actor.state_dict())  # the observation normaliser stays round 0's
-        bc_opt = make_adam(model.actor.parameters(), cfg.bc_lr)
+            fresh = ActorCritic(self.obs_dim, self.act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std,
+                                cfg.normalize_obs)  # fmt: skip
+        model.actor.load_state_dict(fresh.actor.state_dict())
+        self.bc_opt = make_adam(model.actor.parameters(), cfg.bc_lr)
         t0 = time.perf_counter()
-        loss = bc_fit(model, data, cfg.refit_steps, bc_opt, cfg, torch.Generator().manual_seed(cfg.seed * 1000 + 901))
-        st["refit"] = 1
-        logger.log({"bc/refit_loss": loss}, cfg.rounds + 1)
+        loss = bc_fit(model, data, cfg.refit_steps, self.bc_opt, cfg,
+                      torch.Generator().manual_seed(cfg.seed * 1000 + 901))  # fmt: skip
+        self.st["refit"] = 1
+        self.logger.log({"bc/refit_loss": loss}, cfg.rounds + 1)
         extra = dict(bc_loss=round(loss, 5), labelled_steps=len(data), rounds_used=chosen,
                      bc_s=round(time.perf_counter() - t0))  # fmt: skip
-        record("refit", cfg.rounds + 1, extra)
-        atomic_save(checkpoint(), latest_path)
+        self.record("refit", cfg.rounds + 1, extra)
+        self.save_latest()
 
-    # ---------------------------------------------------------------- self-imitation of faster episodes
-    if cfg.sil_rounds > 0 and st["sil"] == 0 and not any(h["kind"] == "sil_start" for h in history):
-        record("sil_start", 0, {})  # the starting network on this run's selection seeds, for comparison
-        atomic_save(checkpoint(), latest_path)
-    sil_kept: list[LabelledSteps] = []
-    while st["sil"] < cfg.sil_rounds:
-        k = st["sil"]
+    def self_imitate(self) -> None:
+        """The self-imitation rounds still to run (``sil_rounds``), after a ``sil_start`` evaluation."""
+        cfg = self.cfg
+        if cfg.sil_rounds > 0 and self.st["sil"] == 0 and not any(h["kind"] == "sil_start" for h in self.history):
+            self.record("sil_start", 0, {})  # the starting network on this run's selection seeds, for comparison
+            self.save_latest()
+        while self.st["sil"] < cfg.sil_rounds:
+            self._self_imitation_round(self.st["sil"])
+
+    def _self_imitation_round(self, k: int) -> None:
+        cfg, model = self.cfg, self.model
         t0 = time.perf_counter()
-        kept, info = sil_collect(model, cfg, k, workers)
-        save_steps(data_dir / f"sil_{k:03d}.pt", kept, dict(sil_round=k, **info))
-        st["env_steps"] += info["rollout_steps"]
-        while len(sil_kept) < k:  # (after a resume: the earlier rounds' kept episodes, read once)
-            sil_kept.append(load_steps(data_dir / f"sil_{len(sil_kept):03d}.pt")[0])
-        sil_kept.append(kept)
-        elite = LabelledSteps.cat(sil_kept)
-        expert = rounds_upto(cfg.rounds + 1)
+        kept, info = sil_collect(model, cfg, k, self.workers)
+        save_steps(self.data_dir / f"sil_{k:03d}.pt", kept, dict(sil_round=k, **info))
+        self.st["env_steps"] += info["rollout_steps"]
+        while len(self.sil_kept) < k:  # (after a resume: the earlier rounds' kept episodes, read once)
+            self.sil_kept.append(load_steps(self.data_dir / f"sil_{len(self.sil_kept):03d}.pt")[0])
+        self.sil_kept.append(kept)
+        elite = LabelledSteps.cat(self.sil_kept)
+        expert = self.rounds_upto(cfg.rounds + 1)
         sil_opt = make_adam(model.actor.parameters(), cfg.sil_lr)
         gen = torch.Generator().manual_seed(cfg.seed * 1000 + 950 + k)
-        loss = dapg.fit_bc(
+        loss = bcl.fit_bc(
             model.actor, model.mean_action, expert.obs, expert.label, cfg.sil_steps, sil_opt, cfg.bc_batch,
             cfg.sil_lr, cfg.bc_ema, gen, sample=mixture_sampler(expert, elite, cfg.sil_fraction),
         ) if len(elite) else None  # fmt: skip
-        st["sil"] = k + 1
+        self.st["sil"] = k + 1
         extra = dict(bc_loss=None if loss is None else round(loss, 5), elite_steps=len(elite), **info,
                      sil_s=round(time.perf_counter() - t0))  # fmt: skip
-        record("sil", k, extra)
-        atomic_save(checkpoint(), latest_path)
-        atomic_copy(latest_path, ckpt_dir / f"sil_{k:03d}.pt")  # each round's network, for a later choice
-
-    # ---------------------------------------------------------------- DAPG fine-tuning
-    if st["rl"] < cfg.rl_iterations:
-        data = rounds_upto(cfg.rounds + 1)
-        _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record, checkpoint, latest_path, log)
-    if not best_path.exists():
-        atomic_copy(latest_path, best_path)
-    logger.close()
-    return TrainResult(run_dir, latest_path, best_path, st["trained"] + st["rl"], best_eval)
+        self.record("sil", k, extra)
+        self.save_latest()
+        atomic_copy(self.latest_path, self.ckpt_dir / f"sil_{k:03d}.pt")  # each round's network, for a later choice
 
 
 def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record, checkpoint, latest_path, log):
@@ -613,7 +621,7 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
     batch = horizon * n_envs
     mb = batch // cfg.rl_minibatches
     rollout = ppo.Rollout.empty(horizon, n_envs, envs.obs_dim, envs.act_dim, "cpu")
-    obs = envs.reset(seed=cfg.seed_offset + 500_000 + st["rl"])
+    obs = envs.reset(seed=cfg.seed_offset + seed_protocol.TEACHER_RL + st["rl"])
     returns_seen, succ_seen = [], []
     try:
         while st["rl"] < cfg.rl_iterations:
@@ -646,7 +654,7 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
                 rollout.rewards, rollout.values, rollout.dones, next_value, cfg.gamma, cfg.gae_lambda
             )
             b = rollout.flat(adv, ret)
-            lam = dapg.demo_weight(k, cfg.demo_lambda0, cfg.demo_lambda1)
+            lam = bcl.demo_weight(k, cfg.demo_lambda0, cfg.demo_lambda1)
             stats: dict[str, list] = dict(policy=[], value=[], demo=[], kl=[])
             actor_on = k >= cfg.rl_critic_warmup
             for _ in range(cfg.rl_epochs):
@@ -671,8 +679,8 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
                         break
                     adv_mb = ppo.normalize(b["advantages"][idx])
                     pg, _ = ppo.clipped_policy_loss(new_logp, b["logp"][idx], adv_mb, cfg.clip_coef)
-                    d_obs, d_label = dapg.sample_demo_batch(data.obs, data.label, mb, demo_gen)
-                    demo = dapg.bc_loss(model.mean_action(d_obs), d_label)
+                    d_obs, d_label = bcl.sample_demo_batch(data.obs, data.label, mb, demo_gen)
+                    demo = bcl.bc_loss(model.mean_action(d_obs), d_label)
                     actor_opt.zero_grad(set_to_none=True)
                     (pg + lam * demo).backward()
                     torch.nn.utils.clip_grad_norm_([*model.actor.parameters(), model.log_std], cfg.max_grad_norm)
@@ -753,7 +761,7 @@ def sil_collect(model: ActorCritic, cfg: TeacherConfig, k: int, workers=None) ->
             if workers is not None:
                 passes.append(workers.own_rollouts(seeds, model, rng, action_noise=noise, **opts))
             else:
-                passes.append(labelled_rollouts(env, PPOPolicy(model, "cpu"), seeds, action_noise=noise,
+                passes.append(labelled_rollouts(env, StatePolicy(model, "cpu"), seeds, action_noise=noise,
                                                 episode_rng_seed=rng, label_executed=True, **opts))  # fmt: skip
     finally:
         if env is not None:
@@ -765,7 +773,7 @@ def sil_collect(model: ActorCritic, cfg: TeacherConfig, k: int, workers=None) ->
 
 
 def _make_expert(spec: str):
-    from dexsingrasp_ms.eval.policies import make_policy
+    from dexsingrasp_ms.policies.specs import make_policy
 
     return make_policy(spec, 1, device="cpu")
 

@@ -34,13 +34,20 @@ from tqdm import tqdm
 
 from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task, selection_metrics
 from dexsingrasp_ms.hand_options import hand_to_record
+from dexsingrasp_ms.policies.checkpoint import (
+    FORMAT,
+    atomic_copy,
+    atomic_save,
+    load_checkpoint,
+    rng_state,
+    set_rng_state,
+)
+from dexsingrasp_ms.policies.networks import ActorCritic
+from dexsingrasp_ms.policies.state_policy import StatePolicy
 from dexsingrasp_ms.rl import distributed, ppo
-from dexsingrasp_ms.rl.checkpoint import FORMAT, atomic_copy, atomic_save, load_checkpoint, rng_state, set_rng_state
 from dexsingrasp_ms.rl.config import PPOConfig
 from dexsingrasp_ms.rl.distributed import SINGLE, Dist
 from dexsingrasp_ms.rl.logger import Logger
-from dexsingrasp_ms.rl.networks import ActorCritic
-from dexsingrasp_ms.rl.policy import PPOPolicy
 from dexsingrasp_ms.rl.vec_env import make_vec_env
 from dexsingrasp_ms.tasks import normalize_task
 
@@ -124,7 +131,7 @@ def train(cfg: PPOConfig, update_hook=None) -> TrainResult:
         torch.set_num_threads(cfg.torch_threads)
     elif cfg.sim_backend in ("physx_cpu", "cpu"):
         torch.set_num_threads(1)
-    torch.set_flush_denormal(True)  # denormals slow the backward pass of trained weights 3x (dapg.fit_bc)
+    torch.set_flush_denormal(True)  # denormals slow the backward pass of trained weights 3x (bcl.fit_bc)
     dist = distributed.setup(cfg.dist_backend, use_cuda=cfg.torch_device().type == "cuda")
     try:
         return _train(cfg, dist, update_hook)
@@ -147,24 +154,7 @@ def _train(cfg: PPOConfig, dist: Dist, update_hook) -> TrainResult:
     seed_everything(cfg.seed)
 
     envs = make_vec_env(cfg.env_id, cfg.num_envs, sim_backend, env_kwargs, cfg.ignore_terminations, device)
-    model = ActorCritic(
-        envs.obs_dim, envs.act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs,
-        cfg.obs_norm_clip,
-    ).to(device)  # fmt: skip
-    optimizer = make_adam(model.parameters(), cfg.learning_rate)
-    lr, start_iter, global_step, best_eval = cfg.learning_rate, 0, 0, None
-    if resumed is not None:
-        model.load_state_dict(resumed["model"])
-        optimizer.load_state_dict(resumed["optimizer"])
-        lr, start_iter, global_step = resumed["lr"], resumed["iteration"], resumed["global_step"]
-        best_eval = resumed.get("best")
-        set_rng_state(resumed_rng(resumed, dist, cfg.seed))
-    else:
-        if warm is not None:
-            apply_warm_start(model, warm, cfg.init_from, envs.obs_dim, envs.act_dim)
-        dist.broadcast_module(model)  # (identical already: same seed; this makes it certain)
-        if dist.rank > 0:  # each rank samples its own actions; rank 0 keeps a 1-process run's stream
-            seed_everything(cfg.seed + dist.rank)
+    model, optimizer, (lr, start_iter, global_step, best_eval) = _start_model(cfg, envs, resumed, warm, dist, device)
 
     def checkpoint(iteration: int, eval_metrics: dict | None = None, rngs: list | None = None) -> dict:
         return dict(
@@ -196,32 +186,7 @@ def _train(cfg: PPOConfig, dist: Dist, update_hook) -> TrainResult:
                disable=not (cfg.progress and dist.is_main))  # fmt: skip
     for iteration in bar:
         t_start = time.perf_counter()
-        term_sums: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
-
-        # ------------------------------------------------------------- collect a rollout
-        for t in range(cfg.horizon):
-            with torch.no_grad():
-                pi = model.distribution(obs)
-                action = pi.sample()
-                value = model.value(obs)
-            step = envs.step(action.clamp(envs.action_low, envs.action_high))
-            reward = step.reward
-            if cfg.bootstrap_timeouts and step.final_obs is not None:
-                timeout = (step.truncated & ~step.terminated).float()
-                with torch.no_grad():
-                    reward = reward + cfg.gamma * model.value(step.final_obs) * timeout
-            rollout.obs[t], rollout.actions[t], rollout.values[t] = obs, action, value
-            rollout.logp[t] = pi.log_prob(action).sum(-1)
-            rollout.mu[t], rollout.std[t] = pi.mean, pi.stddev
-            rollout.rewards[t] = reward
-            rollout.dones[t] = (step.terminated | step.truncated).float()
-            for name, v in step.reward_terms.items():
-                term_sums[name] += v.float().mean()
-            if step.episodes is not None:
-                recent["ret"].extend(step.episodes["return"].tolist())
-                recent["success"].extend(step.episodes["success"].float().tolist())
-                recent["steps"].extend(step.episodes["steps"].tolist())
-            obs = step.obs
+        obs, term_sums = _collect_rollout(cfg, model, envs, rollout, obs, recent, device)
         global_step += batch_size * dist.world_size
         t_collect = time.perf_counter() - t_start
 
@@ -242,22 +207,8 @@ def _train(cfg: PPOConfig, dist: Dist, update_hook) -> TrainResult:
             update_hook("after", it, model, b)
         t_iter = time.perf_counter() - t_start
 
-        # ------------------------------------------------------------- log
-        scalars = {f"losses/{k}": float(np.mean(v)) for k, v in stats.items()}
-        scalars.update({f"reward_terms/{k}": (v / cfg.horizon).item() for k, v in term_sums.items()})
-        scalars.update({
-            "charts/learning_rate": lr,
-            "charts/action_std": model.log_std.exp().mean().item(),
-            "charts/step_reward": rollout.rewards.mean().item(),
-            "charts/fps": batch_size * dist.world_size / t_iter,
-            "charts/collect_fps": batch_size / max(t_collect, 1e-9),
-            "charts/iteration_seconds": t_iter,
-            "charts/global_step": global_step,
-        })  # fmt: skip
-        if recent["ret"]:  # (under torchrun: the episodes of rank 0's envs)
-            scalars["charts/episode_return"] = float(np.mean(recent["ret"]))
-            scalars["charts/success_rate"] = float(np.mean(recent["success"]))
-            scalars["charts/avg_steps"] = float(np.mean(recent["steps"]))
+        scalars = _iteration_scalars(cfg, model, rollout, stats, term_sums, recent, lr, global_step,
+                                     batch_size * dist.world_size / t_iter, batch_size / max(t_collect, 1e-9), t_iter)
         if logger is not None:
             logger.log(scalars, it)
         bar.set_postfix(
@@ -272,7 +223,7 @@ def _train(cfg: PPOConfig, dist: Dist, update_hook) -> TrainResult:
         eval_metrics = None
         due_eval = cfg.eval_episodes > 0 and ((cfg.eval_every > 0 and it % cfg.eval_every == 0) or last)
         if due_eval and dist.is_main:
-            eval_metrics = selection_metrics(evaluate_task(eval_task, PPOPolicy(model, device), eval_cfg))
+            eval_metrics = selection_metrics(evaluate_task(eval_task, StatePolicy(model, device), eval_cfg))
             model.train()
             logger.log({f"eval/{k}": v for k, v in eval_metrics.items()}, it)
             if is_better(eval_metrics, best_eval):
@@ -298,6 +249,79 @@ def _train(cfg: PPOConfig, dist: Dist, update_hook) -> TrainResult:
     dist.barrier()  # the other ranks return once rank 0's files are in place
     envs.close()
     return TrainResult(run_dir, latest_path, best_path, max(start_iter, cfg.iterations), best_eval)
+
+
+def _start_model(cfg: PPOConfig, envs, resumed: dict | None, warm: dict | None, dist: Dist, device):
+    """The network and its optimizer: restored from ``resumed``, warm-started from ``warm`` or fresh. Returns them
+    and the run's progress ``(lr, start_iter, global_step, best_eval)``."""
+    model = ActorCritic(
+        envs.obs_dim, envs.act_dim, cfg.actor_hidden, cfg.critic_hidden, cfg.init_std, cfg.normalize_obs,
+        cfg.obs_norm_clip,
+    ).to(device)  # fmt: skip
+    optimizer = make_adam(model.parameters(), cfg.learning_rate)
+    if resumed is not None:
+        model.load_state_dict(resumed["model"])
+        optimizer.load_state_dict(resumed["optimizer"])
+        set_rng_state(resumed_rng(resumed, dist, cfg.seed))
+        return model, optimizer, (resumed["lr"], resumed["iteration"], resumed["global_step"], resumed.get("best"))
+    if warm is not None:
+        apply_warm_start(model, warm, cfg.init_from, envs.obs_dim, envs.act_dim)
+    dist.broadcast_module(model)  # (identical already: same seed; this makes it certain)
+    if dist.rank > 0:  # each rank samples its own actions; rank 0 keeps a 1-process run's stream
+        seed_everything(cfg.seed + dist.rank)
+    return model, optimizer, (cfg.learning_rate, 0, 0, None)
+
+
+def _collect_rollout(cfg: PPOConfig, model: ActorCritic, envs, rollout, obs, recent: dict, device):
+    """Fill ``rollout`` with ``cfg.horizon`` steps of the current policy from ``obs`` (time-outs bootstrapped
+    with ``bootstrap_timeouts``); finished episodes go to ``recent``. Returns the last observation and the
+    sums over the steps of each reward term's mean."""
+    term_sums: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
+    for t in range(cfg.horizon):
+        with torch.no_grad():
+            pi = model.distribution(obs)
+            action = pi.sample()
+            value = model.value(obs)
+        step = envs.step(action.clamp(envs.action_low, envs.action_high))
+        reward = step.reward
+        if cfg.bootstrap_timeouts and step.final_obs is not None:
+            timeout = (step.truncated & ~step.terminated).float()
+            with torch.no_grad():
+                reward = reward + cfg.gamma * model.value(step.final_obs) * timeout
+        rollout.obs[t], rollout.actions[t], rollout.values[t] = obs, action, value
+        rollout.logp[t] = pi.log_prob(action).sum(-1)
+        rollout.mu[t], rollout.std[t] = pi.mean, pi.stddev
+        rollout.rewards[t] = reward
+        rollout.dones[t] = (step.terminated | step.truncated).float()
+        for name, v in step.reward_terms.items():
+            term_sums[name] += v.float().mean()
+        if step.episodes is not None:
+            recent["ret"].extend(step.episodes["return"].tolist())
+            recent["success"].extend(step.episodes["success"].float().tolist())
+            recent["steps"].extend(step.episodes["steps"].tolist())
+        obs = step.obs
+    return obs, term_sums
+
+
+def _iteration_scalars(cfg: PPOConfig, model: ActorCritic, rollout, stats: dict, term_sums: dict, recent: dict,
+                       lr: float, global_step: int, fps: float, collect_fps: float, t_iter: float) -> dict:
+    """One iteration's TensorBoard scalars: losses, reward terms, charts and the recent episodes' means."""
+    scalars = {f"losses/{k}": float(np.mean(v)) for k, v in stats.items()}
+    scalars.update({f"reward_terms/{k}": (v / cfg.horizon).item() for k, v in term_sums.items()})
+    scalars.update({
+        "charts/learning_rate": lr,
+        "charts/action_std": model.log_std.exp().mean().item(),
+        "charts/step_reward": rollout.rewards.mean().item(),
+        "charts/fps": fps,
+        "charts/collect_fps": collect_fps,
+        "charts/iteration_seconds": t_iter,
+        "charts/global_step": global_step,
+    })  # fmt: skip
+    if recent["ret"]:  # (under torchrun: the episodes of rank 0's envs)
+        scalars["charts/episode_return"] = float(np.mean(recent["ret"]))
+        scalars["charts/success_rate"] = float(np.mean(recent["success"]))
+        scalars["charts/avg_steps"] = float(np.mean(recent["steps"]))
+    return scalars
 
 
 def ppo_update(model: ActorCritic, optimizer, b: dict, cfg: PPOConfig, lr: float, dist: Dist = SINGLE):

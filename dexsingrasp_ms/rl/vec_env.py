@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-import dexsingrasp_ms  # noqa: F401  (registers the tasks)
+import dexsingrasp_ms.envs  # noqa: F401  (registers the tasks)
 
 DEFAULT_ENV_KWARGS = dict(obs_mode="state", render_backend="none")
 

@@ -29,11 +29,11 @@ from dataclasses import dataclass, fields
 import gymnasium as gym
 import torch
 
-import dexsingrasp_ms  # noqa: F401  (registers the tasks)
+import dexsingrasp_ms.envs  # noqa: F401  (registers the tasks)
 from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic
 from dexsingrasp_ms.tasks import env_id, normalize_task, uses_split
 
-STEPS_FORMAT = "dexsingrasp_ms.rl.demos/1"
+STEPS_FORMAT = "dexsingrasp_ms.rl.labelled_rollouts/1"
 
 
 @dataclass

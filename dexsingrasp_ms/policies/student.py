@@ -17,8 +17,33 @@ from __future__ import annotations
 import torch
 
 from dexsingrasp_ms import scene_config as sc
-from dexsingrasp_ms.distill.bc import load_student_checkpoint, model_from_checkpoint
 from dexsingrasp_ms.hand_options import check_env
+from dexsingrasp_ms.io_utils import load_torch_file
+from dexsingrasp_ms.policies.student_networks import build_student
+from dexsingrasp_ms.policies.turn_routing import routed_model
+
+CHECKPOINT_KIND = "dexsingrasp_student"
+FORMAT_VERSION = 1
+
+
+def load_student_checkpoint(path: str, device="cpu") -> dict:
+    """A student checkpoint, checked. Missing: FileNotFoundError; unreadable / not a student:
+    ValueError (both name the file)."""
+    ckpt = load_torch_file(path, map_location=device, weights_only=True)
+    if not isinstance(ckpt, dict) or ckpt.get("kind") != CHECKPOINT_KIND:
+        raise ValueError(f"{path} is not a dexsingrasp_ms student checkpoint (kind {CHECKPOINT_KIND!r})")
+    if ckpt.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: student checkpoint format {ckpt.get('format_version')!r}, expected {FORMAT_VERSION}")
+    return ckpt
+
+
+def model_from_checkpoint(ckpt: dict, path: str = "<checkpoint>"):
+    model = build_student(ckpt["network"], **ckpt["network_config"])
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as e:
+        raise ValueError(f"student checkpoint {path} does not match the network it describes: {e}") from e
+    return model
 
 
 def _build(network: str, network_config: dict, state: dict, path: str):
@@ -38,8 +63,6 @@ class StudentPolicy:
         model = model_from_checkpoint(ckpt, path)
         self.routed = ckpt.get("turn_router") is not None
         if self.routed:
-            from dexsingrasp_ms.distill.turn_router import routed_model
-
             model = routed_model(model, ckpt["turn_router"], lambda *a: _build(*a, path), path)
         self.model = model.to(self.device).eval()
         self.network = ckpt["network"]

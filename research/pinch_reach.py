@@ -15,15 +15,15 @@ this needs:
   lies within ``kerf`` + 1 mm of it on the irregular clutter (the pieces touch), and within a
   fingertip's width (2 cm: a narrower gap admits no fingertip) on R-n.
 
-The hand's budget for such a push (docs/teacher_training.md, "Strategies for the heavy pieces"): the
+The hand's budget for such a push (docs/notes/teacher_training.md, "Strategies for the heavy pieces"): the
 palm's x spring gives ~9 N at the fingers' press (+x), and the thumb's press (-x) buckles at ~7 N.
 Pure 2D geometry (no CoACD, no simulator); ``--clutter irregular`` generates each instance
 (``generate_layout``, ~0.4 s each), ``--clutter R4|R6|R8`` reads the shipped arrangements of ``--split``:
 
-    python scripts/pinch_reach.py --instances 200          # the irregular train split (seeds 0..199)
-    python scripts/pinch_reach.py --sweep 9 14 20 30       # the count at other budgets (N, both sides)
-    python scripts/pinch_reach.py --axes 12                # best of 12 pinch axes (a palm free to turn)
-    python scripts/pinch_reach.py --clutter R4 --split test --axes 2 --swap   # four palm orientations
+    python research/pinch_reach.py --instances 200          # the irregular train split (seeds 0..199)
+    python research/pinch_reach.py --sweep 9 14 20 30       # the count at other budgets (N, both sides)
+    python research/pinch_reach.py --axes 12                # best of 12 pinch axes (a palm free to turn)
+    python research/pinch_reach.py --clutter R4 --split test --axes 2 --swap   # four palm orientations
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import argparse
 import numpy as np
 
 from dexsingrasp_ms import scene_config as sc
+from dexsingrasp_ms.clutter import geometry as geo
 from dexsingrasp_ms.clutter import irregular as irr
 from dexsingrasp_ms.clutter.arrangements import load_random_arrangements
 from dexsingrasp_ms.clutter.layout import footprints, from_array
@@ -63,8 +64,8 @@ def boundary_samples(poly: np.ndarray, step: float) -> tuple[np.ndarray, np.ndar
 def tip_force(poly: np.ndarray, sign: int, height: float, density: float) -> float:
     """Least horizontal push (N) at the top that tips the prism ``poly`` x ``height`` over its
     farthest footprint point in direction ``sign`` * x."""
-    mass = irr.polygon_area(poly) * height * density
-    c = irr.polygon_centroid(poly)
+    mass = geo.polygon_area(poly) * height * density
+    c = geo.polygon_centroid(poly)
     d = poly[:, 0].max() - c[0] if sign > 0 else c[0] - poly[:, 0].min()
     return float(mass * GRAVITY * d / height)
 
@@ -83,11 +84,11 @@ def x_pinch_needs(
         densities = [sc.PIECE_DENSITY[1]] * (len(polygons) - 1)
     pts, normals = boundary_samples(polygons[0], step)
     if contact_half_width is not None:
-        central = np.abs(pts[:, 1] - irr.polygon_centroid(polygons[0])[1]) <= contact_half_width
+        central = np.abs(pts[:, 1] - geo.polygon_centroid(polygons[0])[1]) <= contact_half_width
         pts, normals = pts[central], normals[central]
     owner = np.full(len(pts), -1)
     for k, q in enumerate(polygons[1:]):
-        owner[irr.points_polygon_distance(pts, q) <= blocking] = k
+        owner[geo.points_polygon_distance(pts, q) <= blocking] = k
     out: dict[int, list[float] | None] = {}
     for sign in (1, -1):
         face = sign * normals[:, 0] >= np.cos(FRICTION_CONE)

@@ -1,9 +1,13 @@
-"""Checkpoints: atomic writes, RNG state capture, and loading with clear errors.
+"""State-policy files (a teacher's network, whichever trainer made it): atomic writes, RNG state capture, and
+loading with clear errors.
 
-A checkpoint is a plain dict (loadable with ``torch.load(..., weights_only=True)``)::
+A policy file is a plain dict (loadable with ``torch.load(..., weights_only=True)``)::
 
-    format, iteration, global_step, lr, config (PPOConfig as a dict), obs_dim, act_dim,
-    model (ActorCritic state_dict, observation normaliser included), optimizer, rng, best, eval
+    format, algo, iteration, global_step, lr, config (the trainer's config as a dict), obs_dim, act_dim,
+    model (ActorCritic state_dict, observation normaliser included), hand_env_kwargs, optimizer(s), rng,
+    best, eval
+
+``format`` is ``FORMAT`` (its string names the trainer that introduced it; behaviour-cloned teachers use it too).
 """
 
 from __future__ import annotations
@@ -36,10 +40,10 @@ def atomic_copy(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
 
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     """Read a checkpoint. Missing file: FileNotFoundError naming it; unreadable, truncated or not a
-    PPO checkpoint: ValueError naming it."""
+    policy file: ValueError naming it."""
     ckpt = load_torch_file(path, map_location=map_location, weights_only=True)
     if any(k not in ckpt for k in REQUIRED_KEYS):
-        raise ValueError(f"{path} is not a dexsingrasp_ms PPO checkpoint (missing {list(REQUIRED_KEYS)})")
+        raise ValueError(f"{path} is not a dexsingrasp_ms policy file (missing {list(REQUIRED_KEYS)})")
     if ckpt["format"] != FORMAT:
         raise ValueError(f"checkpoint file {path} has format {ckpt['format']!r}, expected {FORMAT!r}")
     return ckpt
@@ -74,7 +78,7 @@ def _tuplify(x):
 #: The keys a policy checkpoint keeps when exported for shipping (what ``load_policy`` reads, plus
 #: the record of how it was made and how it scored).
 POLICY_KEYS = ("format", "algo", "iteration", "global_step", "config", "obs_dim", "act_dim", "model", "eval",
-               "best", "history", "progress", "init_from", "members", "hand_env_kwargs")  # fmt: skip
+               "best", "history", "progress", "init_from", "hand_env_kwargs")  # fmt: skip
 
 
 def export_policy(src: str | os.PathLike, dst: str | os.PathLike, **extra) -> Path:

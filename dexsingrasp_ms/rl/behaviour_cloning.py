@@ -19,7 +19,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from dexsingrasp_ms.rl.networks import RunningMeanStd
+from dexsingrasp_ms.policies.networks import RunningMeanStd
 
 
 def bc_loss(pred_mean: torch.Tensor, label: torch.Tensor) -> torch.Tensor:

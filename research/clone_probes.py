@@ -1,19 +1,19 @@
-"""Probes of why a cloned R-n teacher falls short of its demonstrator (docs/teacher_training.md,
+"""Probes of why a cloned R-n teacher falls short of its demonstrator (docs/notes/teacher_training.md,
 "R-4 candidates that test the diagnosis"). Each one reads a run's labelled steps and reports the
 numbers the docs quote; none writes into a run directory.
 
     # held-out action error of a clone with and without the palm target's lead as input
-    python scripts/clone_probes.py lead-fit runs/rnd_R4d/data/round_000.pt
+    python research/clone_probes.py lead-fit runs/rnd_R4d/data/round_000.pt
     # the same clone with the lead as input, closed loop on the selection seeds
-    python scripts/clone_probes.py lead-clone runs/rnd_R4d/data/round_000.pt --init checkpoints/teacher_D8.pt
+    python research/clone_probes.py lead-clone runs/rnd_R4d/data/round_000.pt --init checkpoints/teacher_D8.pt
     # one network cloned on several runs' steps (e.g. two tasks'), saved as a checkpoint and evaluated
-    python scripts/clone_probes.py pool --init runs/rnd_R8/checkpoints/best.pt --out outputs/pool_R4R8.pt \\
+    python research/clone_probes.py pool --init runs/rnd_R8/checkpoints/best.pt --out outputs/pool_R4R8.pt \\
         runs/rnd_R4d/data/round_000.pt runs/rnd_R8/data/round_000.pt
     # one network per minibatch seed on the same steps, acting as one (the mean of their actions)
-    python scripts/clone_probes.py ensemble runs/rnd_R4d/data/round_000.pt --init checkpoints/teacher_D8.pt \\
+    python research/clone_probes.py ensemble runs/rnd_R4d/data/round_000.pt --init checkpoints/teacher_D8.pt \\
         --seeds 0 1 2 3 4 --out outputs/ens_R4.pt
     # the uniform average of checkpoints that share an observation normaliser ("model soup")
-    python scripts/clone_probes.py soup --out outputs/soup_R4.pt A.pt B.pt ...
+    python research/clone_probes.py soup --out outputs/soup_R4.pt A.pt B.pt ...
 
 The cloning is the trainer's round 0 with its defaults (``rl.teacher.bc_fit``, ``TeacherConfig()``:
 8000 Adam steps, batch 512, cosine lr 1e-3, weight EMA 0.999, minibatch seed 500); the closed-loop
@@ -29,14 +29,15 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
+from dexsingrasp_ms.rl.palm_target import PalmTargetTracker, episode_leads
+from ensemble_actor import ensemble_checkpoint, policy_model_from_checkpoint  # research/, beside this file
 
 from dexsingrasp_ms.envs.observation import OBS_DIM
+from dexsingrasp_ms.policies.checkpoint import atomic_save, load_checkpoint
+from dexsingrasp_ms.policies.networks import ActorCritic
+from dexsingrasp_ms.policies.state_policy import StatePolicy, model_from_checkpoint
 from dexsingrasp_ms.rl import dapg
-from dexsingrasp_ms.rl.checkpoint import atomic_save, load_checkpoint
-from dexsingrasp_ms.rl.demos import LabelledSteps, load_steps
-from dexsingrasp_ms.rl.networks import ActorCritic
-from dexsingrasp_ms.rl.palm_target import PalmTargetTracker, episode_leads
-from dexsingrasp_ms.rl.policy import PPOPolicy, ensemble_checkpoint, model_from_checkpoint, policy_model_from_checkpoint
+from dexsingrasp_ms.rl.labelled_rollouts import LabelledSteps, load_steps
 from dexsingrasp_ms.rl.teacher import TeacherConfig, bc_fit
 from dexsingrasp_ms.rl.trainer import make_adam
 
@@ -48,7 +49,7 @@ def _steps(paths: list[str]) -> LabelledSteps:
 
 
 def _tracker(task: str) -> PalmTargetTracker:
-    from dexsingrasp_ms.rl.demos import make_rollout_env
+    from dexsingrasp_ms.rl.labelled_rollouts import make_rollout_env
 
     env = make_rollout_env(task)
     try:
@@ -142,7 +143,7 @@ def pool(args) -> None:
     print(f"cloned {len(s)} steps of {len(args.steps)} files: loss {loss:.5f}, {time.perf_counter() - t0:.0f} s")
     atomic_save(dict(warm, model=model.state_dict(), init_from=args.init, pooled_from=list(args.steps)), args.out)
     print(f"wrote {args.out}")
-    print(_selection(args, PPOPolicy(model)))
+    print(_selection(args, StatePolicy(model)))
 
 
 def soup(args) -> None:
@@ -157,7 +158,7 @@ def soup(args) -> None:
     atomic_save(souped, args.out)
     print(f"wrote {args.out}: the mean of {len(cks)} networks")
     if args.evaluate:
-        print(_selection(args, PPOPolicy(model_from_checkpoint(souped, args.out))))
+        print(_selection(args, StatePolicy(model_from_checkpoint(souped, args.out))))
 
 
 def ensemble(args) -> None:
@@ -180,7 +181,7 @@ def ensemble(args) -> None:
     ens.update(init_from=args.init, cloned_from=list(args.steps), member_seeds=list(args.seeds))
     atomic_save(ens, out)
     print(f"wrote {out}: {len(paths)} members")
-    print(_selection(args, PPOPolicy(policy_model_from_checkpoint(ens, out))))
+    print(_selection(args, StatePolicy(policy_model_from_checkpoint(ens, out))))
 
 
 def _eval_args(q: argparse.ArgumentParser) -> None:

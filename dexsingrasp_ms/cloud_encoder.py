@@ -4,14 +4,21 @@
 * :class:`PointNetEncoder` - permutation-invariant cloud -> 128-D feature (no BatchNorm: the student runs at batch 1).
 * :class:`PointCloudAutoencoder` - the encoder plus an MLP decoder that reconstructs the cloud around its centroid;
   trained with the Chamfer loss by :mod:`dexsingrasp_ms.distill.pretrain`, then the encoder is frozen.
+* :func:`load_encoder` - the frozen encoder of a checkpoint; :func:`encode_clouds` - the student's 128-D feature
+  (what the env's ``student_encoder`` observation and the distillation data both compute).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor, nn
+
+from dexsingrasp_ms import scene_config as sc
+from dexsingrasp_ms.io_utils import load_torch_file
 
 
 def _pairwise_sq_dist(a: Tensor, b: Tensor) -> Tensor:
@@ -100,3 +107,32 @@ class PointCloudAutoencoder(nn.Module):
     def loss(self, xyz: Tensor) -> Tensor:
         """Mean (over the batch) squared Chamfer distance between the reconstruction and ``xyz``."""
         return chamfer_distance(self(xyz), xyz).mean()
+
+
+def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") -> PointNetEncoder:
+    """The frozen (eval mode, ``requires_grad_(False)``) encoder stored in ``path``.
+
+    Accepts an autoencoder checkpoint of :func:`pretrain_autoencoder` or any checkpoint dict with ``"encoder"``
+    (state_dict) and ``"encoder_config"`` (PointNetEncoder kwargs). Missing file: FileNotFoundError; unreadable,
+    truncated, not a dict, missing keys or mismatching shapes: ValueError. Both name ``path``.
+    """
+    ckpt = load_torch_file(path, device, weights_only=True)
+    missing = [k for k in ("encoder", "encoder_config") if k not in ckpt]
+    if missing:
+        raise ValueError(f"checkpoint file {path} has no encoder (missing keys {missing})")
+    try:
+        encoder = PointNetEncoder(**ckpt["encoder_config"])
+        encoder.load_state_dict(ckpt["encoder"])
+    except (TypeError, RuntimeError, ValueError, KeyError, AttributeError) as e:
+        raise ValueError(f"checkpoint file {path} holds an invalid encoder: {type(e).__name__}: {e}") from e
+    return encoder.to(device).eval().requires_grad_(False)
+
+
+@torch.no_grad()
+def encode_clouds(encoder, clouds: np.ndarray | torch.Tensor, batch_size: int = 256) -> torch.Tensor:
+    """(T, 128) features of clouds (T, N, 3) (world frame, any float dtype, on the encoder's device)
+    by the frozen encoder, measured from the table top: the one place the student's feature is
+    computed, for training data and for the env's ``student_encoder`` observation alike."""
+    x = torch.as_tensor(clouds).to(torch.float32)
+    x = x - x.new_tensor([0.0, 0.0, sc.TABLE_HEIGHT])
+    return torch.cat([encoder(x[i : i + batch_size]) for i in range(0, len(x), batch_size)])
