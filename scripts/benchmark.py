@@ -19,6 +19,9 @@ as CSV.
     python scripts/benchmark.py --ids D4 --modes state --actions singulate \
         --action-config '{}' '{"lock_rotation": false}'
     python scripts/benchmark.py --ids D8 --workers 1 2 4 --steps 600   # CPU env worker processes
+    # the two ratios side by side: point-cloud step / state step (rendered and mesh sources) and
+    # state step / PhysX, on D-8, R-8 and Irregular beside ManiSkill's RotateSingleObjectInHandLevel0-v1
+    python scripts/benchmark.py --ratios
 
 ``--workers N ...`` measures instead the training env of ``--num-envs N`` on ``physx_cpu``: N worker
 processes (gymnasium's AsyncVectorEnv, forkserver, what the trainers use), state mode, seeded
@@ -72,26 +75,39 @@ def wrap(obj, name, timer):
     setattr(obj, name, timed)
 
 
+#: ``--modes``: the observation mode and, for point clouds, their source
+MODES = {"state": ("state", {}), "pointcloud": ("pointcloud", {}),
+         "pointcloud-mesh": ("pointcloud", {"pointcloud_source": "mesh"})}  # fmt: skip
+#: ``--ratios``: our tasks, and ManiSkill's in-hand rotation task for reference (1 env, random actions)
+RATIO_TASKS = ("DexSinGrasp-D8", "DexSinGrasp-R8", "DexSinGrasp-Irregular", "RotateSingleObjectInHandLevel0-v1")
+
+
 def bench(
     env_id: str, obs_mode: str, steps: int, warmup: int, actions: str = "scripted", reward_mode: str = "dense",
     action_config: dict | None = None,
 ) -> dict:
-    render = "none" if obs_mode == "state" else "cpu"
-    hand = dict(action_config=action_config or {})
+    mode, source = MODES[obs_mode]
+    ours = env_id.startswith("DexSinGrasp-")
+    render = "none" if mode == "state" or source.get("pointcloud_source") == "mesh" else "cpu"
+    hand = dict(action_config=action_config or {}) if ours else {}
     env = gym.make(
-        env_id, obs_mode=obs_mode, num_envs=1, sim_backend="physx_cpu", render_backend=render, reward_mode=reward_mode,
-        **hand,
+        env_id, obs_mode=mode, num_envs=1, sim_backend="physx_cpu", render_backend=render, reward_mode=reward_mode,
+        **hand, **source,
     )
     u = env.unwrapped
     physics, task, control = Timer(), Timer(), Timer()
     for name in ("evaluate", "_robot_pieces", "_get_obs_extra"):
-        wrap(u, name, task)
+        if hasattr(u, name):
+            wrap(u, name, task)
 
     def wrap_scene():
         # a seeded reset rebuilds the scene and the agent on the CPU: time the new ones
         wrap(u.scene, "step", physics)
         wrap(u.agent, "set_action", control)
-    state_env = gym.make(env_id, obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none", **hand)
+    state_env = None
+    if actions != "random":
+        state_env = gym.make(env_id, obs_mode="state", num_envs=1, sim_backend="physx_cpu", render_backend="none",
+                             **hand)  # fmt: skip
 
     gen = torch.Generator().manual_seed(0)
 
@@ -104,7 +120,10 @@ def bench(
                 sobs, _ = state_env.reset(seed=done)
                 policy = TopDownGraspPolicy(1) if actions == "scripted" else SingulateGraspPolicy(1)
             for _ in range(min(300, n - done)):
-                action = policy(sobs) if actions != "random" else torch.rand(1, 22, generator=gen) * 2 - 1
+                if actions != "random":
+                    action = policy(sobs)
+                else:
+                    action = torch.rand(1, *env.action_space.shape[-1:], generator=gen) * 2 - 1
                 obs, _, term, trunc, _ = env.step(action)
                 if actions != "random":
                     sobs, *_ = state_env.step(action)
@@ -119,7 +138,8 @@ def bench(
     wrap(env, "step", step_time)
     run(steps)
     env.close()
-    state_env.close()
+    if state_env is not None:
+        state_env.close()
     total = step_time.total
     return dict(
         task=env_id,
@@ -190,10 +210,31 @@ def main_workers(args) -> None:
             writer.writerows(rows)
 
 
+def main_ratios(args) -> None:
+    """One run, both ratios side by side (random actions, 1 env, this process)."""
+    rows = []
+    for env_id in RATIO_TASKS:
+        ours = env_id.startswith("DexSinGrasp-")
+        r = {m: bench(env_id, m, args.steps, args.warmup, "random", args.reward_mode)
+             for m in (("state", "pointcloud", "pointcloud-mesh") if ours else ("state", "pointcloud"))}  # fmt: skip
+        rows.append((env_id, r))
+        line = ", ".join(f"{m} {x['step_ms']:.2f} ms" for m, x in r.items())
+        print(f"{env_id}: {line}", file=sys.stderr, flush=True)
+    print("| task | state step ms | physics ms | state step / PhysX | rendered cloud step ms | rendered / state "
+          "| mesh cloud step ms | mesh / state |")
+    print("|" + "---|" * 8)
+    for env_id, r in rows:
+        st, pc, mesh = r["state"], r["pointcloud"], r.get("pointcloud-mesh")
+        tail = f"{mesh['step_ms']:.2f} | {mesh['step_ms'] / st['step_ms']:.1f}x |" if mesh else "- | - |"
+        print(f"| {env_id} | {st['step_ms']:.2f} | {st['physics_ms']:.2f} | {st['ratio']:.1f}x | {pc['step_ms']:.2f} | "
+              f"{pc['step_ms'] / st['step_ms']:.1f}x | " + tail)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ids", nargs="+", default=[k for k in dexsingrasp_ms.TASKS], help="task suffixes, e.g. SO D8")
-    parser.add_argument("--modes", nargs="+", default=["state", "pointcloud"], choices=["state", "pointcloud"])
+    parser.add_argument("--modes", nargs="+", default=["state", "pointcloud"], choices=list(MODES),
+                        help="pointcloud: the rendered cloud; pointcloud-mesh: the cloud without rendering")
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--warmup", type=int, default=30)
     parser.add_argument("--actions", default="scripted", choices=["scripted", "singulate", "random"],
@@ -207,6 +248,9 @@ def main():
                         "evaluator use)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for 1 env)")
     parser.add_argument("--out", default=None, help="also write the table as CSV here")
+    parser.add_argument("--ratios", action="store_true",
+                        help="the two ratios (point-cloud / state step, state step / PhysX) on D-8, R-8, Irregular "
+                        "and ManiSkill's RotateSingleObjectInHandLevel0-v1, random actions")
     parser.add_argument("--workers", nargs="+", type=int, default=None, metavar="N",
                         help="benchmark N CPU env worker processes instead (state mode, random actions)")
     args = parser.parse_args()
@@ -215,6 +259,8 @@ def main():
         if any(w < 1 for w in args.workers):
             parser.error(f"--workers must be >= 1, got {args.workers}")
         return main_workers(args)
+    if args.ratios:
+        return main_ratios(args)
     rows = []
     for suffix in args.ids:
         env_id = suffix if suffix.startswith("DexSinGrasp-") else f"DexSinGrasp-{suffix}"

@@ -35,7 +35,7 @@ PAPER_MIX = {"D4": 0.1, "D6": 0.2, "D8": 0.2, "R4": 0.1, "R6": 0.2, "R8": 0.2}
 #: Settings that change the data; a resume must use the same ones.
 DATA_SETTINGS = (
     "dense_teacher", "random_teacher", "teachers", "keep_failures", "seed_offset", "num_points", "sampler", "split",
-    "action_noise", "beta", "learner_route",
+    "action_noise", "beta", "learner_route", "pointcloud_source",
 )  # fmt: skip
 # (``learner`` is recorded in each chunk's meta but not compared: it is a path, and a run folder may move)
 
@@ -60,6 +60,8 @@ class CollectConfig:
     """give up on a task after ``ceil(factor * target)`` attempts (a weak teacher)."""
     num_points: int = 1024
     sampler: str = "voxel"
+    pointcloud_source: str = "render"
+    """the env's ``pointcloud_source``: ``render`` (the cameras rendered) or ``mesh`` (no rendering)"""
     split: str = "train"
     """arrangement split of the R-n tasks."""
     action_noise: float = 0.0
@@ -150,12 +152,15 @@ def make_collection_env(task: str, cfg: CollectConfig, hand_kwargs: dict | None 
         privileged_state=True,
         num_points=cfg.num_points,
         pointcloud_sampler=cfg.sampler,
+        pointcloud_source=cfg.pointcloud_source,
         reconfiguration_freq=1,
         sim_backend="physx_cpu",
         control_mode="dexsingrasp",
         **(hand_kwargs or {}),
     )
-    if not torch.cuda.is_available():
+    if cfg.pointcloud_source == "mesh":
+        kwargs["render_backend"] = "none"  # nothing is rendered
+    elif not torch.cuda.is_available():
         kwargs["render_backend"] = "cpu"
     if uses_split(task):
         kwargs["split"] = cfg.split

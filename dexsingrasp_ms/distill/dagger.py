@@ -83,6 +83,9 @@ class DaggerConfig:
     chunk_size: int = 10
     encoder: str | None = None
     """a pre-trained encoder checkpoint; None: pre-train one on round 0's clouds."""
+    pointcloud_source: str = "render"
+    """the collection envs' point clouds: ``render`` (the cameras rendered) or ``mesh`` (computed from the bodies'
+    shapes, no rendering: dexsingrasp_ms.envs.mesh_cloud)"""
     encoder_epochs: int = 6
     encoder_max_clouds: int = 3000
     """autoencoder pre-training budget: ~1.3 s per batch of 64 clouds on one core, so these
@@ -145,6 +148,7 @@ class DaggerConfig:
             action_noise=self.round0_noise if r == 0 else 0.0,
             learner=None if r == 0 else self.student_path(r - 1),
             beta=self.beta(r),
+            pointcloud_source=self.pointcloud_source,
             progress=self.progress,
         )
 

@@ -121,6 +121,7 @@ class DexSinGraspEnv(BaseEnv):
         domain_randomization: dict | None = None,
         num_points: int = 1024,
         pointcloud_sampler: str = "voxel",
+        pointcloud_source: str = "render",
         camera_resolution: tuple[int, int] = (160, 120),
         student_obs: bool = False,
         student_encoder: str | None = None,
@@ -182,6 +183,10 @@ class DexSinGraspEnv(BaseEnv):
         if pointcloud_sampler not in ("voxel", "fps"):
             raise ValueError(f"pointcloud_sampler must be 'voxel' or 'fps', got {pointcloud_sampler!r}")
         self.pointcloud_sampler = pointcloud_sampler
+        if pointcloud_source not in ("render", "mesh"):
+            raise ValueError(f"pointcloud_source must be 'render' or 'mesh', got {pointcloud_source!r}")
+        self.pointcloud_source = pointcloud_source
+        self._mesh_cloud = None
         self.camera_resolution = tuple(camera_resolution)
         self.piece_types = [] if num_neighbours == 0 else ([0, 1, 2] if layout == "random" else [0])
         if layout == "random":
@@ -225,8 +230,8 @@ class DexSinGraspEnv(BaseEnv):
             ),
         )
 
-    @property
-    def _default_sensor_configs(self):
+    def camera_configs(self) -> list[CameraConfig]:
+        """The two side cameras, placed as in the paper (what both point-cloud sources see)."""
         w, h = self.camera_resolution
         h_table = sc.TABLE_HEIGHT
         cfgs = []
@@ -236,6 +241,11 @@ class DexSinGraspEnv(BaseEnv):
             )
             cfgs.append(CameraConfig(name, pose, width=w, height=h, fov=1.2, near=0.01, far=2.0))
         return cfgs
+
+    @property
+    def _default_sensor_configs(self):
+        # the mesh source computes the cameras' view itself: no camera is rendered
+        return [] if self.pointcloud_source == "mesh" else self.camera_configs()
 
     @property
     def _default_human_render_camera_configs(self):
@@ -266,6 +276,7 @@ class DexSinGraspEnv(BaseEnv):
         builder.add_box_collision(half_size=half, material=mat, density=density)
         builder.add_box_visual(half_size=half, material=self.render_material(color))
         builder.initial_pose = pose
+        self.__dict__.setdefault("_body_colours", {})[name] = tuple(float(c) for c in color)
         return builder.build_static(name=name) if static else builder.build(name=name)
 
     def _load_table(self):
@@ -732,7 +743,12 @@ class DexSinGraspEnv(BaseEnv):
         """
         if info is None:
             info = self.get_info()
-        obs = super().get_obs(info, unflattened=unflattened)
+        if self._obs_mode == "pointcloud" and self.pointcloud_source == "mesh":
+            cloud = self.mesh_pointcloud()
+            agent = self._robot_pieces(self._obs_reads(info))
+            obs = dict(agent=agent, extra=self._get_obs_extra(info), pointcloud=cloud)
+        else:
+            obs = super().get_obs(info, unflattened=unflattened)
         if self._obs_mode == "pointcloud" and isinstance(obs, dict) and "pointcloud" in obs:
             obs["pointcloud"] = process_pointcloud(
                 obs["pointcloud"],
@@ -758,6 +774,47 @@ class DexSinGraspEnv(BaseEnv):
                 if self._student_encoder is not None:
                     obs["student"] = torch.cat([obs["student_state"], self.student_feature(xyz)], dim=-1)
         return obs
+
+    def cloud_bodies(self) -> list:
+        """The bodies the mesh point-cloud source draws: the target, every piece and the robot's links with
+        collision shapes (the table and the shelf under it are never in the cloud)."""
+        pieces = [a for row in self.pieces for a in (row if isinstance(row, (list, tuple)) else [row])]
+        links = [link for link in self.agent.robot.links if link._bodies[0].get_collision_shapes()]
+        return [self.target, *pieces, *links]
+
+    def _cloud_colors(self, bodies: list) -> torch.Tensor:
+        """(K, 3) uint8 colour of each cloud body: its render colour where this env made it, grey for the robot."""
+        colours = getattr(self, "_body_colours", {})
+        rgb = [colours.get(b.name, (0.35, 0.35, 0.35))[:3] for b in bodies]
+        return (torch.tensor(rgb, dtype=torch.float32) * 255).round().to(torch.uint8)
+
+    def mesh_pointcloud(self) -> dict[str, torch.Tensor]:
+        """The cameras' fused cloud from the bodies' collision shapes (:mod:`~dexsingrasp_ms.envs.mesh_cloud`):
+        the surface samples the cameras see, with the rendered cloud's keys."""
+        from dexsingrasp_ms.envs import mesh_cloud as mc
+
+        cached = self._mesh_cloud
+        if cached is None or cached[0] is not self.target:  # rebuilt with the scene
+            bodies = self.cloud_bodies()
+            links = {id(link) for link in self.agent.robot.links}
+            spacing = [mc.LINK_SPACING if id(b) in links else mc.SAMPLE_SPACING for b in bodies]
+            samples = [[mc.shape_samples(b._bodies[e], sp) for b, sp in zip(bodies, spacing, strict=True)]
+                       for e in range(self.num_envs)]  # fmt: skip
+            seg = torch.stack([b.per_scene_id.reshape(-1).expand(self.num_envs) for b in bodies], 1)
+            cams = []
+            for cfg in self.camera_configs():
+                raw = cfg.pose.raw_pose.reshape(-1, 7)[0].tolist()
+                cams.append(mc.PinholeCamera(tuple(raw[:3]), tuple(raw[3:]), cfg.width, cfg.height, cfg.fov,
+                                             cfg.near, cfg.far))  # fmt: skip
+            cloud = mc.MeshCloud(samples, seg, self._cloud_colors(bodies)[None], cams, self.device)
+            cached = self._mesh_cloud = (self.target, cloud, PoseReader(self.scene, bodies))
+        _, cloud, reader = cached
+        poses = reader()
+        out = cloud.render(poses, active=poses[..., 2] > sc.TABLE_HEIGHT + PARK_SHELF_TOP / 2)
+        short = 2 * self.num_points - out["xyzw"].shape[1]
+        if short > 0:  # a sparse view (one env: only the seen samples): pad with empty points, as a render has
+            out = {k: torch.cat([v, v.new_zeros(v.shape[0], short, v.shape[2])], 1) for k, v in out.items()}
+        return out
 
     def student_feature(self, xyz: torch.Tensor) -> torch.Tensor:
         """(B, 128) feature of clouds (B, N, 3) from the frozen ``student_encoder``."""

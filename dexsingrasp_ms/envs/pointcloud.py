@@ -87,6 +87,11 @@ def process_pointcloud(
     if "segmentation" in pcd and exclude_ids.numel() > 0:
         seg = pcd["segmentation"][..., 0].to(torch.long)
         valid &= ~torch.isin(seg, exclude_ids.to(seg.device))
+    keep = valid[0].nonzero()[:, 0] if xyz.shape[0] == 1 else None
+    if keep is not None and len(keep) >= 2 * num_points:  # one env: sample among its kept points (the same picks)
+        pcd = {key: value[:, keep] for key, value in pcd.items()}
+        xyzw = pcd["xyzw"]
+        xyz, valid = xyzw[..., :3], torch.ones(1, len(keep), dtype=torch.bool, device=xyz.device)
     if sampler == "voxel":
         idx = voxel_sample(xyz, valid, num_points)
     elif sampler == "fps":
