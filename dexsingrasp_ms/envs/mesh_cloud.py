@@ -49,14 +49,8 @@ class PinholeCamera:
     far: float
 
     def rotation(self) -> np.ndarray:
-        w, x, y, z = self.quaternion
-        return np.array(
-            [
-                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-            ]
-        )
+        """(3, 3) camera-to-world rotation."""
+        return _quat_to_matrix(torch.tensor(self.quaternion, dtype=torch.float64)).numpy()
 
     @property
     def focal(self) -> float:
@@ -112,13 +106,6 @@ def mesh_samples(vertices, triangles, spacing: float, seed: int = 0) -> tuple[np
     return p, normal[tri], tri
 
 
-def _pose_matrix(p, q) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, :3] = PinholeCamera((0, 0, 0), tuple(q), 1, 1, 1.0, 0.0, 1.0).rotation()
-    m[:3, 3] = p
-    return m
-
-
 def shape_samples(body, spacing: float = SAMPLE_SPACING) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Surface samples (P, 3), normals (P, 3) and face numbers (P,) (0.., face by face) of every collision shape
     of one PhysX body (a rigid body or an articulation link component), in the body's frame. Boxes and convex
@@ -132,7 +119,7 @@ def shape_samples(body, spacing: float = SAMPLE_SPACING) -> tuple[np.ndarray, np
             p, n, f = mesh_samples(np.asarray(shape.vertices) * np.asarray(shape.scale), shape.triangles, spacing, i)
         else:
             raise ValueError(f"the mesh point-cloud source handles box and convex-mesh shapes, not {kind}")
-        m = _pose_matrix(shape.local_pose.p, shape.local_pose.q)
+        m = shape.local_pose.to_transformation_matrix()
         pts.append(p @ m[:3, :3].T + m[:3, 3])
         nrm.append(n @ m[:3, :3].T)
         faces.append(f + (faces[-1].max() + 1 if faces else 0))
@@ -215,10 +202,6 @@ class MeshCloud:
             raise ValueError("the mesh point-cloud source needs cameras of one image size, field of view and range")
         self._cam_p = torch.stack([p for p, _, _ in self._cams])  # (C, 3)
         self._cam_r = torch.stack([r for _, r, _ in self._cams])  # (C, 3, 3)
-
-    @property
-    def num_samples(self) -> int:
-        return int(self.valid.sum(1).max())
 
     @torch.no_grad()
     def render(self, poses: torch.Tensor, active: torch.Tensor | None = None) -> dict[str, torch.Tensor]:

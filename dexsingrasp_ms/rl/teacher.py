@@ -89,6 +89,7 @@ from dexsingrasp_ms.rl.logger import Logger
 from dexsingrasp_ms.rl.trainer import (
     TrainResult,
     apply_warm_start,
+    collect_rollout,
     is_better,
     make_adam,
     seed_everything,
@@ -622,31 +623,12 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
     mb = batch // cfg.rl_minibatches
     rollout = ppo.Rollout.empty(horizon, n_envs, envs.obs_dim, envs.act_dim, "cpu")
     obs = envs.reset(seed=cfg.seed_offset + seed_protocol.TEACHER_RL + st["rl"])
-    returns_seen, succ_seen = [], []
+    seen = dict(ret=[], success=[], steps=[])  # finished episodes
     try:
         while st["rl"] < cfg.rl_iterations:
             k = st["rl"]
             t0 = time.perf_counter()
-            for t in range(horizon):
-                with torch.no_grad():
-                    dist = model.distribution(obs)
-                    action = dist.sample()
-                    value = model.value(obs)
-                step = envs.step(action.clamp(envs.action_low, envs.action_high))
-                reward = step.reward
-                if step.final_obs is not None:
-                    timeout = (step.truncated & ~step.terminated).float()
-                    with torch.no_grad():
-                        reward = reward + cfg.gamma * model.value(step.final_obs) * timeout
-                rollout.obs[t], rollout.actions[t], rollout.values[t] = obs, action, value
-                rollout.logp[t] = dist.log_prob(action).sum(-1)
-                rollout.mu[t], rollout.std[t] = dist.mean, dist.stddev
-                rollout.rewards[t] = reward
-                rollout.dones[t] = (step.terminated | step.truncated).float()
-                if step.episodes is not None:
-                    returns_seen += step.episodes["return"].tolist()
-                    succ_seen += step.episodes["success"].float().tolist()
-                obs = step.obs
+            obs, _ = collect_rollout(model, envs, rollout, obs, horizon, cfg.gamma, True, seen, "cpu")
             st["env_steps"] += batch
             with torch.no_grad():
                 next_value = model.value(obs)
@@ -695,9 +677,9 @@ def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record,
             scalars.update({"rl/demo_weight": lam, "rl/step_reward": rollout.rewards.mean().item(),
                             "rl/fps": batch / (time.perf_counter() - t0),
                             "rl/action_std": model.log_std.exp().mean().item()})  # fmt: skip
-            if returns_seen:
-                scalars["rl/episode_return"] = float(np.mean(returns_seen[-20:]))
-                scalars["rl/success_rate"] = float(np.mean(succ_seen[-20:]))
+            if seen["ret"]:
+                scalars["rl/episode_return"] = float(np.mean(seen["ret"][-20:]))
+                scalars["rl/success_rate"] = float(np.mean(seen["success"][-20:]))
             logger.log(scalars, st["rl"])
             if cfg.progress and st["rl"] % 5 == 0:
                 log(f"[teacher] {cfg.task} rl {st['rl']}/{cfg.rl_iterations}: "

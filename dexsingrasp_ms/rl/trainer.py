@@ -186,7 +186,8 @@ def _train(cfg: PPOConfig, dist: Dist, update_hook) -> TrainResult:
                disable=not (cfg.progress and dist.is_main))  # fmt: skip
     for iteration in bar:
         t_start = time.perf_counter()
-        obs, term_sums = _collect_rollout(cfg, model, envs, rollout, obs, recent, device)
+        obs, term_sums = collect_rollout(model, envs, rollout, obs, cfg.horizon, cfg.gamma, cfg.bootstrap_timeouts,
+                                         recent, device)  # fmt: skip
         global_step += batch_size * dist.world_size
         t_collect = time.perf_counter() - t_start
 
@@ -272,22 +273,24 @@ def _start_model(cfg: PPOConfig, envs, resumed: dict | None, warm: dict | None, 
     return model, optimizer, (cfg.learning_rate, 0, 0, None)
 
 
-def _collect_rollout(cfg: PPOConfig, model: ActorCritic, envs, rollout, obs, recent: dict, device):
-    """Fill ``rollout`` with ``cfg.horizon`` steps of the current policy from ``obs`` (time-outs bootstrapped
-    with ``bootstrap_timeouts``); finished episodes go to ``recent``. Returns the last observation and the
-    sums over the steps of each reward term's mean."""
+def collect_rollout(model: ActorCritic, envs, rollout, obs, horizon: int, gamma: float, bootstrap: bool,
+                    recent: dict, device):  # fmt: skip
+    """Fill ``rollout`` with ``horizon`` steps of the current policy from ``obs`` (time-outs bootstrapped with
+    ``gamma`` where ``bootstrap``); finished episodes' return, success and steps are appended to ``recent``'s
+    ``ret`` / ``success`` / ``steps``. Returns the last observation and the sums over the steps of each reward
+    term's mean. The PPO trainer and the teacher trainer's DAPG stage both collect with it."""
     term_sums: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
-    for t in range(cfg.horizon):
+    for t in range(horizon):
         with torch.no_grad():
             pi = model.distribution(obs)
             action = pi.sample()
             value = model.value(obs)
         step = envs.step(action.clamp(envs.action_low, envs.action_high))
         reward = step.reward
-        if cfg.bootstrap_timeouts and step.final_obs is not None:
+        if bootstrap and step.final_obs is not None:
             timeout = (step.truncated & ~step.terminated).float()
             with torch.no_grad():
-                reward = reward + cfg.gamma * model.value(step.final_obs) * timeout
+                reward = reward + gamma * model.value(step.final_obs) * timeout
         rollout.obs[t], rollout.actions[t], rollout.values[t] = obs, action, value
         rollout.logp[t] = pi.log_prob(action).sum(-1)
         rollout.mu[t], rollout.std[t] = pi.mean, pi.stddev
