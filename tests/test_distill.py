@@ -301,3 +301,16 @@ def test_scripted_teacher_follows_the_executed_actions():
         torch.testing.assert_close(pol.finger_target, ctrl["fingers"]["target_qpos"], atol=1e-4, rtol=0)
     finally:
         env.close()
+
+
+def test_student_states_the_cloud_source_it_learned_on(tmp_path):
+    """A student trained on the mesh cloud source carries it in its env options (the evaluator and make_env_for
+    then run it on that source); one trained on the rendered clouds states nothing (the env default)."""
+    from dexsingrasp_ms.policies.student import StudentPolicy
+
+    shipped = os.path.join(os.path.dirname(__file__), "..", "checkpoints", "student.pt")
+    assert "pointcloud_source" not in StudentPolicy(shipped).env_kwargs
+    ckpt = torch.load(shipped, map_location="cpu", weights_only=False)
+    ckpt["pointcloud_source"] = "mesh"
+    torch.save(ckpt, tmp_path / "mesh_student.pt")
+    assert StudentPolicy(tmp_path / "mesh_student.pt").env_kwargs["pointcloud_source"] == "mesh"

@@ -296,6 +296,8 @@ def train_dagger(cfg: DaggerConfig, log=print) -> dict:
             extra = dict(dagger=dict(round=r, config=asdict(cfg), rounds=[cfg.round_dir(i) for i in range(r + 1)]))
             if hand:
                 extra["hand_env_kwargs"] = hand
+            if cfg.pointcloud_source != "render":  # the evaluator and make_env_for run it on the source it learned on
+                extra["pointcloud_source"] = cfg.pointcloud_source
             ckpt, loss = fit_student(datasets, encoder, encoder_path, cfg, extra)
             torch_save_atomic(ckpt, path)
             history[r] = dict(

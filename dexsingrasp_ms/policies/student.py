@@ -69,6 +69,8 @@ class StudentPolicy:
         # the hand and control its teachers ran on (e.g. the R-n teachers' rotation action; {}: the env defaults)
         hand = dict(ckpt.get("hand_env_kwargs", {}))
         self.env_kwargs = dict(obs_mode="pointcloud", student_encoder=self.path, **hand)
+        if ckpt.get("pointcloud_source"):  # trained on another cloud source than the rendered one
+            self.env_kwargs["pointcloud_source"] = ckpt["pointcloud_source"]
         if env is not None:  # a user's own env: refused, naming both hands, where it is not the student's
             check_env(self, env)
         # routed: per-env route, step, whether decided, and the straight student's last rotation action
