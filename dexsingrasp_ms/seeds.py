@@ -13,12 +13,13 @@ range                       start        used by
 ``STUDENT_COLLECTION``      100_000      teacher data for the students (``distill.collect``)
 ``DAGGER``                  200_000      the students' DAgger rounds (``ROUND_STRIDE`` apart)
 ``DAGGER_RANDOM``           300_000      the R-n students' DAgger rounds (``--preset random``)
-``SELECTION``               900_000      the teacher trainer's best-checkpoint selection (train split)
+``SELECTION``               900_000      best-checkpoint selection of the teacher trainer and of RL on a clone
 ``ROUTER_SELECTION``        950_000      choosing among student / router candidates
 ``VALIDATION``              960_000      validating a teacher candidate against the shipped one
 ``TEACHER_DEMOS``           1_000_000    the teacher trainer's demonstrations: round ``r`` from
-                                         ``TEACHER_DEMOS + ROUND_STRIDE * r``; its RL episodes from
-                                         ``TEACHER_DEMOS + TEACHER_RL``
+                                         ``TEACHER_DEMOS + ROUND_STRIDE * r``
+``FINETUNE``                2_000_000    the RL fine-tuning of a cloned teacher (``rl.finetune``), one
+                                         seed an episode
 ==========================  ===========  ===========================================================
 
 The irregular task's instances have their own generator seeds: training instance ``k`` is seed ``k``, test
@@ -37,12 +38,9 @@ SELECTION = 900_000
 ROUTER_SELECTION = 950_000
 VALIDATION = 960_000
 TEACHER_DEMOS = 1_000_000
+FINETUNE = 2_000_000
 
 #: seeds between consecutive rounds of one job (teacher rounds, DAgger rounds): at most this many episodes a round
 ROUND_STRIDE = 10_000
-#: the teacher trainer's RL episodes, from its ``seed_offset``
-TEACHER_RL = 500_000
-#: the teacher trainer's self-imitation episodes, from its ``seed_offset`` (``ROUND_STRIDE`` a round)
-TEACHER_SIL = 700_000
 #: a distributed PPO run's per-rank offset of env seeds
 RANK_STRIDE = 1_000_000

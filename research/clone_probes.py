@@ -29,14 +29,14 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
-from dexsingrasp_ms.rl.palm_target import PalmTargetTracker, episode_leads
 from ensemble_actor import ensemble_checkpoint, policy_model_from_checkpoint  # research/, beside this file
+from palm_target import PalmTargetTracker, episode_leads  # research/, beside this file
 
 from dexsingrasp_ms.envs.observation import OBS_DIM
 from dexsingrasp_ms.policies.checkpoint import atomic_save, load_checkpoint
 from dexsingrasp_ms.policies.networks import ActorCritic
 from dexsingrasp_ms.policies.state_policy import StatePolicy, model_from_checkpoint
-from dexsingrasp_ms.rl import dapg
+from dexsingrasp_ms.rl import behaviour_cloning as bcl
 from dexsingrasp_ms.rl.labelled_rollouts import LabelledSteps, load_steps
 from dexsingrasp_ms.rl.teacher import TeacherConfig, bc_fit
 from dexsingrasp_ms.rl.trainer import make_adam
@@ -62,7 +62,7 @@ def _clone(model: ActorCritic, data: LabelledSteps, seed: int = 0) -> float:
     """The trainer's round 0 on ``data``: the normaliser fitted to its states, then ``bc_fit`` (its
     minibatches drawn from ``seed``, the trainer's ``--seed``)."""
     cfg = replace(TeacherConfig(), seed=seed)
-    dapg.fit_normalizer(model.obs_rms, data.obs)
+    bcl.fit_normalizer(model.obs_rms, data.obs)
     opt = make_adam(model.actor.parameters(), cfg.bc_lr)
     return bc_fit(model, data, cfg.bc_steps, opt, cfg, torch.Generator().manual_seed(cfg.seed * 1000 + 500))
 

@@ -10,7 +10,7 @@ Examples::
     # other orders, for the curriculum table
     python scripts/train_curriculum.py --order random-to-dense --run-dir runs/cur_r2d ...
     python scripts/train_curriculum.py --order scratch --run-dir runs/cur_scratch ...
-    # the CPU teacher trainer (demonstrations, DAgger; --teacher.rl-iterations N adds DAPG), dense stages
+    # the CPU teacher trainer (demonstrations, DAgger rounds; --stage-iterations sets a stage's rounds), dense stages
     python scripts/train_curriculum.py --algo teacher --stages SO D4 D6 D8 --run-dir runs/cur_teacher
     # per-stage budgets, dense stages only (e.g. before the R-n data exists)
     python scripts/train_curriculum.py --stages SO D4 D6 D8 --iterations 2000 --stage-iterations D8 4000

@@ -1,4 +1,4 @@
-"""Train a state-based teacher on the CPU: expert demonstrations, DAgger, then DAPG fine-tuning
+"""Train a state-based teacher on the CPU: expert demonstrations, then DAgger rounds
 (see dexsingrasp_ms/rl/teacher.py for the method and the run layout).
 
 Examples::
@@ -11,8 +11,8 @@ Examples::
     python scripts/train_teacher.py --env-id DexSinGrasp-D4 --run-dir runs/teacher_d4 --resume
     # 15 worker processes for the rollouts and evaluations (a 16-core workstation)
     python scripts/train_teacher.py --env-id DexSinGrasp-D4 --workers 15 --run-dir runs/teacher_d4_w15
-    # with 100 iterations of DAPG fine-tuning on the task's reward
-    python scripts/train_teacher.py --env-id DexSinGrasp-D4 --rl-iterations 100 --run-dir runs/teacher_d4_rl
+    # RL fine-tuning of the trained clone: scripts/finetune_teacher.py (dexsingrasp_ms.rl.finetune)
+    python scripts/finetune_teacher.py --init-from runs/teacher_d4/checkpoints/best.pt --task D4 --run-dir runs/ft_d4
 
 The best checkpoint (RUN_DIR/checkpoints/best.pt) is a plain network on the 168-D state that
 loads with ``dexsingrasp_ms.rl.load_policy`` and ``scripts/evaluate.py --policy ckpt:PATH``.

@@ -127,12 +127,12 @@ def test_real_tiny_curriculum_warm_starts_each_stage(tmp_path):
 
 def test_teacher_algo_passes_teacher_configs_and_keeps_every_stage(tmp_path):
     stub = StubTrainer()
-    teacher = TeacherConfig(rl_iterations=5, demo_episodes=30)
+    teacher = TeacherConfig(rounds=5, demo_episodes=30)
     cfg = CurriculumConfig(run_dir=str(tmp_path), stages=("SO", "D4", "D8"), algo="teacher", teacher=teacher,
                            stage_iterations={"D8": 9})  # fmt: skip
     state = run_curriculum(cfg, train_fn=stub, require_random_data=False)
     assert all(isinstance(c, TeacherConfig) and c.demo_episodes == 30 for c in stub.calls)
-    assert [c.rl_iterations for c in stub.calls] == [5, 5, 9]
+    assert [c.rounds for c in stub.calls] == [5, 5, 9]  # --stage-iterations: a stage's DAgger rounds
     assert stub.calls[0].init_from is None
     assert stub.calls[2].init_from == str(Path(stub.calls[1].run_dir) / "checkpoints" / "best.pt")
     for s in ("SO", "D4", "D8"):

@@ -43,17 +43,12 @@ def test_dagger_beta_schedule():
         bcl.dagger_beta(-1, 0.5, 0.5)
 
 
-def test_demo_weight_decays_geometrically():
-    assert bcl.demo_weight(0, 2.0, 0.9) == 2.0
-    assert bcl.demo_weight(3, 2.0, 0.9) == pytest.approx(2.0 * 0.729)
-
-
 def test_demo_batch_is_seeded_uniform_and_of_the_online_minibatch_size():
     obs = torch.arange(10.0)[:, None].repeat(1, 3)
     label = -obs[:, :2]
     a = bcl.sample_demo_batch(obs, label, 75, torch.Generator().manual_seed(3))
     b = bcl.sample_demo_batch(obs, label, 75, torch.Generator().manual_seed(3))
-    assert a[0].shape == (75, 3) and a[1].shape == (75, 2)  # 1:1 with an online minibatch of 75
+    assert a[0].shape == (75, 3) and a[1].shape == (75, 2)
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], -a[0][:, :2])  # pairs stay aligned
     many = bcl.sample_demo_batch(obs, label, 20000, torch.Generator().manual_seed(0))[0][:, 0]
     counts = torch.bincount(many.long(), minlength=10).float() / 20000
@@ -221,8 +216,7 @@ def test_labelled_steps_files_round_trip_and_name_bad_files(tmp_path):
 def tiny(tmp_path, **kw) -> TeacherConfig:
     base = dict(
         env_id="DexSinGrasp-SO", run_dir=str(tmp_path / "run"), demo_episodes=4, rounds=1, round_episodes=2,
-        bc_steps=60, bc_round_steps=20, bc_batch=128, rl_iterations=0, rl_horizon=32, rl_critic_warmup=1,
-        eval_episodes=2, eval_every=1, checkpoint_every=1, progress=False, actor_hidden=(64, 64),
+        bc_steps=60, bc_round_steps=20, bc_batch=128, eval_episodes=2, progress=False, actor_hidden=(64, 64),
         critic_hidden=(64, 64), bc_ema=0.9,  # an average over ~10 of the few BC steps
     )  # fmt: skip
     base.update(kw)
@@ -267,6 +261,7 @@ def test_tiny_so_run_learns_the_expert_and_loads_as_a_policy(tmp_path):
     assert torch.equal(load_policy(shipped)(obs), policy(obs))
     ckpt = load_checkpoint(result.latest)
     assert ckpt["progress"]["trained"] == 2 and ckpt["progress"]["env_steps"] > 0
+    assert result.iteration == 2 and ckpt["iteration"] == 2 and ckpt["algo"] == "dagger"  # rounds 0 and 1 trained
     hist = ckpt["history"]
     assert [h["kind"] for h in hist] == ["round", "round"] and hist[1]["labelled_steps"] > hist[0]["labelled_steps"]
     # demonstration seeds never overlap the evaluator's default test seeds (0..99) or selection seeds
@@ -307,17 +302,6 @@ def test_resume_after_a_kill_continues_exactly(tmp_path, monkeypatch):
         assert torch.equal(da.obs, db.obs) and torch.equal(da.label, db.label)
 
 
-def test_rl_phase_runs_resumes_and_counts(tmp_path):
-    cfg = tiny(tmp_path, rounds=0, rl_iterations=2, eval_episodes=1, eval_every=2)
-    first = train_teacher(cfg, log=lambda *_: None)
-    ckpt = load_checkpoint(first.latest)
-    assert ckpt["progress"]["rl"] == 2 and ckpt["history"][-1]["kind"] == "rl"
-    assert math.isclose(torch.exp(ckpt["model"]["log_std"]).mean().item(), 0.1, rel_tol=0.5)
-    more = train_teacher(replace(cfg, rl_iterations=3, resume=True), log=lambda *_: None)
-    ckpt2 = load_checkpoint(more.latest)
-    assert ckpt2["progress"]["rl"] == 3 and ckpt2["progress"]["env_steps"] == ckpt["progress"]["env_steps"] + 32
-
-
 def test_bad_inputs_name_the_problem(tmp_path):
     with pytest.raises(FileNotFoundError, match="latest.pt"):
         train_teacher(tiny(tmp_path, resume=True), log=lambda *_: None)
@@ -341,9 +325,14 @@ def test_refit_starts_a_fresh_actor_on_the_chosen_rounds_and_runs_once(tmp_path)
     cfg = tiny(tmp_path, eval_episodes=0)
     first = train_teacher(cfg, log=lambda *_: None)
     before = load_checkpoint(first.latest)
+    # a checkpoint of the trainer that had RL stages: their counters and optimizers are ignored on resume
+    old = dict(before, progress=dict(before["progress"], sil=0, rl=3), actor_optimizer=before["bc_optimizer"],
+               critic_optimizer=before["bc_optimizer"], demo_generator=torch.Generator().get_state())  # fmt: skip
+    torch.save(old, first.latest)
     refit = replace(cfg, resume=True, refit_steps=15, refit_rounds=(1,))
     out = train_teacher(refit, log=lambda *_: None)
     ckpt = load_checkpoint(out.latest)
+    assert out.iteration == 2 and not {"sil", "rl"} & set(ckpt["progress"]) and "actor_optimizer" not in ckpt
     entry = ckpt["history"][-1]
     round1 = load_steps(tmp_path / "run" / "data" / "round_001.pt")[0]
     assert entry["kind"] == "refit" and entry["rounds_used"] == [1] and entry["labelled_steps"] == len(round1)
@@ -364,7 +353,7 @@ def test_refit_starts_a_fresh_actor_on_the_chosen_rounds_and_runs_once(tmp_path)
 
 def test_worker_processes_give_the_same_rounds_and_selections_for_any_count(tmp_path):
     """workers=1 and workers=2 collect identical rounds (one RNG stream per episode), select identically,
-    and a pool's evaluation equals the in-process one; the DAPG phase steps rl_num_envs worker envs."""
+    and a pool's evaluation equals the in-process one."""
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
     from dexsingrasp_ms.policies.state_policy import StatePolicy
     from dexsingrasp_ms.rl.rollout_workers import RolloutWorkers
@@ -384,59 +373,6 @@ def test_worker_processes_give_the_same_rounds_and_selections_for_any_count(tmp_
         there = pool.evaluate(model, ecfg)
     for k in ("seeds", "first_success_step", "sr", "as", "episodes"):
         assert here[k] == there[k], k
-
-    rl = train_teacher(tiny(tmp_path / "rl", rounds=0, rl_iterations=1, rl_num_envs=2, eval_episodes=0),
-                       log=lambda *_: None)  # fmt: skip
-    ck = load_checkpoint(rl.latest)["progress"]
-    demo_steps = len(load_steps(tmp_path / "rl" / "run" / "data" / "round_000.pt")[0])
-    assert ck["rl"] == 1 and ck["env_steps"] == demo_steps + 2 * 32
-
-
-def _steps(seeds_firsts: list[tuple[int, int]], length: int = 3, offset: float = 0.0) -> LabelledSteps:
-    from dexsingrasp_ms.rl.labelled_rollouts import LabelledSteps
-
-    n = len(seeds_firsts)
-    ep = torch.tensor([s for s, _ in seeds_firsts for _ in range(length)])
-    return LabelledSteps(
-        obs=torch.arange(n * length, dtype=torch.float32)[:, None].repeat(1, 168) + offset,
-        label=torch.full((n * length, 22), offset), episode=ep,
-        episode_seed=torch.tensor([s for s, _ in seeds_firsts]),
-        episode_success=torch.tensor([f >= 0 for _, f in seeds_firsts]),
-        episode_first_success=torch.tensor([f for _, f in seeds_firsts]), episode_beta=torch.ones(n),
-    )  # fmt: skip
-
-
-def test_self_imitation_keeps_per_seed_the_fastest_noisy_success_that_beats_the_clean_run():
-    from dexsingrasp_ms.rl.teacher import mixture_sampler, sil_select
-
-    clean = _steps([(1, 100), (2, -1), (3, 50), (4, 80)])
-    noisy = [_steps([(1, 90), (2, 200), (3, 60), (4, -1)], offset=1000.0),
-             _steps([(1, 95), (2, 150), (3, 55), (4, 81)], offset=2000.0)]  # fmt: skip
-    kept, info = sil_select(clean, noisy)
-    # seed 1: sample 0 (90 < 95 < 100); seed 2: sample 1 (150, the clean run failed); seeds 3, 4: none beats it
-    assert kept.episode_seed.tolist() == [1, 2] and kept.episode_first_success.tolist() == [90, 150]
-    assert kept.episode.tolist() == [1, 1, 1, 2, 2, 2]
-    assert kept.label[:3].eq(1000.0).all() and kept.label[3:].eq(2000.0).all()
-    assert info == dict(kept_episodes=2, clean_sr=0.75, steps_saved=10.0)
-    none, info = sil_select(clean, [_steps([(1, -1), (2, -1), (3, 70), (4, 90)])])
-    assert len(none) == 0 and none.episode_seed.numel() == 0 and info["kept_episodes"] == 0
-    # the mixture: a fixed share of each minibatch from the second set
-    sample = mixture_sampler(clean, noisy[0], 0.25)
-    x, y = sample(8, torch.Generator().manual_seed(0))
-    assert x.shape == (8, 168) and (y[:, 0] == 1000.0).sum() == 2
-
-
-def test_self_imitation_stage_runs_once_and_is_recorded(tmp_path):
-    cfg = tiny(tmp_path, rounds=0, sil_rounds=1, sil_episodes=2, sil_samples=1, sil_steps=20, sil_noise=0.3)
-    result = train_teacher(cfg, log=lambda *_: None)
-    ck = load_checkpoint(result.latest)
-    assert ck["progress"]["sil"] == 1 and [h["kind"] for h in ck["history"]][-2:] == ["sil_start", "sil"]
-    kept = load_steps(tmp_path / "run" / "data" / "sil_000.pt")[0]
-    assert set(kept.episode_seed.tolist()) <= set(cfg.sil_seeds(0)) and min(cfg.sil_seeds(0)) >= 1_700_000
-    again = train_teacher(replace(cfg, resume=True), log=lambda *_: None)
-    assert load_checkpoint(again.latest)["history"] == ck["history"]  # nothing redone
-    with pytest.raises(ValueError, match="sil_fraction"):
-        train_teacher(tiny(tmp_path / "bad", sil_fraction=1.0), log=lambda *_: None)
 
 
 def test_worker_processes_end_when_the_trainer_is_killed(tmp_path):

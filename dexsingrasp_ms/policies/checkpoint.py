@@ -5,7 +5,7 @@ A policy file is a plain dict (loadable with ``torch.load(..., weights_only=True
 
     format, algo, iteration, global_step, lr, config (the trainer's config as a dict), obs_dim, act_dim,
     model (ActorCritic state_dict, observation normaliser included), hand_env_kwargs, optimizer(s), rng,
-    best, eval
+    best, eval, and, for a residual policy (a frozen base plus a learned correction), network (kind, widths)
 
 ``format`` is ``FORMAT`` (its string names the trainer that introduced it; behaviour-cloned teachers use it too).
 """
@@ -78,7 +78,7 @@ def _tuplify(x):
 #: The keys a policy checkpoint keeps when exported for shipping (what ``load_policy`` reads, plus
 #: the record of how it was made and how it scored).
 POLICY_KEYS = ("format", "algo", "iteration", "global_step", "config", "obs_dim", "act_dim", "model", "eval",
-               "best", "history", "progress", "init_from", "hand_env_kwargs")  # fmt: skip
+               "best", "history", "progress", "init_from", "hand_env_kwargs", "network")  # fmt: skip
 
 
 def export_policy(src: str | os.PathLike, dst: str | os.PathLike, **extra) -> Path:

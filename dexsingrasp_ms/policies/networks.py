@@ -109,3 +109,60 @@ class ActorCritic(nn.Module):
 
     def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
         return self.actor(self.normalize(obs))
+
+
+class ResidualActorCritic(nn.Module):
+    """A frozen base policy (an :class:`ActorCritic`, e.g. a behaviour clone) plus a learned correction:
+    the mean action is ``base.mean_action(obs) + scale * residual(base.normalize(obs))``.
+
+    The residual MLP's output layer starts at zero, so before training the policy *is* the base. The
+    critic reads the base's normalised observation too; the base's weights and normaliser never change
+    (:meth:`base_parameters` are excluded from :meth:`trainable_parameters`). ``mean_action`` /
+    ``distribution`` / ``value`` follow :class:`ActorCritic`'s interface, so a file of it loads as any
+    state policy (:func:`dexsingrasp_ms.policies.state_policy.model_from_checkpoint`)."""
+
+    def __init__(
+        self,
+        base: ActorCritic,
+        residual_hidden: Sequence[int] = (256, 256),
+        critic_hidden: Sequence[int] = (256, 256),
+        scale: float = 0.5,
+        init_std: float = 0.05,
+    ):
+        super().__init__()
+        if scale <= 0:
+            raise ValueError(f"residual scale must be > 0, got {scale}")
+        if init_std <= 0:
+            raise ValueError(f"init_std must be > 0, got {init_std}")
+        self.base = base
+        for p in self.base.parameters():
+            p.requires_grad_(False)
+        self.obs_dim, self.act_dim = base.obs_dim, base.act_dim
+        self.scale = float(scale)
+        self.residual = mlp(self.obs_dim, residual_hidden, self.act_dim, out_gain=0.0)
+        self.critic = mlp(self.obs_dim, critic_hidden, 1, out_gain=1.0)
+        self.log_std = nn.Parameter(torch.full((self.act_dim,), math.log(init_std)))
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.base.eval()  # the base is fixed, whatever mode the rest is in
+        return self
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [*self.residual.parameters(), *self.critic.parameters(), self.log_std]
+
+    def normalize(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.base.normalize(obs)
+
+    def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
+        x = self.base.normalize(obs)
+        with torch.no_grad():
+            base = self.base.actor(x)
+        return base + self.scale * self.residual(x)
+
+    def distribution(self, obs: torch.Tensor) -> Normal:
+        mean = self.mean_action(obs)
+        return Normal(mean, self.log_std.exp().expand_as(mean))
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(self.base.normalize(obs)).squeeze(-1)

@@ -12,15 +12,33 @@ import torch
 
 from dexsingrasp_ms.hand_options import check_env, hand_kwargs, parse_env_kwargs
 from dexsingrasp_ms.policies.checkpoint import load_checkpoint
-from dexsingrasp_ms.policies.networks import ActorCritic
+from dexsingrasp_ms.policies.networks import ActorCritic, ResidualActorCritic
 
 
-def model_from_checkpoint(ckpt: dict, path: str | os.PathLike = "<checkpoint>") -> ActorCritic:
-    """Build the ActorCritic a checkpoint describes and load its weights (and normaliser)."""
-    cfg = ckpt["config"]
-    model = ActorCritic(
-        ckpt["obs_dim"],
-        ckpt["act_dim"],
+def model_from_checkpoint(ckpt: dict, path: str | os.PathLike = "<checkpoint>") -> ActorCritic | ResidualActorCritic:
+    """Build the network a checkpoint describes and load its weights (and normaliser): an
+    :class:`ActorCritic` from the trainer's ``config``, or, where the file's ``network`` says
+    ``kind="residual"``, a :class:`ResidualActorCritic` (a frozen base network plus a learned correction)."""
+    net = ckpt.get("network") or {}
+    if net.get("kind") == "residual":
+        base = _actor_critic(ckpt["obs_dim"], ckpt["act_dim"], net["base"])
+        model = ResidualActorCritic(
+            base, residual_hidden=tuple(net["residual_hidden"]), critic_hidden=tuple(net["critic_hidden"]),
+            scale=net["scale"], init_std=net["init_std"],
+        )  # fmt: skip
+    else:
+        model = _actor_critic(ckpt["obs_dim"], ckpt["act_dim"], ckpt["config"])
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as e:
+        raise ValueError(f"checkpoint file {path} does not match the network it describes: {e}") from e
+    return model
+
+
+def _actor_critic(obs_dim: int, act_dim: int, cfg: dict) -> ActorCritic:
+    return ActorCritic(
+        obs_dim,
+        act_dim,
         actor_hidden=tuple(cfg["actor_hidden"]),
         critic_hidden=tuple(cfg["critic_hidden"]),
         init_std=cfg.get("init_std", 0.8),
@@ -28,11 +46,12 @@ def model_from_checkpoint(ckpt: dict, path: str | os.PathLike = "<checkpoint>") 
         obs_norm_clip=cfg.get("obs_norm_clip", 5.0),
         obs_norm_min_var=cfg.get("obs_norm_min_var", 1e-6),
     )
-    try:
-        model.load_state_dict(ckpt["model"])
-    except RuntimeError as e:
-        raise ValueError(f"checkpoint file {path} does not match the network it describes: {e}") from e
-    return model
+
+
+def network_config(cfg: dict) -> dict:
+    """What :func:`_actor_critic` needs from a trainer's ``cfg`` to rebuild its network."""
+    keys = ("actor_hidden", "critic_hidden", "init_std", "normalize_obs", "obs_norm_clip", "obs_norm_min_var")
+    return {k: cfg[k] for k in keys if k in cfg}
 
 
 class StatePolicy:

@@ -2,9 +2,7 @@
 
 * :func:`bc_loss`: behaviour cloning of the expert's mean action (MSE of the actor's mean).
 * :func:`dagger_beta`: the DAgger mixing schedule (probability of executing the expert's action).
-* :func:`demo_weight`: the decaying weight of the demonstration loss during policy-gradient
-  fine-tuning (DAPG, Rajeswaran et al., 2018: lambda_0 * lambda_1^k).
-* :func:`sample_demo_batch`: a seeded minibatch of labelled steps, mixed into every RL minibatch.
+* :func:`sample_demo_batch`: a seeded uniform minibatch of labelled steps (:func:`fit_bc`'s default).
 * :func:`fit_normalizer`: set the running observation normaliser to a dataset's statistics.
 * :func:`fit_bc`: steps of :func:`bc_loss` on uniform minibatches, cosine lr, weight averaging
   (the teacher's and the student's behaviour cloning).
@@ -37,11 +35,6 @@ def dagger_beta(round_index: int, beta0: float, decay: float) -> float:
     if round_index == 0:
         return 1.0
     return float(beta0 * decay ** (round_index - 1))
-
-
-def demo_weight(iteration: int, lambda0: float, lambda1: float) -> float:
-    """DAPG's weight of the demonstration term at RL iteration ``iteration``: lambda0 * lambda1^k."""
-    return float(lambda0 * lambda1 ** max(0, iteration))
 
 
 def sample_demo_batch(

@@ -3,8 +3,8 @@ stage's best checkpoint, and keep the D-8 and R-8 policies as the teachers.
 
 Trainers (``--algo``): ``ppo`` (our PPO, :mod:`dexsingrasp_ms.rl.trainer`; the stage budget is
 ``--iterations``) or ``teacher`` (the CPU teacher trainer, :mod:`dexsingrasp_ms.rl.teacher`:
-demonstrations, DAgger, DAPG; its settings are ``--teacher.*`` and ``--stage-iterations`` overrides
-a stage's ``rl_iterations``).
+demonstrations and DAgger rounds; its settings are ``--teacher.*`` and ``--stage-iterations`` overrides
+a stage's DAgger ``rounds``).
 
 Orders (``--order``), for the paper's curriculum table:
 
@@ -60,7 +60,8 @@ class CurriculumConfig:
     iterations: int = 10_000
     """PPO iterations per stage"""
     stage_iterations: dict[str, int] = field(default_factory=dict)
-    """per-stage budgets overriding --iterations, e.g. --stage-iterations D8 20000 R8 15000"""
+    """per-stage budgets overriding --iterations (with --algo teacher: --teacher.rounds), e.g.
+    --stage-iterations D8 20000 R8 15000"""
     warm_start: bool | None = None
     """start each stage from the previous stage's best.pt (default: yes, except for --order scratch)"""
     init_from: str | None = None
@@ -68,7 +69,7 @@ class CurriculumConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO settings shared by all stages (env_id, run_dir, iterations, init_from, resume are set per stage)"""
     algo: Literal["ppo", "teacher"] = "ppo"
-    """stage trainer: our PPO, or the CPU teacher trainer (demonstrations + DAgger + DAPG)"""
+    """stage trainer: our PPO, or the CPU teacher trainer (demonstrations + DAgger)"""
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     """teacher-trainer settings shared by all stages (with --algo teacher; --teacher.layout-side-pieces applies
     to the R-n stages only)"""
@@ -146,17 +147,17 @@ def run_curriculum(
             resume=(sdir / "checkpoints" / "latest.pt").exists(),
         )  # fmt: skip
         if teacher:
-            budget = cfg.stage_iterations.get(stage, cfg.teacher.rl_iterations)
+            budget = cfg.stage_iterations.get(stage, cfg.teacher.rounds)
             # --teacher.layout-side-pieces picks R-n layouts: the other stages run on every layout
             sides = cfg.teacher.layout_side_pieces if TASK_SPECS[stage].layout == "random" else ()
-            stage_cfg = replace(cfg.teacher, rl_iterations=budget, layout_side_pieces=sides, **common)
+            stage_cfg = replace(cfg.teacher, rounds=budget, layout_side_pieces=sides, **common)
         else:
             budget = cfg.stage_iterations.get(stage, cfg.iterations)
             stage_cfg = replace(cfg.ppo, iterations=budget, **common)
         state["current"] = stage
         write_json_atomic(state_path, state)
         how = "resuming" if stage_cfg.resume else (f"warm start from {init}" if init else "from scratch")
-        unit = "RL iterations" if teacher else "iterations"
+        unit = "DAgger rounds" if teacher else "iterations"
         print(f"[curriculum] stage {index + 1}/{len(stages)} {stage} ({cfg.algo}): {budget} {unit}, {how}")
         result = train_fn(stage_cfg)
         best = str(result.best)

@@ -114,7 +114,6 @@ def labelled_rollouts(
     gate_labels: bool = False,
     episode_rng_seed: int | None = None,
     index_offset: int = 0,
-    label_executed: bool = False,
 ) -> LabelledSteps:
     """Run one episode per seed (one env; ``env.reset(seed=s)``) and label every visited state.
 
@@ -125,9 +124,7 @@ def labelled_rollouts(
     episodes; with ``episode_rng_seed`` instead each episode has its own stream, seeded by
     ``episode_rng_seed`` and its reset seed, so that any split of ``seeds`` over processes gives the
     same steps (``index_offset``: the index of ``seeds[0]`` in the whole list, for ``noisy_every``).
-    ``gate_labels``: see the module docstring (needs ``expert.state_determined``).
-    ``label_executed``: store the executed action (noise included) as the label instead of the
-    expert's mean (self-imitation of a policy's own rollouts)."""
+    ``gate_labels``: see the module docstring (needs ``expert.state_determined``)."""
     if not 0.0 <= beta <= 1.0:
         raise ValueError(f"beta must be in [0, 1], got {beta}")
     if learner is None and beta < 1.0:
@@ -173,7 +170,7 @@ def labelled_rollouts(
                 expert.executed(action)
             if keep:
                 obs_all.append(obs)
-                label_all.append(action if label_executed else label)
+                label_all.append(label)
                 kept += 1
             obs, _, _, _, info = env.step(action)
             obs = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)

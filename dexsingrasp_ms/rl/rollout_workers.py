@@ -79,16 +79,12 @@ def _model(arch: dict | None, state: dict | None):
     return StatePolicy(model, "cpu")
 
 
-def _rollout_chunk(seeds: list[int], index_offset: int, arch, state, own: bool, kwargs: dict) -> LabelledSteps:
-    """Labelled rollouts here: the expert labels with the network as learner, or (``own``) the
-    network drives alone and its executed actions are the labels."""
+def _rollout_chunk(seeds: list[int], index_offset: int, arch, state, kwargs: dict) -> LabelledSteps:
+    """Labelled rollouts here: the expert labels, with the network (if any) as learner."""
     from dexsingrasp_ms.rl.labelled_rollouts import labelled_rollouts
 
     env, expert = _worker_env_and_expert()
-    net = _model(arch, state)
-    if own:
-        return labelled_rollouts(env, net, seeds, index_offset=index_offset, label_executed=True, **kwargs)
-    return labelled_rollouts(env, expert, seeds, learner=net, index_offset=index_offset, **kwargs)
+    return labelled_rollouts(env, expert, seeds, learner=_model(arch, state), index_offset=index_offset, **kwargs)
 
 
 def _eval_chunk(task: str, arch, state, cfg):
@@ -134,17 +130,10 @@ class RolloutWorkers:
         """:func:`dexsingrasp_ms.rl.labelled_rollouts.labelled_rollouts` of ``seeds`` over the workers (per-episode
         RNG streams from ``episode_rng_seed``; ``kwargs``: its other options except ``generator``,
         ``progress``, ``index_offset``)."""
-        return self._rollouts(seeds, learner, False, dict(kwargs, episode_rng_seed=episode_rng_seed))
-
-    def own_rollouts(self, seeds: list[int], model: ActorCritic, episode_rng_seed: int, **kwargs) -> LabelledSteps:
-        """The deterministic ``model`` driving its own episodes (plus ``action_noise``), each step
-        labelled with the action it executed (self-imitation data; per-episode RNG streams)."""
-        return self._rollouts(seeds, model, True, dict(kwargs, episode_rng_seed=episode_rng_seed))
-
-    def _rollouts(self, seeds: list[int], model: ActorCritic | None, own: bool, kwargs: dict) -> LabelledSteps:
-        arch, state = (model_arch(model), _cpu_state(model)) if model is not None else (None, None)
+        kwargs = dict(kwargs, episode_rng_seed=episode_rng_seed)
+        arch, state = (model_arch(learner), _cpu_state(learner)) if learner is not None else (None, None)
         futures = [
-            self.pool.submit(_rollout_chunk, chunk, start, arch, state, own, kwargs)
+            self.pool.submit(_rollout_chunk, chunk, start, arch, state, kwargs)
             for start, chunk in split(list(seeds), 4 * self.workers)
         ]
         return LabelledSteps.cat([f.result() for f in futures])

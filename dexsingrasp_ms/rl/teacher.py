@@ -1,7 +1,7 @@
 """The CPU teacher trainer: a network policy on the 168-D state, learned from an expert's
-demonstrations (with DART noise or DAgger rounds), optionally refitted, self-imitated or fine-tuned by
-demo-augmented policy gradient (DAPG), on ``physx_cpu``. Why these choices and what each measured:
-docs/notes/teacher_training.md.
+demonstrations (with DART noise or DAgger rounds) and optionally refitted, on ``physx_cpu``. Why these
+choices and what each measured: docs/notes/teacher_training.md. RL fine-tuning of a clone is
+:mod:`dexsingrasp_ms.rl.finetune` (``scripts/finetune_teacher.py``).
 
 1. **Round 0, demonstrations**: ``demo_episodes`` expert episodes, every ``demo_noisy_every``-th
    one executed with Gaussian action noise ``demo_noise`` and labelled with the expert's mean
@@ -14,48 +14,32 @@ docs/notes/teacher_training.md.
 3. **Refit** (``refit_steps``, 0 to skip): a freshly initialised actor is cloned on the aggregated
    steps of ``refit_rounds`` (all by default), so that it does not inherit what the first rounds'
    weights learnt from labels the later rounds contradict; evaluated like a round.
-4. **Self-imitation** (``sil_rounds``, 0 to skip): the network drives its own episodes on new
-   training seeds, once clean and ``sil_samples`` times with small action noise; per seed the
-   fastest noisy success that beats the clean episode is kept with its executed actions as labels,
-   and the actor trains on minibatches mixing a ``sil_fraction`` of those with the expert's steps.
-   Evaluated like a round (kind ``sil``, after a ``sil_start`` evaluation of the starting network on
-   the same selection seeds).
-5. **DAPG fine-tuning** (``rl_iterations``, 0 to skip): PPO on the task's own reward (one CPU env,
-   ``rl_horizon`` steps an iteration, time-outs bootstrapped), the actor's loss plus
-   ``lambda0 * lambda1^k`` times the BC loss on a minibatch of the aggregated labelled steps; the
-   critic is trained alone for the first ``rl_critic_warmup`` iterations; the observation
-   normaliser stays the one fitted to the round-0 demonstrations. Off by default.
 
-After every round (and every ``eval_every`` RL iterations) the deterministic policy is evaluated
+After every round (and the refit) the deterministic policy is evaluated
 with :func:`dexsingrasp_ms.eval.runner.evaluate_task` on ``eval_episodes`` seeds from
 ``eval_seed`` (train arrangements for R-n), and the best (SR, then AS) is kept as ``best.pt``.
 
 Seeds (:mod:`dexsingrasp_ms.seeds`): round r's episode i resets with ``seed_offset + ROUND_STRIDE r + i``
-(with ``layout_side_pieces``: the i-th seed from ``seed_offset + ROUND_STRIDE r`` whose layout matches); RL
-episodes start from seed ``seed_offset + TEACHER_RL``; selection uses ``eval_seed``.. (``SELECTION``); the test
-seeds are never trained on.
+(with ``layout_side_pieces``: the i-th seed from ``seed_offset + ROUND_STRIDE r`` whose layout matches);
+selection uses ``eval_seed``.. (``SELECTION``); the test seeds are never trained on.
 
 Run layout (``run_dir``)::
 
     config.json                 the TeacherConfig of the (latest) launch
     data/round_NNN.pt           labelled steps of each round (dexsingrasp_ms.rl.labelled_rollouts)
     checkpoints/latest.pt       newest checkpoint (``--resume``): after each collection, each BC round
-                                and every ``checkpoint_every`` RL iterations
+                                and the refit
     checkpoints/best.pt         the best evaluated policy (loads with ``load_policy`` / ``ckpt:PATH``)
-    checkpoints/sil_NNN.pt      the network after self-imitation round NNN
-    data/sil_NNN.pt             the episodes self-imitation round NNN kept
-    history.json                per round / RL evaluation: SR, AS, env steps, wall seconds
+    history.json                per round / refit evaluation: SR, AS, env steps, wall seconds
     tb/                         TensorBoard scalars
 
 Resume is exact at round boundaries (each round's rollout and minibatch generators are seeded from
-``seed`` and the round index; the network, optimizers and RNG states are in the checkpoint); in the
-RL phase the simulator state is not saved, so the env starts a fresh episode.
+``seed`` and the round index; the network, optimizer and RNG states are in the checkpoint).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -77,7 +61,6 @@ from dexsingrasp_ms.policies.checkpoint import (
 from dexsingrasp_ms.policies.networks import ActorCritic
 from dexsingrasp_ms.policies.state_policy import StatePolicy
 from dexsingrasp_ms.rl import behaviour_cloning as bcl
-from dexsingrasp_ms.rl import ppo
 from dexsingrasp_ms.rl.labelled_rollouts import (
     LabelledSteps,
     labelled_rollouts,
@@ -86,30 +69,22 @@ from dexsingrasp_ms.rl.labelled_rollouts import (
     save_steps,
 )
 from dexsingrasp_ms.rl.logger import Logger
-from dexsingrasp_ms.rl.trainer import (
-    TrainResult,
-    apply_warm_start,
-    collect_rollout,
-    is_better,
-    make_adam,
-    seed_everything,
-    start_run,
-)  # fmt: skip
-from dexsingrasp_ms.tasks import normalize_task, uses_split
+from dexsingrasp_ms.rl.trainer import TrainResult, apply_warm_start, is_better, make_adam, seed_everything, start_run
+from dexsingrasp_ms.tasks import normalize_task
 
-ALGO = "dagger+dapg"
+ALGO = "dagger"
 
 
 @dataclass
 class TeacherConfig:
-    """Demonstrations (DART / DAgger rounds) + DAPG on one task (CPU).
+    """Demonstrations (DART / DAgger rounds) and an optional refit on one task (CPU).
 
     Every field is a flag of scripts/train_teacher.py."""
 
     env_id: str = "DexSinGrasp-SO"
     """task id (``dexsingrasp_ms:`` prefix optional)"""
     env_kwargs: str = "{}"
-    """JSON dict of extra ``gym.make`` kwargs for rollouts, RL and evaluation"""
+    """JSON dict of extra ``gym.make`` kwargs for rollouts and evaluation"""
     run_dir: str = "runs/teacher"
     resume: bool = False
     """continue the run in run_dir from checkpoints/latest.pt"""
@@ -120,13 +95,11 @@ class TeacherConfig:
     """policy spec of the expert that labels states (must follow executed actions for DAgger); the default is
     the demonstrator of the default (locked) palm, and the run takes the expert's hand"""
     seed_offset: int = seed_protocol.TEACHER_DEMOS
-    """round r's episode i resets with seed seed_offset + 10000 r + i; RL from seed_offset + 500000"""
+    """round r's episode i resets with seed seed_offset + 10000 r + i"""
     workers: int = 0
     """CPU worker processes for the rounds' rollouts and the selection evaluations. 0: all in this
     process, one RNG stream (coin, noise) per round, as the shipped teachers were made; N >= 1: N
     processes (dexsingrasp_ms.rl.rollout_workers), one RNG stream per episode, the same data for any N"""
-    rl_num_envs: int = 1
-    """envs of the DAPG phase (> 1: that many CPU env worker processes, gymnasium's AsyncVectorEnv)"""
 
     # ------------------------------------------------------------------ demonstrations, DAgger
     demo_episodes: int = 200
@@ -173,50 +146,9 @@ class TeacherConfig:
     refit_rounds: tuple[int, ...] = ()
     """rounds whose steps the refit uses (empty: all rounds 0..``rounds``)"""
 
-    # ------------------------------------------------------------------ self-imitation of faster episodes
-    sil_rounds: int = 0
-    """after the rounds and the refit: rounds of self-imitation on the task's success time (0: none).
-    Each round runs the network on ``sil_episodes`` new training seeds once without noise and
-    ``sil_samples`` times with action noise ``sil_noise``; of each seed the fastest successful noisy
-    episode that reaches success sooner than the clean one (or succeeds where it failed) is kept, its
-    executed actions as labels; the actor then trains ``sil_steps`` more steps on minibatches whose
-    ``sil_fraction`` share comes from all kept episodes so far and the rest from the labelled steps of
-    the rounds (the expert's). Evaluated like a round (kind ``sil``)"""
-    sil_episodes: int = 100
-    sil_samples: int = 2
-    sil_noise: float = 0.1
-    sil_steps: int = 5000
-    sil_fraction: float = 0.5
-    sil_lr: float = 3e-4
-    """Adam learning rate of the self-imitation steps (cosine to a tenth, like bc_lr)"""
-
-    # ------------------------------------------------------------------ DAPG fine-tuning
-    rl_iterations: int = 0
-    rl_horizon: int = 300
-    rl_epochs: int = 5
-    rl_minibatches: int = 4
-    rl_actor_lr: float = 3e-5
-    rl_critic_lr: float = 3e-4
-    rl_critic_warmup: int = 5
-    rl_init_std: float = 0.1
-    """action std of the exploration at the start of fine-tuning (the demonstrations' noise level)"""
-    gamma: float = 0.96
-    gae_lambda: float = 0.95
-    clip_coef: float = 0.2
-    max_grad_norm: float = 1.0
-    target_kl: float = 0.02
-    """an epoch loop stops early once a minibatch's KL exceeds 1.5 x this"""
-    demo_lambda0: float = 1.0
-    demo_lambda1: float = 0.99
-    """demonstration-loss weight lambda0 * lambda1^k at RL iteration k (DAPG)"""
-
     # ------------------------------------------------------------------ evaluation, checkpoints
     eval_episodes: int = 30
     eval_seed: int = seed_protocol.SELECTION
-    eval_every: int = 25
-    """RL iterations between evaluations"""
-    checkpoint_every: int = 5
-    """RL iterations between latest.pt writes"""
     progress: bool = True
 
     # ------------------------------------------------------------------ networks
@@ -251,14 +183,10 @@ class TeacherConfig:
     def validate(self) -> None:
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0, got {self.workers}")
-        for name in ("demo_episodes", "bc_batch", "rl_horizon", "rl_epochs", "rl_minibatches", "eval_every",
-                     "rl_num_envs"):  # fmt: skip
+        for name in ("demo_episodes", "bc_batch"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 < self.sil_fraction < 1.0:
-            raise ValueError(f"sil_fraction must be in (0, 1), got {self.sil_fraction}")
-        for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "rl_iterations", "refit_steps",
-                     "sil_rounds", "sil_episodes", "sil_samples", "sil_steps"):  # fmt: skip
+        for name in ("rounds", "round_episodes", "bc_steps", "bc_round_steps", "refit_steps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.beta0 <= 1.0:
@@ -266,8 +194,6 @@ class TeacherConfig:
         bad = [r for r in self.refit_rounds if not 0 <= r <= self.rounds]
         if bad:
             raise ValueError(f"refit_rounds {bad} outside the rounds 0..{self.rounds}")
-        if self.rl_minibatches > self.rl_horizon:
-            raise ValueError(f"rl_minibatches ({self.rl_minibatches}) > rl_horizon ({self.rl_horizon})")
         if self.round_episodes >= seed_protocol.ROUND_STRIDE or self.demo_episodes >= seed_protocol.ROUND_STRIDE:
             raise ValueError("at most 9999 episodes a round (round seeds are 10000 apart)")
         normalize_task(self.env_id)
@@ -294,11 +220,6 @@ class TeacherConfig:
     @property
     def task(self) -> str:
         return normalize_task(self.env_id)
-
-    def sil_seeds(self, k: int) -> list[int]:
-        """Training seeds of self-imitation round k (disjoint from the rounds', RL's and selection's)."""
-        start = self.seed_offset + seed_protocol.TEACHER_SIL + seed_protocol.ROUND_STRIDE * k
-        return [start + i for i in range(self.sil_episodes)]
 
     def side_piece_pairs(self) -> list[tuple[int, int]]:
         """``layout_side_pieces`` as (+x type, -x type) index pairs; a bad entry or task is a ValueError."""
@@ -396,7 +317,7 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
     torch.set_num_threads(1)  # physx_cpu shares the cores; more threads only contend
     torch.set_flush_denormal(True)  # denormals slow the backward pass of trained weights 3x (bcl.fit_bc)
     run = _TeacherRun(cfg, workers, log)
-    env = run.env  # the rounds' rollouts run on it; closed before DAPG
+    env = run.env  # the rounds' rollouts run on it
     try:
         for r in range(run.st["trained"], cfg.rounds + 1):
             if run.st["collected"] <= r:
@@ -406,19 +327,14 @@ def _train_teacher(cfg: TeacherConfig, workers, log) -> TrainResult:
         env.close()
     if cfg.refit_steps > 0 and not run.st["refit"]:
         run.refit()
-    run.self_imitate()
-    if run.st["rl"] < cfg.rl_iterations:
-        data = run.rounds_upto(cfg.rounds + 1)
-        _dapg(run.model, data, cfg, run.st, run.actor_opt, run.critic_opt, run.demo_gen, run.logger, run.record,
-              run.checkpoint, run.latest_path, log)  # fmt: skip
     if not run.best_path.exists():
         atomic_copy(run.latest_path, run.best_path)
     run.logger.close()
-    return TrainResult(run.run_dir, run.latest_path, run.best_path, run.st["trained"] + run.st["rl"], run.best_eval)
+    return TrainResult(run.run_dir, run.latest_path, run.best_path, run.st["trained"], run.best_eval)
 
 
 class _TeacherRun:
-    """One teacher run's state (network, optimizers, progress counters, history) and its stages. Every stage
+    """One teacher run's state (network, optimizer, progress counters, history) and its stages. Every stage
     ends with ``latest.pt`` written, so a killed run resumes at the stage it was in."""
 
     def __init__(self, cfg: TeacherConfig, workers, log):
@@ -439,10 +355,7 @@ class _TeacherRun:
             cfg.obs_norm_clip, cfg.obs_norm_min_var,
         )  # fmt: skip
         self.bc_opt = make_adam(self.model.actor.parameters(), cfg.bc_lr)
-        self.actor_opt = make_adam([*self.model.actor.parameters(), self.model.log_std], cfg.rl_actor_lr)
-        self.critic_opt = make_adam(self.model.critic.parameters(), cfg.rl_critic_lr)
-        self.demo_gen = torch.Generator().manual_seed(cfg.seed * 7919 + 17)
-        self.st = dict(collected=0, trained=0, refit=0, sil=0, rl=0, env_steps=0, wall=0.0)
+        self.st = dict(collected=0, trained=0, refit=0, env_steps=0, wall=0.0)
         self.best_eval, self.history = None, []
         if resumed is not None:
             self._resume(resumed)
@@ -453,15 +366,12 @@ class _TeacherRun:
         self.logger = Logger(self.run_dir / "tb")
         self.t_launch = time.perf_counter() - self.st["wall"]
         self.rounds: list[LabelledSteps] = []  # each round file is read once
-        self.sil_kept: list[LabelledSteps] = []
 
     def _resume(self, resumed: dict) -> None:
         self.model.load_state_dict(resumed["model"])
         self.bc_opt.load_state_dict(resumed["bc_optimizer"])
-        self.actor_opt.load_state_dict(resumed["actor_optimizer"])
-        self.critic_opt.load_state_dict(resumed["critic_optimizer"])
-        self.demo_gen.set_state(resumed["demo_generator"])
-        self.st = dict(resumed["progress"])
+        # the counters this trainer keeps; an older checkpoint's others (its RL stages') are ignored
+        self.st = {k: resumed["progress"].get(k, v) for k, v in self.st.items()}
         self.best_eval, self.history = resumed.get("best"), list(resumed.get("history", []))
         set_rng_state(resumed["rng"])
         self.log(f"[teacher] resuming {self.run_dir}: {self.st}")
@@ -469,11 +379,10 @@ class _TeacherRun:
     def checkpoint(self, eval_metrics: dict | None = None) -> dict:
         st = self.st
         return dict(
-            format=FORMAT, algo=ALGO, iteration=st["trained"] + st["rl"], global_step=st["env_steps"],
+            format=FORMAT, algo=ALGO, iteration=st["trained"], global_step=st["env_steps"],
             lr=self.cfg.bc_lr, config=self.cfg.to_dict(), obs_dim=self.obs_dim, act_dim=self.act_dim,
             model=self.model.state_dict(), bc_optimizer=self.bc_opt.state_dict(),
-            actor_optimizer=self.actor_opt.state_dict(), critic_optimizer=self.critic_opt.state_dict(),
-            demo_generator=self.demo_gen.get_state(), rng=rng_state(), progress=dict(st), best=self.best_eval,
+            rng=rng_state(), progress=dict(st), best=self.best_eval,
             eval=eval_metrics, history=self.history, init_from=self.cfg.init_from,
             hand_env_kwargs=hand_to_record(self.env_kwargs),
         )  # fmt: skip
@@ -571,187 +480,6 @@ class _TeacherRun:
                      bc_s=round(time.perf_counter() - t0))  # fmt: skip
         self.record("refit", cfg.rounds + 1, extra)
         self.save_latest()
-
-    def self_imitate(self) -> None:
-        """The self-imitation rounds still to run (``sil_rounds``), after a ``sil_start`` evaluation."""
-        cfg = self.cfg
-        if cfg.sil_rounds > 0 and self.st["sil"] == 0 and not any(h["kind"] == "sil_start" for h in self.history):
-            self.record("sil_start", 0, {})  # the starting network on this run's selection seeds, for comparison
-            self.save_latest()
-        while self.st["sil"] < cfg.sil_rounds:
-            self._self_imitation_round(self.st["sil"])
-
-    def _self_imitation_round(self, k: int) -> None:
-        cfg, model = self.cfg, self.model
-        t0 = time.perf_counter()
-        kept, info = sil_collect(model, cfg, k, self.workers)
-        save_steps(self.data_dir / f"sil_{k:03d}.pt", kept, dict(sil_round=k, **info))
-        self.st["env_steps"] += info["rollout_steps"]
-        while len(self.sil_kept) < k:  # (after a resume: the earlier rounds' kept episodes, read once)
-            self.sil_kept.append(load_steps(self.data_dir / f"sil_{len(self.sil_kept):03d}.pt")[0])
-        self.sil_kept.append(kept)
-        elite = LabelledSteps.cat(self.sil_kept)
-        expert = self.rounds_upto(cfg.rounds + 1)
-        sil_opt = make_adam(model.actor.parameters(), cfg.sil_lr)
-        gen = torch.Generator().manual_seed(cfg.seed * 1000 + 950 + k)
-        loss = bcl.fit_bc(
-            model.actor, model.mean_action, expert.obs, expert.label, cfg.sil_steps, sil_opt, cfg.bc_batch,
-            cfg.sil_lr, cfg.bc_ema, gen, sample=mixture_sampler(expert, elite, cfg.sil_fraction),
-        ) if len(elite) else None  # fmt: skip
-        self.st["sil"] = k + 1
-        extra = dict(bc_loss=None if loss is None else round(loss, 5), elite_steps=len(elite), **info,
-                     sil_s=round(time.perf_counter() - t0))  # fmt: skip
-        self.record("sil", k, extra)
-        self.save_latest()
-        atomic_copy(self.latest_path, self.ckpt_dir / f"sil_{k:03d}.pt")  # each round's network, for a later choice
-
-
-def _dapg(model, data, cfg, st, actor_opt, critic_opt, demo_gen, logger, record, checkpoint, latest_path, log):
-    """PPO on the task's reward with the decaying demonstration term (see the module docstring)."""
-    from dexsingrasp_ms.rl.vec_env import make_vec_env
-
-    env_kwargs = cfg.env_kwargs_dict()
-    if uses_split(cfg.task):
-        env_kwargs.setdefault("split", "train")
-    envs = make_vec_env(cfg.env_id, cfg.rl_num_envs, "physx_cpu", env_kwargs, True, "cpu")
-    if st["rl"] == 0:
-        with torch.no_grad():
-            model.log_std.fill_(math.log(cfg.rl_init_std))
-    horizon = cfg.rl_horizon
-    n_envs = envs.num_envs
-    batch = horizon * n_envs
-    mb = batch // cfg.rl_minibatches
-    rollout = ppo.Rollout.empty(horizon, n_envs, envs.obs_dim, envs.act_dim, "cpu")
-    obs = envs.reset(seed=cfg.seed_offset + seed_protocol.TEACHER_RL + st["rl"])
-    seen = dict(ret=[], success=[], steps=[])  # finished episodes
-    try:
-        while st["rl"] < cfg.rl_iterations:
-            k = st["rl"]
-            t0 = time.perf_counter()
-            obs, _ = collect_rollout(model, envs, rollout, obs, horizon, cfg.gamma, True, seen, "cpu")
-            st["env_steps"] += batch
-            with torch.no_grad():
-                next_value = model.value(obs)
-            adv, ret = ppo.compute_gae(
-                rollout.rewards, rollout.values, rollout.dones, next_value, cfg.gamma, cfg.gae_lambda
-            )
-            b = rollout.flat(adv, ret)
-            lam = bcl.demo_weight(k, cfg.demo_lambda0, cfg.demo_lambda1)
-            stats: dict[str, list] = dict(policy=[], value=[], demo=[], kl=[])
-            actor_on = k >= cfg.rl_critic_warmup
-            for _ in range(cfg.rl_epochs):
-                perm = torch.randperm(batch)
-                stop = False
-                for s in range(0, mb * cfg.rl_minibatches, mb):
-                    idx = perm[s : s + mb]
-                    v_loss = ppo.value_loss(model.value(b["obs"][idx]), b["returns"][idx])
-                    critic_opt.zero_grad(set_to_none=True)
-                    v_loss.backward()
-                    torch.nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
-                    critic_opt.step()
-                    stats["value"].append(v_loss.item())
-                    if not actor_on:
-                        continue
-                    dist = model.distribution(b["obs"][idx])
-                    new_logp = dist.log_prob(b["actions"][idx]).sum(-1)
-                    with torch.no_grad():
-                        kl = ppo.gaussian_kl(b["mu"][idx], b["std"][idx], dist.mean, dist.stddev).mean().item()
-                    if kl > 1.5 * cfg.target_kl:
-                        stop = True
-                        break
-                    adv_mb = ppo.normalize(b["advantages"][idx])
-                    pg, _ = ppo.clipped_policy_loss(new_logp, b["logp"][idx], adv_mb, cfg.clip_coef)
-                    d_obs, d_label = bcl.sample_demo_batch(data.obs, data.label, mb, demo_gen)
-                    demo = bcl.bc_loss(model.mean_action(d_obs), d_label)
-                    actor_opt.zero_grad(set_to_none=True)
-                    (pg + lam * demo).backward()
-                    torch.nn.utils.clip_grad_norm_([*model.actor.parameters(), model.log_std], cfg.max_grad_norm)
-                    actor_opt.step()
-                    stats["policy"].append(pg.item())
-                    stats["demo"].append(demo.item())
-                    stats["kl"].append(kl)
-                if stop:
-                    break
-            st["rl"] = k + 1
-            scalars = {f"rl/{n}": float(np.mean(v)) for n, v in stats.items() if v}
-            scalars.update({"rl/demo_weight": lam, "rl/step_reward": rollout.rewards.mean().item(),
-                            "rl/fps": batch / (time.perf_counter() - t0),
-                            "rl/action_std": model.log_std.exp().mean().item()})  # fmt: skip
-            if seen["ret"]:
-                scalars["rl/episode_return"] = float(np.mean(seen["ret"][-20:]))
-                scalars["rl/success_rate"] = float(np.mean(seen["success"][-20:]))
-            logger.log(scalars, st["rl"])
-            if cfg.progress and st["rl"] % 5 == 0:
-                log(f"[teacher] {cfg.task} rl {st['rl']}/{cfg.rl_iterations}: "
-                    + ", ".join(f"{n.split('/')[1]}={v:.4g}" for n, v in scalars.items()))  # fmt: skip
-            if st["rl"] % cfg.eval_every == 0 or st["rl"] == cfg.rl_iterations:
-                record("rl", st["rl"], dict(demo_weight=round(lam, 4)))
-            if st["rl"] % cfg.checkpoint_every == 0 or st["rl"] == cfg.rl_iterations:
-                atomic_save(checkpoint(), latest_path)
-    finally:
-        envs.close()
-
-
-def mixture_sampler(a: LabelledSteps, b: LabelledSteps, fraction_b: float):
-    """Minibatches with ``round(fraction_b * n)`` uniform samples of ``b`` and the rest of ``a``."""
-
-    def sample(n: int, gen: torch.Generator):
-        nb = min(n, max(1, round(fraction_b * n)))
-        ia = torch.randint(len(a), (n - nb,), generator=gen)
-        ib = torch.randint(len(b), (nb,), generator=gen)
-        return torch.cat([a.obs[ia], b.obs[ib]]), torch.cat([a.label[ia], b.label[ib]])
-
-    return sample
-
-
-def sil_select(clean: LabelledSteps, noisy: list[LabelledSteps]) -> tuple[LabelledSteps, dict]:
-    """Of each seed, the steps of the fastest successful noisy episode that beats the clean one (a
-    success where the clean one failed, or an earlier first success). Returns them and counts."""
-    best: dict[int, tuple[int, int]] = {}  # seed -> (first success, sample index)
-    base = dict(zip(clean.episode_seed.tolist(), clean.episode_first_success.tolist(), strict=True))
-    for j, part in enumerate(noisy):
-        for seed, first in zip(part.episode_seed.tolist(), part.episode_first_success.tolist(), strict=True):
-            ref = base[seed]
-            if first >= 0 and (ref < 0 or first < ref) and (seed not in best or first < best[seed][0]):
-                best[seed] = (first, j)
-    parts = [select_episodes(noisy[j], [seed]) for seed, (_first, j) in sorted(best.items())]
-    gain = [base[s] - f for s, (f, _) in best.items() if base[s] >= 0]
-    info = dict(kept_episodes=len(parts), clean_sr=clean.success_rate,
-                steps_saved=round(float(np.mean(gain)), 2) if gain else 0.0)  # fmt: skip
-    return (LabelledSteps.cat(parts) if parts else select_episodes(clean, [])), info
-
-
-def select_episodes(steps: LabelledSteps, seeds: list[int]) -> LabelledSteps:
-    """The steps and episode records of the episodes whose reset seed is in ``seeds``."""
-    wanted = torch.as_tensor(seeds, dtype=torch.long)
-    m, e = torch.isin(steps.episode, wanted), torch.isin(steps.episode_seed, wanted)
-    return LabelledSteps(steps.obs[m], steps.label[m], steps.episode[m], steps.episode_seed[e],
-                         steps.episode_success[e], steps.episode_first_success[e], steps.episode_beta[e])  # fmt: skip
-
-
-def sil_collect(model: ActorCritic, cfg: TeacherConfig, k: int, workers=None) -> tuple[LabelledSteps, dict]:
-    """Self-imitation round ``k``'s rollouts (one clean and ``sil_samples`` noisy passes over its
-    seeds, per-episode RNG streams) and the kept episodes (:func:`sil_select`)."""
-    seeds = cfg.sil_seeds(k)
-    opts = dict(post_success_steps=cfg.post_success_steps)
-    env = make_rollout_env(cfg.task, cfg.env_kwargs_dict()) if workers is None else None
-    passes = []
-    try:
-        for j in range(cfg.sil_samples + 1):
-            noise = 0.0 if j == 0 else cfg.sil_noise
-            rng = cfg.seed * 1000 + 700 + 37 * k + j
-            if workers is not None:
-                passes.append(workers.own_rollouts(seeds, model, rng, action_noise=noise, **opts))
-            else:
-                passes.append(labelled_rollouts(env, StatePolicy(model, "cpu"), seeds, action_noise=noise,
-                                                episode_rng_seed=rng, label_executed=True, **opts))  # fmt: skip
-    finally:
-        if env is not None:
-            env.close()
-    model.train()
-    kept, info = sil_select(passes[0], passes[1:])
-    info["rollout_steps"] = int(sum(len(p) for p in passes))
-    return kept, info
 
 
 def _make_expert(spec: str):

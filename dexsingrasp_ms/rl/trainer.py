@@ -278,7 +278,7 @@ def collect_rollout(model: ActorCritic, envs, rollout, obs, horizon: int, gamma:
     """Fill ``rollout`` with ``horizon`` steps of the current policy from ``obs`` (time-outs bootstrapped with
     ``gamma`` where ``bootstrap``); finished episodes' return, success and steps are appended to ``recent``'s
     ``ret`` / ``success`` / ``steps``. Returns the last observation and the sums over the steps of each reward
-    term's mean. The PPO trainer and the teacher trainer's DAPG stage both collect with it."""
+    term's mean."""
     term_sums: dict[str, torch.Tensor] = defaultdict(lambda: torch.zeros((), device=device))
     for t in range(horizon):
         with torch.no_grad():
