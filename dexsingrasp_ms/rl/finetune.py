@@ -43,11 +43,11 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from dexsingrasp_ms import seeds
-from dexsingrasp_ms.hand_options import check_env
-from dexsingrasp_ms.io_utils import torch_save_atomic, write_json_atomic
+from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic, write_json_atomic
 from dexsingrasp_ms.policies.checkpoint import FORMAT, load_checkpoint, rng_state, set_rng_state
 from dexsingrasp_ms.policies.networks import ActorCritic, ResidualActorCritic, mlp
 from dexsingrasp_ms.policies.state_policy import StatePolicy, hand_env_kwargs, model_from_checkpoint, network_config
+from dexsingrasp_ms.rl.trainer import is_better, start_run
 from dexsingrasp_ms.tasks import task_spec
 
 METHODS = ("residual", "finetune")
@@ -215,7 +215,7 @@ class ClonePolicy(ActorCriticPolicy):
             actor_params = list(self.net.residual.parameters())
         else:
             net = copy.deepcopy(base)
-            net.critic = _fresh_critic(net.obs_dim, a["critic_hidden"])
+            net.critic = mlp(net.obs_dim, a["critic_hidden"], 1, out_gain=1.0)
             with torch.no_grad():
                 net.log_std.fill_(math.log(a["init_std"]))
             net.obs_rms.requires_grad_(False)
@@ -256,10 +256,6 @@ class ClonePolicy(ActorCriticPolicy):
             p.requires_grad_(not frozen)
 
 
-def _fresh_critic(obs_dim: int, hidden) -> torch.nn.Module:
-    return mlp(obs_dim, hidden, 1, out_gain=1.0)
-
-
 class _FixedCriticLR(PPO):
     """SB3's PPO, except that a parameter group marked ``fixed_lr`` keeps its own learning rate (the critic's)
     when PPO applies its schedule to the actor's."""
@@ -283,13 +279,13 @@ def policy_file(model: PPO, clone: dict, cfg: FinetuneConfig, step: int, eval_me
         hand_env_kwargs=hand_env_kwargs(clone), init_from=cfg.init_from, eval=eval_metrics,
     )  # fmt: skip
     base_cfg = network_config(clone["config"])
+    out["config"] = dict(cfg.to_dict(), **base_cfg)  # the widths model_from_checkpoint rebuilds the base with
     if cfg.method == "residual":
         out["network"] = dict(kind="residual", base=base_cfg, residual_hidden=list(cfg.residual_hidden),
                               critic_hidden=list(cfg.critic_hidden), scale=cfg.residual_scale,
                               init_std=cfg.init_std)  # fmt: skip
-        out["config"] = dict(cfg.to_dict(), **base_cfg)
-    else:
-        out["config"] = dict(cfg.to_dict(), **dict(base_cfg, critic_hidden=list(cfg.critic_hidden)))
+    else:  # the clone's actor with this run's fresh critic
+        out["config"]["critic_hidden"] = list(cfg.critic_hidden)
     return out
 
 
@@ -300,14 +296,10 @@ def evaluate_network(net, cfg: FinetuneConfig, hand: dict) -> dict:
     policy = StatePolicy(net, "cpu")
     policy.env_kwargs = dict(hand)
     ecfg = EvalConfig(episodes=cfg.eval_episodes, seed_offset=cfg.eval_seed, split="train", progress=False,
-                      env_kwargs=dict(cfg.env_kwargs, **hand))  # fmt: skip
+                      env_kwargs=dict(cfg.env_kwargs))  # fmt: skip
     res = evaluate_task(cfg.task, policy, ecfg)
     net.train()
     return selection_metrics(res)
-
-
-def _better(m: dict, best: dict | None) -> bool:
-    return best is None or (m["success_rate"], -m["avg_steps"]) > (best["success_rate"], -best["avg_steps"])
 
 
 class _RunKeeper(BaseCallback):
@@ -321,9 +313,12 @@ class _RunKeeper(BaseCallback):
         self.step0 = run.model.num_timesteps
 
     def _on_step(self) -> bool:
+        # SB3's Monitor reports each finished episode; it ends at success (ManiSkill's termination) or at the time
+        # limit, so its length is the episode's steps to success, or the limit for a failure (AS's convention)
         for info in self.locals.get("infos", ()):
-            if "episode_end" in info:
-                self.run.state["recent"] = [*self.run.state["recent"][-49:], info["episode_end"]]
+            if "episode" in info:
+                end = dict(success=bool(info.get("success", False)), steps=int(info["episode"]["l"]))
+                self.run.state["recent"] = [*self.run.state["recent"][-49:], end]
         return True
 
     def _on_rollout_start(self) -> None:
@@ -348,31 +343,6 @@ class _RunKeeper(BaseCallback):
             run.log(f"[{step}/{run.cfg.total_steps}] {fps:.0f} steps/s{tail}{btxt}")
 
 
-class _EpisodeEnds(gym.Wrapper):
-    """Adds ``info["episode_end"] = {success, steps}`` at the end of an episode (steps: to the first success,
-    or the episode's length), for the training SR / AS lines."""
-
-    def reset(self, **kw):
-        self._steps = 0
-        return self.env.reset(**kw)
-
-    def step(self, action):
-        obs, r, term, trunc, info = self.env.step(action)
-        self._steps += 1
-        if term or trunc:
-            ok = bool(info.get("success", False))
-            if not hasattr(self, "_max_steps"):
-                self._max_steps = task_max_steps(self.env)
-            info["episode_end"] = dict(success=ok, steps=self._steps if ok else self._max_steps)
-        return obs, r, term, trunc, info
-
-
-def task_max_steps(env) -> int:
-    from mani_skill.utils.gym_utils import find_max_episode_steps_value
-
-    return int(find_max_episode_steps_value(env))
-
-
 class FinetuneRun:
     """One fine-tuning run: builds (or resumes) PPO on the clone and trains it to ``cfg.total_steps``."""
 
@@ -386,9 +356,9 @@ class FinetuneRun:
         self.clone = load_checkpoint(cfg.init_from)
         self.hand = hand_env_kwargs(self.clone)
         self.seeded = make_train_env(cfg, self.hand)
-        check_env(_Stated(self.hand), self.seeded)
-        env = _EpisodeEnds(self.seeded)
-        resumed = self._resumed()
+        env = self.seeded
+        resumed = start_run(self.dir, self.latest, cfg.resume, [self.dir / n for n in ("best.pt", "final.pt")],
+                            load=lambda path: load_torch_file(path, weights_only=False))  # fmt: skip
         self._mark = time.perf_counter()  # wall seconds of training are summed over launches
         if resumed is None:
             self.model = self._new_model(env)
@@ -401,16 +371,6 @@ class FinetuneRun:
             set_rng_state(resumed["rng"])
             self.model.set_random_seed(None)
             log(f"resumed {self.latest} at step {self.model.num_timesteps} (episode {self.seeded.episodes})")
-
-    def _resumed(self) -> dict | None:
-        if not self.cfg.resume:
-            if self.latest.exists():
-                raise FileExistsError(f"{self.latest} exists: pass resume=True (--resume) or another run_dir")
-            return None
-        if not self.latest.exists():
-            self.log(f"nothing to resume in {self.dir}: starting")
-            return None
-        return torch.load(self.latest, map_location="cpu", weights_only=False)
 
     def _new_model(self, env) -> PPO:
         cfg = self.cfg
@@ -434,7 +394,7 @@ class FinetuneRun:
         self.state["history"].append(m)
         self.model.logger.record("eval/success_rate", m["success_rate"])
         self.model.logger.record("eval/avg_steps", m["avg_steps"])
-        if _better(m, self.state["best"]):
+        if is_better(m, self.state["best"]):
             self.state["best"] = m
             torch_save_atomic(policy_file(self.model, self.clone, self.cfg, step, m), self.dir / "best.pt")
         write_json_atomic(self.dir / "history.json", self.state["history"])
@@ -467,13 +427,6 @@ class FinetuneRun:
         torch_save_atomic(policy_file(self.model, self.clone, self.cfg, self.model.num_timesteps,
                                       self.state["history"][-1]), self.dir / "final.pt")  # fmt: skip
         return dict(best=self.state["best"], steps=self.model.num_timesteps, run_dir=str(self.dir))
-
-
-class _Stated:
-    """A stand-in carrying a hand, for :func:`check_env` on the training env."""
-
-    def __init__(self, hand: dict):
-        self.env_kwargs = hand
 
 
 def finetune(cfg: FinetuneConfig, log=print) -> dict:

@@ -85,11 +85,11 @@ def is_better(metrics: dict, best: dict | None) -> bool:
     return (metrics["success_rate"], -metrics["avg_steps"]) > (best["success_rate"], -best["avg_steps"])
 
 
-def start_run(run_dir: Path, latest_path: Path, resume: bool, stale: list[Path]) -> dict | None:
-    """The checkpoint to resume from (``resume``; FileNotFoundError when there is none), or None for a
-    fresh run, after refusing to overwrite an existing run and deleting its ``stale`` leftovers."""
+def start_run(run_dir: Path, latest_path: Path, resume: bool, stale: list[Path], load=load_checkpoint) -> dict | None:
+    """The checkpoint to resume from (``resume``, read with ``load``; FileNotFoundError when there is none), or
+    None for a fresh run, after refusing to overwrite an existing run and deleting its ``stale`` leftovers."""
     if resume:
-        return load_checkpoint(latest_path)
+        return load(latest_path)
     if latest_path.exists():
         raise FileExistsError(f"{run_dir} already holds a run ({latest_path}): pass --resume or another --run-dir")
     for path in stale:
