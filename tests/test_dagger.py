@@ -135,9 +135,9 @@ def test_bad_settings_name_the_value(tmp_path):
         train_dagger(tiny(str(tmp_path), mix={"XX": 1.0}))
 
 
-def test_the_shipped_locked_palm_student_states_its_palm_and_teachers_and_solves_a_d4_episode():
-    """checkpoints/student_locked.pt: DAgger round 3 from the locked palm's teachers, on that (the default) palm,
-    which it states; it solves D-4 train seed 950001 of its selection run (selection SR 70%, test 70%)."""
+def test_the_shipped_locked_palm_student_states_its_palm_teachers_and_source_and_solves_a_d4_episode():
+    """checkpoints/student_locked.pt: DAgger round 3 from the default teachers, on their (the default, locked) palm
+    and the mesh cloud source it was trained on, which it states; it solves D-4 seed 900000 of its selection run."""
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
     from dexsingrasp_ms.policies.specs import make_policy
     from dexsingrasp_ms.policies.student import load_student_checkpoint
@@ -146,11 +146,12 @@ def test_the_shipped_locked_palm_student_states_its_palm_and_teachers_and_solves
     ckpt = load_student_checkpoint(path)
     assert ckpt["dagger"]["round"] == 3 and ckpt["hand_env_kwargs"] == {"action_config": {"lock_rotation": True}}
     assert ckpt["dagger"]["config"]["teachers"] == {
-        "D4": "ckpt:checkpoints/teacher_locked_D4.pt", "D8": "ckpt:checkpoints/teacher_locked_D8.pt"
+        "D4": "ckpt:checkpoints/teacher_D4.pt", "D8": "ckpt:checkpoints/teacher_D8.pt"
     }  # fmt: skip
     policy = make_policy(f"student:{path}", 1)
     assert policy.env_kwargs["action_config"] == {"lock_rotation": True}
-    res = evaluate_task("D4", policy, EvalConfig(episodes=1, seed_offset=950001, progress=False))
+    assert policy.env_kwargs["pointcloud_source"] == "mesh"
+    res = evaluate_task("D4", policy, EvalConfig(episodes=1, seed_offset=900000, progress=False))
     assert res["success"] == [True]
 
 
@@ -295,3 +296,33 @@ def test_episode_weights_set_how_often_each_episode_is_drawn(tmp_path):
     for bad in ([1.0], [1.0, -1.0], [0.0, 0.0], [1.0, float("nan")]):
         with pytest.raises(ValueError, match="episode_weights must be 2"):
             fit_student([ds], enc, "enc.pt", cfg, {}, bad)
+
+
+def test_ray_collects_each_round_and_the_fit_gets_its_threads(tmp_path, monkeypatch):
+    """``ray`` hands each round's collection to ``collect_on_ray`` (the same chunk files as ``collect``:
+    tests/test_sweeps.py); ``fit_threads`` holds while the fit runs and the process's setting comes back."""
+    from dexsingrasp_ms.distill import dagger
+
+    calls, threads = [], []
+    real_collect, real_fit = dagger.collect, dagger.fit_student
+
+    def fake_ray(ccfg, address=None, log=print):
+        calls.append((ccfg.out_dir, ccfg.learner, address))
+        return real_collect(ccfg, log=log)
+
+    def fit(*a, **kw):
+        threads.append(torch.get_num_threads())
+        return real_fit(*a, **kw)
+
+    monkeypatch.setattr(dagger, "collect_on_ray", fake_ray)
+    monkeypatch.setattr(dagger, "fit_student", fit)
+    before = torch.get_num_threads()
+    cfg = tiny(str(tmp_path / "run"), round0_episodes=1, round_episodes=1, ray="auto", fit_threads=1, bc_steps=5,
+               pointcloud_source="mesh",
+               encoder=os.path.join(ROOT, "checkpoints", "student_locked.pt"))  # fmt: skip
+    hist = train_dagger(cfg, log=lambda *_: None)["history"]
+    assert [c[2] for c in calls] == ["auto", "auto"] and calls[1][1] == cfg.student_path(0)
+    assert threads == [1, 1] and torch.get_num_threads() == before
+    assert all(h["round_s"] >= h["collect_s"] + h["train_s"] for h in hist)
+    with pytest.raises(ValueError, match="fit_threads must be >= 0"):
+        train_dagger(tiny(str(tmp_path / "bad"), fit_threads=-1))

@@ -150,3 +150,47 @@ def test_the_mesh_source_agrees_with_the_rendered_cloud(task):
         assert 0.5 * (dd.min(1).values.mean() + dd.min(0).values.mean()) < 0.009  # about half a 1 cm voxel
     finally:
         env.close()
+
+
+def test_the_steps_body_reads_give_the_cloud_a_fresh_read_gives():
+    """The observation's cloud takes the step's body poses (``read_bodies``) instead of reading them again."""
+    env = gym.make("DexSinGrasp-D8", obs_mode="pointcloud", pointcloud_source="mesh", render_backend="none")
+    try:
+        env.reset(seed=2)
+        u = env.unwrapped
+        gen = torch.Generator().manual_seed(0)
+        for _ in range(5):
+            env.step(torch.rand(1, *env.action_space.shape[-1:], generator=gen) * 2 - 1)
+        assert u._mesh_cloud[3] is not None  # the floating hand: every cloud body is read by read_bodies
+        from_reads, fresh = u.mesh_pointcloud(u.read_bodies()), u.mesh_pointcloud()
+        assert all(torch.equal(from_reads[k], fresh[k]) for k in fresh)
+    finally:
+        env.close()
+
+
+def test_thin_valid_picks_evenly_spaced_valid_entries_of_every_row():
+    from dexsingrasp_ms.envs.pointcloud import thin_valid
+
+    def reference(valid, m):  # the valid entries in order, then m evenly spaced ranks among them
+        out = []
+        for row in valid:
+            idx = row.nonzero()[:, 0].tolist() or [0]
+            out.append([idx[(i * len(idx)) // min(m, len(row))] for i in range(min(m, len(row)))])
+        return torch.tensor(out)
+
+    gen = torch.Generator().manual_seed(0)
+    for b, n, m, p in [(1, 500, 128, 0.6), (3, 200, 64, 0.1), (4, 50, 128, 0.5), (2, 300, 32, 0.0), (2, 40, 8, 1.0)]:
+        valid = torch.rand(b, n, generator=gen) < p
+        assert torch.equal(thin_valid(valid, m), reference(valid, m)), (b, n, m, p)
+
+
+def test_crop_mask_is_the_box_above_the_table_for_any_leading_shape():
+    box, top = CropBox(), 0.5
+    gen = torch.Generator().manual_seed(1)
+    xyz = (torch.rand(2, 3, 400, 3, generator=gen) - 0.5) * torch.tensor([0.7, 0.7, 1.2]) + torch.tensor([0, 0, top])
+    x, y, z = xyz.unbind(-1)
+    inside = (x >= box.x[0]) & (x <= box.x[1]) & (y >= box.y[0]) & (y <= box.y[1])
+    inside &= (z - top >= box.z[0]) & (z - top <= box.z[1])
+    assert 0 < int(inside.sum()) < inside.numel()
+    assert torch.equal(crop_mask(xyz, box, top), inside)
+    assert torch.equal(crop_mask(xyz[0, 0], box, top), inside[0, 0])

@@ -153,3 +153,23 @@ def test_ray_collection_writes_the_local_files(local_ray, tmp_path):
             assert ta.keys() == tb.keys() and ta
             for k in ta:
                 np.testing.assert_array_equal(ta[k], tb[k], err_msg=f"{name}:{k}")
+
+
+@pytest.mark.slow
+def test_a_dagger_run_collected_on_ray_labels_the_same_steps(local_ray, tmp_path):
+    """``DaggerConfig.ray``: each round's chunks run as Ray tasks; the rounds hold the in-process run's episodes."""
+    from dexsingrasp_ms.distill.dagger import DaggerConfig, train_dagger
+
+    root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
+    base = dict(
+        mix={"D4": 1.0}, teachers={"D4": f"ckpt:{root}/teacher_D4.pt"}, rounds=1, round0_episodes=1, round_episodes=2,
+        chunk_size=1, encoder=f"{root}/student_locked.pt", hidden=(32, 32), bc_steps=10, bc_batch=32, progress=False,
+    )  # fmt: skip
+    here = train_dagger(DaggerConfig(out_dir=str(tmp_path / "here"), **base), log=lambda *_: None)["history"]
+    there = train_dagger(DaggerConfig(out_dir=str(tmp_path / "ray"), ray="local", **base), log=lambda *_: None)
+    keys = ("round", "episodes", "labelled_steps", "rollout_sr", "total_steps")
+    assert [{k: h[k] for k in keys} for h in there["history"]] == [{k: h[k] for k in keys} for h in here]
+    assert all(h["round_s"] >= h["collect_s"] + h["train_s"] for h in here)
+    for r in ("round_000", "round_001"):
+        names = sorted(os.listdir(tmp_path / "here" / "rounds" / r / "D4"))
+        assert names == sorted(os.listdir(tmp_path / "ray" / "rounds" / r / "D4")) and names

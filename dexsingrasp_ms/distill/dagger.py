@@ -20,7 +20,8 @@ Run layout (``out_dir``)::
                            a copy of ``encoder`` taken when the first fit needs it (a resume keeps it)
     students/round_NNN.pt  the student fitted on rounds 0..NNN (student checkpoint format)
     student.pt             the last round's student
-    history.json           per round: beta, episodes, labelled steps, rollout SR, wall clock
+    history.json           per round: beta, episodes, labelled steps, rollout SR, wall clock (collection,
+                           fit, and the whole round: collection, encoding and fit)
 
 Every piece resumes: a round's collection continues from its finished chunks (no episode
 duplicated or dropped), an existing encoder or round student is reused, and a round folder
@@ -44,6 +45,7 @@ from dexsingrasp_ms.distill.bc import student_checkpoint
 from dexsingrasp_ms.distill.collect import (
     CollectConfig,
     collect,
+    collect_on_ray,
     episode_targets,
     hand_kwargs_of,
     task_progress,
@@ -97,9 +99,18 @@ class DaggerConfig:
     bc_lr: float = 1e-3
     bc_ema: float = 0.999
     seed: int = 0
+    ray: str | None = None
+    """run each round's chunks of attempts as Ray tasks (:func:`~dexsingrasp_ms.distill.collect.collect_on_ray`, the
+    same chunk files), one env per core: ``"local"`` starts a local Ray instance on this machine's cores, or a
+    cluster's address; None: one env in this process. Needs the ``distributed`` extra."""
+    fit_threads: int = 0
+    """torch threads while the clouds are encoded and the student is fitted (nothing else runs then); 0: every
+    core. The collection keeps the process's own setting."""
     progress: bool = True
 
     def validate(self) -> None:
+        if self.fit_threads < 0:
+            raise ValueError(f"fit_threads must be >= 0 (0: every core), got {self.fit_threads}")
         if self.rounds < 0:
             raise ValueError(f"rounds must be >= 0, got {self.rounds}")
         if self.round0_episodes < 1 or (self.rounds > 0 and self.round_episodes < 1):
@@ -280,12 +291,18 @@ def train_dagger(cfg: DaggerConfig, log=print) -> dict:
         t0 = time.time()
         ccfg = cfg.collect_config(r)
         log(f"[dagger] round {r}: beta {ccfg.beta:g}, {ccfg.episodes} episodes -> {ccfg.out_dir}")
-        collect(ccfg, log=log)
+        if cfg.ray is not None:
+            collect_on_ray(ccfg, address=cfg.ray, log=log)
+        else:
+            collect(ccfg, log=log)
         t_collect = time.time() - t0
         path = cfg.student_path(r)
         if os.path.isfile(path) and r in history:
             log(f"[dagger] round {r}: student exists ({path})")
-        else:
+            continue
+        threads = torch.get_num_threads()
+        torch.set_num_threads(cfg.fit_threads or os.cpu_count() or 1)
+        try:
             if encoder is None:
                 encoder = _encoder(cfg, encoder_path, log)
             # rounds are encoded only when a fit needs them (a finished run resumes without encoding)
@@ -299,18 +316,21 @@ def train_dagger(cfg: DaggerConfig, log=print) -> dict:
             if cfg.pointcloud_source != "render":  # the evaluator and make_env_for run it on the source it learned on
                 extra["pointcloud_source"] = cfg.pointcloud_source
             ckpt, loss = fit_student(datasets, encoder, encoder_path, cfg, extra)
-            torch_save_atomic(ckpt, path)
-            history[r] = dict(
-                round=r, beta=ccfg.beta, driver="teacher" if r == 0 else f"student round {r - 1}",
-                episodes=outcome["episodes"], labelled_steps=outcome["steps"], rollout_sr=outcome["sr"],
-                rollout_per_task=outcome["per_task"], total_steps=sum(ds.num_steps for ds in datasets),
-                bc_loss=loss, collect_s=round(t_collect, 1), train_s=round(time.time() - t1, 1),
-            )  # fmt: skip
-            write_json_atomic(hist_path, dict(config=asdict(cfg), rounds=[history[k] for k in sorted(history)]))
-            log(
-                f"[dagger] round {r}: {outcome['episodes']} episodes, {outcome['steps']} steps labelled, "
-                f"rollout SR {100 * outcome['sr']:.0f}%, BC loss {loss:.4f} -> {path}"
-            )
+        finally:
+            torch.set_num_threads(threads)
+        torch_save_atomic(ckpt, path)
+        history[r] = dict(
+            round=r, beta=ccfg.beta, driver="teacher" if r == 0 else f"student round {r - 1}",
+            episodes=outcome["episodes"], labelled_steps=outcome["steps"], rollout_sr=outcome["sr"],
+            rollout_per_task=outcome["per_task"], total_steps=sum(ds.num_steps for ds in datasets),
+            bc_loss=loss, collect_s=round(t_collect, 1), train_s=round(time.time() - t1, 1),
+            round_s=round(time.time() - t0, 1),
+        )  # fmt: skip
+        write_json_atomic(hist_path, dict(config=asdict(cfg), rounds=[history[k] for k in sorted(history)]))
+        log(
+            f"[dagger] round {r}: {outcome['episodes']} episodes, {outcome['steps']} steps labelled, "
+            f"rollout SR {100 * outcome['sr']:.0f}%, BC loss {loss:.4f} -> {path} ({time.time() - t0:.0f} s)"
+        )
     final = os.path.join(cfg.out_dir, "student.pt")
     copy_atomic(cfg.student_path(cfg.rounds), final)
     return dict(history=[history[k] for k in sorted(history)], student=final)

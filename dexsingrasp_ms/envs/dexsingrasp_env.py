@@ -548,7 +548,7 @@ class DexSinGraspEnv(BaseEnv):
         palm, hand_points = self.agent.hand_keypoints(links)
         target_pos = traw[:, :3]
         return dict(
-            target_raw=traw, piece_poses=piece_poses, palm_point=palm, palm_quat=links[:, 0, 3:],
+            target_raw=traw, piece_poses=piece_poses, link_poses=links, palm_point=palm, palm_quat=links[:, 0, 3:],
             hand_points=hand_points, target_pos=target_pos, goal_rel=self._goal_b - target_pos,
         )  # fmt: skip
 
@@ -557,8 +557,8 @@ class DexSinGraspEnv(BaseEnv):
         return reads if reads is not None else self.read_bodies()
 
     def evaluate(self) -> dict[str, Any]:
-        reads = self.read_bodies()
-        piece_poses = reads.pop("piece_poses")  # (the rest is handed to the observation)
+        reads = self.read_bodies()  # (handed on to the observation)
+        piece_poses = reads["piece_poses"]
         traw, target_pos = reads["target_raw"], reads["target_pos"]
         palm, hand_points = reads["palm_point"], reads["hand_points"]
         target_points, target_sq = self._target_points(traw)
@@ -744,8 +744,9 @@ class DexSinGraspEnv(BaseEnv):
         if info is None:
             info = self.get_info()
         if self._obs_mode == "pointcloud" and self.pointcloud_source == "mesh":
-            cloud = self.mesh_pointcloud()
-            agent = self._robot_pieces(self._obs_reads(info))
+            reads = self._obs_reads(info)
+            cloud = self.mesh_pointcloud(reads)
+            agent = self._robot_pieces(reads)
             obs = dict(agent=agent, extra=self._get_obs_extra(info), pointcloud=cloud)
         else:
             obs = super().get_obs(info, unflattened=unflattened)
@@ -788,9 +789,10 @@ class DexSinGraspEnv(BaseEnv):
         rgb = [colours.get(b.name, (0.35, 0.35, 0.35))[:3] for b in bodies]
         return (torch.tensor(rgb, dtype=torch.float32) * 255).round().to(torch.uint8)
 
-    def mesh_pointcloud(self) -> dict[str, torch.Tensor]:
+    def mesh_pointcloud(self, reads: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
         """The cameras' fused cloud from the bodies' collision shapes (:mod:`~dexsingrasp_ms.envs.mesh_cloud`):
-        the surface samples the cameras see, with the rendered cloud's keys."""
+        the surface samples the cameras see, with the rendered cloud's keys. ``reads``: this step's
+        :meth:`read_bodies`, whose poses the cloud takes instead of reading them again (the same floats)."""
         from dexsingrasp_ms.envs import mesh_cloud as mc
 
         cached = self._mesh_cloud
@@ -807,14 +809,31 @@ class DexSinGraspEnv(BaseEnv):
                 cams.append(mc.PinholeCamera(tuple(raw[:3]), tuple(raw[3:]), cfg.width, cfg.height, cfg.fov,
                                              cfg.near, cfg.far))  # fmt: skip
             cloud = mc.MeshCloud(samples, seg, self._cloud_colors(bodies)[None], cams, self.device)
-            cached = self._mesh_cloud = (self.target, cloud, PoseReader(self.scene, bodies))
-        _, cloud, reader = cached
-        poses = reader()
+            cached = self._mesh_cloud = (self.target, cloud, PoseReader(self.scene, bodies), self._read_order(bodies))
+        _, cloud, reader, order = cached
+        if reads is not None and order is not None:
+            b = self.num_envs
+            pieces = reads["piece_poses"].reshape(b, -1, 7)
+            read = torch.cat([reads["target_raw"][:, None], pieces, reads["link_poses"]], 1)
+            poses = read[:, order]
+        else:
+            poses = reader()
         out = cloud.render(poses, active=poses[..., 2] > sc.TABLE_HEIGHT + PARK_SHELF_TOP / 2)
         short = 2 * self.num_points - out["xyzw"].shape[1]
         if short > 0:  # a sparse view (one env: only the seen samples): pad with empty points, as a render has
             out = {k: torch.cat([v, v.new_zeros(v.shape[0], short, v.shape[2])], 1) for k, v in out.items()}
         return out
+
+    def _read_order(self, bodies: list) -> torch.Tensor | None:
+        """Where each of ``bodies`` sits among the bodies :meth:`read_bodies` reads (the target, the pieces, the
+        hand links, in that order), or None where one of them is not read there (e.g. the xArm's links)."""
+        if self._pose_reader is None or self.agent._pose_reader is None:
+            self.read_bodies()
+        read = [*self._pose_reader.objects, *self.agent._pose_reader.objects]
+        where = {id(b): i for i, b in enumerate(read)}
+        if any(id(b) not in where for b in bodies):
+            return None
+        return torch.tensor([where[id(b)] for b in bodies], device=self.device)
 
     def student_feature(self, xyz: torch.Tensor) -> torch.Tensor:
         """(B, 128) feature of clouds (B, N, 3) from the frozen ``student_encoder``."""

@@ -175,7 +175,7 @@ class MeshCloud:
         per_env = samples[:1] if shared else samples
         tables = [_flatten(env) for env in per_env]
         n = max(len(t["local"]) for t in tables)
-        nf = max(len(t["face_start"]) for t in tables)
+        nf = max(len(t["face_count"]) for t in tables)
         f32 = dict(dtype=torch.float32, device=self.device)
 
         def stack(key, size, fill=0, **kw):
@@ -186,14 +186,15 @@ class MeshCloud:
                 out.append(np.concatenate([x, pad]))
             return torch.as_tensor(np.stack(out), **kw)
 
-        self.local = stack("local", n, **f32)  # (E, P, 3), E = 1 when every sub-scene is the same
+        # (E, 3, P), E = 1 when every sub-scene is the same: one row per coordinate, so that the per-sample
+        # arithmetic runs on contiguous rows
+        self.local = stack("local", n, **f32).transpose(1, 2).contiguous()
         self.body = stack("body", n, device=self.device)
         self.valid = stack("valid", n, False, device=self.device)
         self.face = stack("face", n, device=self.device)  # each sample's face (E, P)
         self.face_body = stack("face_body", nf, device=self.device)  # (E, F)
         self.face_point = stack("face_point", nf, **f32)  # a point of each face (E, F, 3), body frame
         self.face_normal = stack("face_normal", nf, **f32)
-        self.face_start = stack("face_start", nf, device=self.device)
         self.face_count = stack("face_count", nf, device=self.device)  # 0 for padding
         self.seg_ids = seg_ids.to(self.device)
         self.colors = colors.to(self.device)
@@ -201,7 +202,10 @@ class MeshCloud:
         if len({(c.width, c.height, c.fov, c.near, c.far) for c in cameras}) != 1:
             raise ValueError("the mesh point-cloud source needs cameras of one image size, field of view and range")
         self._cam_p = torch.stack([p for p, _, _ in self._cams])  # (C, 3)
-        self._cam_r = torch.stack([r for _, r, _ in self._cams])  # (C, 3, 3)
+        cam_r = torch.stack([r for _, r, _ in self._cams])  # (C, 3, 3) camera-to-world
+        # world -> every camera's frame as one (C * 3, 3) matrix and offset: loc = R^T world - R^T p
+        self._cam_rt = cam_r.transpose(1, 2).reshape(-1, 3).contiguous()
+        self._cam_off = -(cam_r.transpose(1, 2) @ self._cam_p[..., None]).reshape(-1, 1)
 
     @torch.no_grad()
     def render(self, poses: torch.Tensor, active: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -212,105 +216,110 @@ class MeshCloud:
         b = poses.shape[0]
         poses = poses.to(self.device, torch.float32)
         live = torch.ones(b, poses.shape[1], dtype=torch.bool, device=self.device) if active is None else active
-        frame = (_quat_to_matrix(poses[..., 3:]), poses[..., :3])
-        facing, face_tan = self._facing(frame, live)  # (B, F) per camera: facing it, tan of the view's incidence
+        rot, pos = _quat_to_matrix(poses[..., 3:]), poses[..., :3]
+        facing, face_tan = self._facing(rot, pos, live)  # (B, C, F): facing the camera, tan of the view's incidence
         single = b == 1 and self.local.shape[0] == 1
-        if single:  # only the samples of faces some camera faces
-            towards = torch.stack(facing).any(0)[0]
-            sel = _face_samples(self.face_start[0][towards], self.face_count[0][towards])[None]
-            valid = torch.ones_like(sel, dtype=torch.bool)
+        if single:  # only the samples of faces some camera faces (in sample order)
+            sel = facing[0].any(0)[self.face[0]].nonzero()[:, 0][None]
         else:
-            sel = torch.arange(self.local.shape[1], device=self.device).expand(b, -1)
-            valid = self.valid.expand(b, -1)
+            sel = torch.arange(self.local.shape[2], device=self.device).expand(b, -1)
         face = torch.gather(self.face.expand(b, -1), 1, sel)
         body = torch.gather(self.body.expand(b, -1), 1, sel)
-        world = _to_world(frame, body, torch.gather(self.local.expand(b, -1, -1), 1, sel[..., None].expand(-1, -1, 3)))
-        candidate = torch.stack([valid & torch.gather(f, 1, face) for f in facing])  # (C, B, n)
-        seen = self._seen(world, torch.stack([torch.gather(t, 1, face) for t in face_tan]), candidate)
-        if single:
+        local = torch.gather(self.local.expand(b, -1, -1), 2, sel[:, None].expand(-1, 3, -1))
+        world = _to_world(rot, pos, body, local)  # (B, 3, n)
+        per_cam = face[:, None].expand(-1, len(self.cameras), -1)
+        candidate = torch.gather(facing, 2, per_cam)  # (B, C, n)
+        if not single:
+            candidate &= self.valid[:, None]
+        seen = self._seen(world, torch.gather(face_tan, 2, per_cam), candidate)
+        if single:  # the seen samples only (so every kept sample is seen: nothing to zero)
             keep = seen[0].nonzero()[:, 0]
-            world, body, seen = world[:, keep], body[:, keep], seen[:, keep]
+            world, body = world[..., keep], body[:, keep]
         colour = torch.gather(self.colors.expand(b, -1, -1), 1, body[..., None].expand(-1, -1, 3))
         seg = torch.gather(self.seg_ids.expand(b, -1), 1, body)
+        if single:
+            xyz = world.transpose(1, 2)
+            return dict(
+                xyzw=torch.cat([xyz, xyz.new_ones(*xyz.shape[:2], 1)], -1),
+                rgb=colour.to(torch.uint8),
+                segmentation=seg[..., None].to(torch.int16),
+            )
         return dict(
-            xyzw=torch.cat([world * seen[..., None], seen[..., None].float()], -1),
+            xyzw=torch.cat([world.transpose(1, 2) * seen[..., None], seen[..., None].float()], -1),
             rgb=(colour * seen[..., None]).to(torch.uint8),
             segmentation=(seg * seen)[..., None].to(torch.int16),
         )
 
-    def _facing(self, frame, live: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Per camera, (B, F) the faces of live bodies that face it, and the tangent of the angle between each
-        face's normal and the camera's ray to it (clamped at 10: a grazing face)."""
-        rot, pos = frame
-        b = rot.shape[0]
+    def _facing(self, rot: torch.Tensor, pos: torch.Tensor, live: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, C, F) the faces of live bodies that face each camera, and the tangent of the angle between each
+        face's normal and the camera's ray to it (clamped at 10: a grazing face). Computed in the bodies' own
+        frames (each camera's position moved into every body's frame), so the faces never move."""
+        b = pos.shape[0]
+        rel = self._cam_p[None, :, None] - pos[:, None]  # (B, C, K, 3): camera minus body origin, world axes
+        eye = (rel[..., :, None] * rot[:, None]).sum(-2)  # R^T rel: the cameras in the bodies' frames
         fb = self.face_body.expand(b, -1)
-        point = _to_world(frame, fb, self.face_point.expand(b, -1, -1))
-        normal = _to_world((rot, torch.zeros_like(pos)), fb, self.face_normal.expand(b, -1, -1))
-        on = (self.face_count.expand(b, -1) > 0) & torch.gather(live, 1, fb)
-        facing, tan = [], []
-        for cam_p, _, _ in self._cams:
-            ray = cam_p - point
-            cos = (normal * ray).sum(-1) / ray.norm(dim=-1).clamp(min=1e-6)
-            facing.append(on & (cos > 0))
-            c = cos.abs().clamp(min=0.1)
-            tan.append((1 - c * c).sqrt() / c)
-        return facing, tan
+        eye = torch.gather(eye, 2, fb[:, None, :, None].expand(-1, len(self.cameras), -1, 3))  # (B, C, F, 3)
+        ray = eye - self.face_point[:, None]
+        cos = (self.face_normal[:, None] * ray).sum(-1) / torch.linalg.vector_norm(ray, dim=-1).clamp(min=1e-6)
+        on = (self.face_count > 0) & torch.gather(live, 1, fb)
+        c = cos.abs().clamp(min=0.1)
+        return on[:, None] & (cos > 0), (1 - c * c).sqrt() / c
 
     def _seen(self, world: torch.Tensor, tan: torch.Tensor, candidate: torch.Tensor) -> torch.Tensor:
-        """(B, n) samples of ``world`` (B, n, 3) (on faces at incidence tangents ``tan`` (C, B, n)) that some
+        """(B, n) samples of ``world`` (B, 3, n) (on faces at incidence tangents ``tan`` (B, C, n)) that some
         camera sees:
-        among its ``candidate`` (C, B, n), in its image and within the depth the nearest surface of their cell of
+        among its ``candidate`` (B, C, n), in its image and within the depth the nearest surface of their cell of
         its depth buffer spans there: ``tolerance`` plus the depth its face's slope spans across a cell (a face seen
         at a grazing angle spans centimetres of depth in one cell). The cameras share one image size and field of
         view (checked at construction), so all of them run as one batch."""
         cam = self.cameras[0]
-        loc = (world[None] - self._cam_p[:, None, None]) @ self._cam_r[:, None]  # (C, B, n, 3): x fwd, y left, z up
-        depth = loc[..., 0]
+        b, _, n = world.shape
+        c = len(self.cameras)
+        loc = (torch.matmul(self._cam_rt, world) + self._cam_off).reshape(b, c, 3, n)  # x fwd, y left, z up
+        depth, left, up = loc.unbind(2)  # (B, C, n)
         scale = cam.focal / depth.clamp(min=1e-6)
         slope = (self.cell / cam.focal) * depth * tan  # the depth one cell spans on the face
-        u = cam.width / 2 - loc[..., 1] * scale
-        v = cam.height / 2 - loc[..., 2] * scale
-        ok = candidate & (depth > cam.near) & (depth < cam.far) & (u >= 0) & (u < cam.width) & (v >= 0)
-        ok &= v < cam.height
+        u = cam.width / 2 - left * scale
+        v = cam.height / 2 - up * scale
+        ok = candidate & (depth > cam.near)
+        for bound in (depth < cam.far, u >= 0, u < cam.width, v >= 0, v < cam.height):
+            ok &= bound
         cols, rows = -(-cam.width // self.cell), -(-cam.height // self.cell)
-        row = (v.clamp(0, cam.height - 1) // self.cell).long()
-        cells = row * cols + (u.clamp(0, cam.width - 1) // self.cell).long()
-        c, b, n = depth.shape
-        cells = (cells + torch.arange(c, device=self.device)[:, None, None] * (rows * cols)).permute(1, 0, 2)
-        cells = cells.reshape(b, c * n)
-        depth_ok = torch.where(ok, depth, math.inf).permute(1, 0, 2).reshape(b, c * n)
-        reach = depth_ok + (slope + self.tolerance).permute(1, 0, 2).reshape(b, c * n)
+        cells = (v.clamp(0, cam.height - 1) / self.cell).long() * cols + (u.clamp(0, cam.width - 1) / self.cell).long()
+        cells = (cells + self._cell_offsets(c, rows * cols)).reshape(b, c * n)  # one depth buffer per camera
+        depth_ok = torch.where(ok, depth, math.inf).reshape(b, c * n)
+        reach = depth_ok + (slope + self.tolerance).reshape(b, c * n)
         # a cell shows what lies within the depth its nearest surface spans there
         limit = torch.full((b, c * rows * cols), math.inf, device=self.device)
         limit = limit.scatter_reduce(1, cells, reach, "amin", include_self=True)
-        ok_flat = ok.permute(1, 0, 2).reshape(b, c * n)
-        near = ok_flat & (depth_ok <= torch.gather(limit, 1, cells))
+        near = ok.reshape(b, c * n) & (depth_ok <= torch.gather(limit, 1, cells))
         return near.reshape(b, c, n).any(1)
 
+    def _cell_offsets(self, c: int, cells: int) -> torch.Tensor:
+        """(C, 1) the first cell of each camera's depth buffer."""
+        cached = getattr(self, "_offsets", None)
+        if cached is None:
+            cached = self._offsets = torch.arange(c, device=self.device)[:, None] * cells
+        return cached
 
-def _to_world(frame, body: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
-    """(B, n, 3) world positions of body-frame points ``local`` (B, n, 3) of bodies ``body`` (B, n)."""
-    rot, pos = frame
+
+def _to_world(rot: torch.Tensor, pos: torch.Tensor, body: torch.Tensor, local: torch.Tensor) -> torch.Tensor:
+    """(B, 3, n) world positions of body-frame points ``local`` (B, 3, n) of bodies ``body`` (B, n), for body
+    rotations ``rot`` (B, K, 3, 3) and positions ``pos`` (B, K, 3). One row per coordinate, one gather each for
+    the rotations and the positions."""
     b, k = pos.shape[:2]
-    flat = body + torch.arange(b, device=body.device)[:, None] * k
-    r = rot.reshape(b * k, 9).index_select(0, flat.reshape(-1)).reshape(*body.shape, 9).unbind(-1)
-    p = pos.reshape(b * k, 3).index_select(0, flat.reshape(-1)).reshape(*body.shape, 3)
-    x, y, z = local.unbind(-1)
+    idx = body[:, None]
+    r = torch.gather(rot.reshape(b, k, 9).transpose(1, 2).contiguous(), 2, idx.expand(-1, 9, -1)).unbind(1)
+    p = torch.gather(pos.transpose(1, 2), 2, idx.expand(-1, 3, -1))  # (B, 3, n)
+    x, y, z = local.unbind(1)
     return p + torch.stack(
-        [r[0] * x + r[1] * y + r[2] * z, r[3] * x + r[4] * y + r[5] * z, r[6] * x + r[7] * y + r[8] * z], -1
+        [r[0] * x + r[1] * y + r[2] * z, r[3] * x + r[4] * y + r[5] * z, r[6] * x + r[7] * y + r[8] * z], 1
     )
-
-
-def _face_samples(start: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
-    """The sample numbers of faces whose samples are ``start .. start + count`` (concatenated, in order)."""
-    total = int(count.sum())
-    offsets = torch.cumsum(count, 0) - count
-    return torch.repeat_interleave(start - offsets, count, output_size=total) + torch.arange(total, device=start.device)
 
 
 def _flatten(env) -> dict[str, np.ndarray]:
     """One sub-scene's bodies' samples as flat tables: samples ordered body by body, face by face."""
-    local, body, face, fb, fp, fn, fs, fc = [], [], [], [], [], [], [], []
+    local, body, face, fb, fp, fn, fc = [], [], [], [], [], [], []
     start, nfaces = 0, 0
     for k, (p, n, f) in enumerate(env):
         if not len(p):
@@ -323,14 +332,12 @@ def _flatten(env) -> dict[str, np.ndarray]:
         fb.append(np.full(len(change), k))
         fp.append(p[change])
         fn.append(n[change])
-        fs.append(start + change)
         fc.append(counts)
         start += len(p)
         nfaces += len(change)
     cat = np.concatenate
     return dict(local=cat(local), body=cat(body), valid=np.ones(start, dtype=bool), face=cat(face),
-                face_body=cat(fb), face_point=cat(fp), face_normal=cat(fn), face_start=cat(fs),
-                face_count=cat(fc))  # fmt: skip
+                face_body=cat(fb), face_point=cat(fp), face_normal=cat(fn), face_count=cat(fc))  # fmt: skip
 
 
 def _same(a, b) -> bool:

@@ -14,6 +14,7 @@ Both cover the visible surfaces evenly; voxel sampling spaces points by at least
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -31,30 +32,45 @@ class CropBox:
 
 
 def crop_mask(xyz: torch.Tensor, box: CropBox, table_height: float) -> torch.Tensor:
-    """(B, N) points of xyz (B, N, 3) inside the box; z limits are above the table top."""
-    x, y, z = xyz.unbind(-1)
-    zr = z - table_height
-    return (x >= box.x[0]) & (x <= box.x[1]) & (y >= box.y[0]) & (y <= box.y[1]) & (zr >= box.z[0]) & (zr <= box.z[1])
+    """(..., N) points of xyz (..., N, 3) inside the box; z limits are above the table top."""
+    lo, hi, offset = _box_bounds(box, table_height, xyz.device)
+    rel = xyz - offset  # (z - table height; x and y unchanged)
+    return ((rel >= lo) & (rel <= hi)).all(-1)
+
+
+@functools.lru_cache(maxsize=8)
+def _box_bounds(box: CropBox, table_height: float, device: torch.device) -> tuple[torch.Tensor, ...]:
+    """The box's lower and upper corners (3,) and the table-top offset (3,) of :func:`crop_mask`, as float32."""
+    f32 = dict(dtype=torch.float32, device=device)
+    lo = torch.tensor([box.x[0], box.y[0], box.z[0]], **f32)
+    hi = torch.tensor([box.x[1], box.y[1], box.z[1]], **f32)
+    return lo, hi, torch.tensor([0.0, 0.0, table_height], **f32)
 
 
 def thin_valid(valid: torch.Tensor, m: int) -> torch.Tensor:
     """(B, M) indices of up to ``m`` evenly spaced valid entries of ``valid`` (B, N) per row.
 
-    Rows with fewer than ``m`` valid entries repeat some; rows with none point at invalid ones.
+    Rows with fewer than ``m`` valid entries repeat some; rows with none point at index 0.
     """
     b, n = valid.shape
     m = min(m, n)
-    order = torch.argsort((~valid).to(torch.int8), dim=1, stable=True)  # valid entries first, in order
-    count = valid.sum(dim=1, keepdim=True).clamp(min=1)
-    ranks = (torch.arange(m, device=valid.device)[None] * count) // m
-    return torch.gather(order, 1, ranks)
+    rank = valid.cumsum(dim=1)  # 1 + the rank of each valid entry among its row's valid entries
+    count = rank[:, -1:].clamp(min=1)
+    picks = (torch.arange(m, device=valid.device)[None] * count) // m
+    # the r-th valid entry's index lands in column r; the invalid ones in a spare last column
+    by_rank = torch.zeros(b, n + 1, dtype=torch.long, device=valid.device)
+    by_rank.scatter_(1, torch.where(valid, rank - 1, n), torch.arange(n, device=valid.device).expand(b, -1))
+    return torch.gather(by_rank, 1, picks)
+
+
+_KEY_SHIFTS = torch.tensor([2**40, 2**20, 1], dtype=torch.long)
 
 
 def voxel_sample(xyz: torch.Tensor, valid: torch.Tensor, k: int, voxel: float = 0.01) -> torch.Tensor:
     """(B, k) indices: one point per occupied voxel (the first in index order), k evenly spaced."""
     b, n, _ = xyz.shape
     cells = torch.floor((xyz - xyz.new_tensor([-2.0, -2.0, -2.0])) / voxel).to(torch.long).clamp(0, 2**20 - 1)
-    key = (cells[..., 0] << 40) | (cells[..., 1] << 20) | cells[..., 2]
+    key = (cells * _KEY_SHIFTS.to(cells.device)).sum(-1)  # x << 40 | y << 20 | z (the fields never overlap)
     key = torch.where(valid, key, torch.full_like(key, 2**62))
     sorted_key, order = torch.sort(key, dim=1, stable=True)
     first = torch.ones_like(valid)
@@ -89,9 +105,9 @@ def process_pointcloud(
         valid &= ~torch.isin(seg, exclude_ids.to(seg.device))
     keep = valid[0].nonzero()[:, 0] if xyz.shape[0] == 1 else None
     if keep is not None and len(keep) >= 2 * num_points:  # one env: sample among its kept points (the same picks)
-        pcd = {key: value[:, keep] for key, value in pcd.items()}
-        xyzw = pcd["xyzw"]
-        xyz, valid = xyzw[..., :3], torch.ones(1, len(keep), dtype=torch.bool, device=xyz.device)
+        xyz, valid = xyz[:, keep], torch.ones(1, len(keep), dtype=torch.bool, device=xyz.device)
+    else:
+        keep = None
     if sampler == "voxel":
         idx = voxel_sample(xyz, valid, num_points)
     elif sampler == "fps":
@@ -102,6 +118,8 @@ def process_pointcloud(
     else:
         raise ValueError(f"pointcloud sampler must be 'voxel' or 'fps', got {sampler!r}")
     any_valid = valid.any(dim=1, keepdim=True)
+    if keep is not None:  # indices among the kept points -> into the cloud
+        idx = keep[idx]
     out = {}
     for key, value in pcd.items():
         picked = torch.gather(value, 1, idx[..., None].expand(-1, -1, value.shape[-1]))
