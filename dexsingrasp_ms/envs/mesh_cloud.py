@@ -198,14 +198,17 @@ class MeshCloud:
         self.face_count = stack("face_count", nf, device=self.device)  # 0 for padding
         self.seg_ids = seg_ids.to(self.device)
         self.colors = colors.to(self.device)
-        self._cams = [(torch.as_tensor(c.position, **f32), torch.as_tensor(c.rotation(), **f32), c) for c in cameras]
         if len({(c.width, c.height, c.fov, c.near, c.far) for c in cameras}) != 1:
             raise ValueError("the mesh point-cloud source needs cameras of one image size, field of view and range")
-        self._cam_p = torch.stack([p for p, _, _ in self._cams])  # (C, 3)
-        cam_r = torch.stack([r for _, r, _ in self._cams])  # (C, 3, 3) camera-to-world
+        self._cam_p = torch.stack([torch.as_tensor(c.position, **f32) for c in cameras])  # (C, 3)
+        cam_r = torch.stack([torch.as_tensor(c.rotation(), **f32) for c in cameras])  # (C, 3, 3) camera-to-world
         # world -> every camera's frame as one (C * 3, 3) matrix and offset: loc = R^T world - R^T p
         self._cam_rt = cam_r.transpose(1, 2).reshape(-1, 3).contiguous()
         self._cam_off = -(cam_r.transpose(1, 2) @ self._cam_p[..., None]).reshape(-1, 1)
+        # each camera's depth buffer: cells of cell x cell pixels, the cameras' buffers one after another
+        cam = self.cameras[0]
+        self._cols, self._rows = -(-cam.width // self.cell), -(-cam.height // self.cell)
+        self._cell_offsets = torch.arange(len(cameras), device=self.device)[:, None] * (self._rows * self._cols)
 
     @torch.no_grad()
     def render(self, poses: torch.Tensor, active: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -284,9 +287,9 @@ class MeshCloud:
         ok = candidate & (depth > cam.near)
         for bound in (depth < cam.far, u >= 0, u < cam.width, v >= 0, v < cam.height):
             ok &= bound
-        cols, rows = -(-cam.width // self.cell), -(-cam.height // self.cell)
+        cols, rows = self._cols, self._rows
         cells = (v.clamp(0, cam.height - 1) / self.cell).long() * cols + (u.clamp(0, cam.width - 1) / self.cell).long()
-        cells = (cells + self._cell_offsets(c, rows * cols)).reshape(b, c * n)  # one depth buffer per camera
+        cells = (cells + self._cell_offsets).reshape(b, c * n)  # one depth buffer per camera
         depth_ok = torch.where(ok, depth, math.inf).reshape(b, c * n)
         reach = depth_ok + (slope + self.tolerance).reshape(b, c * n)
         # a cell shows what lies within the depth its nearest surface spans there
@@ -294,13 +297,6 @@ class MeshCloud:
         limit = limit.scatter_reduce(1, cells, reach, "amin", include_self=True)
         near = ok.reshape(b, c * n) & (depth_ok <= torch.gather(limit, 1, cells))
         return near.reshape(b, c, n).any(1)
-
-    def _cell_offsets(self, c: int, cells: int) -> torch.Tensor:
-        """(C, 1) the first cell of each camera's depth buffer."""
-        cached = getattr(self, "_offsets", None)
-        if cached is None:
-            cached = self._offsets = torch.arange(c, device=self.device)[:, None] * cells
-        return cached
 
 
 def _to_world(rot: torch.Tensor, pos: torch.Tensor, body: torch.Tensor, local: torch.Tensor) -> torch.Tensor:

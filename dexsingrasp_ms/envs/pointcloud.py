@@ -63,14 +63,17 @@ def thin_valid(valid: torch.Tensor, m: int) -> torch.Tensor:
     return torch.gather(by_rank, 1, picks)
 
 
-_KEY_SHIFTS = torch.tensor([2**40, 2**20, 1], dtype=torch.long)
+@functools.lru_cache(maxsize=8)
+def _key_shifts(device: torch.device) -> torch.Tensor:
+    """(3,) the voxel key's field weights 2^40, 2^20, 1 on ``device``."""
+    return torch.tensor([2**40, 2**20, 1], dtype=torch.long, device=device)
 
 
 def voxel_sample(xyz: torch.Tensor, valid: torch.Tensor, k: int, voxel: float = 0.01) -> torch.Tensor:
     """(B, k) indices: one point per occupied voxel (the first in index order), k evenly spaced."""
     b, n, _ = xyz.shape
     cells = torch.floor((xyz - xyz.new_tensor([-2.0, -2.0, -2.0])) / voxel).to(torch.long).clamp(0, 2**20 - 1)
-    key = (cells * _KEY_SHIFTS.to(cells.device)).sum(-1)  # x << 40 | y << 20 | z (the fields never overlap)
+    key = (cells * _key_shifts(cells.device)).sum(-1)  # x << 40 | y << 20 | z (the fields never overlap)
     key = torch.where(valid, key, torch.full_like(key, 2**62))
     sorted_key, order = torch.sort(key, dim=1, stable=True)
     first = torch.ones_like(valid)
