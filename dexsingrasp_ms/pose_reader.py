@@ -2,7 +2,8 @@
 
 ManiSkill's ``link.pose`` / ``actor.pose`` build one ``Pose`` per call; with 17 hand links and up
 to 24 pieces read every step that is most of our per-step cost on the CPU. On the GPU this is a
-single gather from PhysX's rigid-body buffer; on the CPU one pass over the SAPIEN entities.
+single gather from PhysX's rigid-body buffer; on the CPU one ``pack_poses`` of the SAPIEN scene
+(every entity's pose in one buffer, a single call) and one gather of the rows asked for.
 """
 
 from __future__ import annotations
@@ -10,17 +11,24 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+#: ``sapien.Scene.pack_poses`` rows are [qw, qx, qy, qz, x, y, z]; ours are [x, y, z, qw, qx, qy, qz]
+_PACKED_TO_OURS = np.array([4, 5, 6, 0, 1, 2, 3])
+
+
+def _entity(obj):
+    """The SAPIEN entity of a one-scene ManiSkill link (a PhysX link component) or actor (an entity)."""
+    handle = obj._objs[0]
+    return handle.entity if hasattr(handle, "entity_pose") else handle
+
 
 class PoseReader:
     def __init__(self, scene, objects: list):
         self.scene = scene
         self.objects = objects
         self.gpu = scene.gpu_sim_enabled and not scene.parallel_in_single_scene
-        if scene.gpu_sim_enabled and not self.gpu:
-            self._fallback = True
-        else:
-            self._fallback = False
+        self._fallback = scene.gpu_sim_enabled and not self.gpu
         self._index = None
+        self._packed = None  # CPU: (sub-scene, its entity count, the rows of our objects)
 
     def __call__(self) -> torch.Tensor:
         """(B, N) poses as [x, y, z, qw, qx, qy, qz]."""
@@ -31,8 +39,44 @@ class PoseReader:
                 self._index = torch.stack([o._body_data_index for o in self.objects], dim=1)  # (B, N)
             data = self.scene.px.cuda_rigid_body_data.torch()
             return data[self._index, :7]
+        return torch.from_numpy(self._read_cpu())[None].to(self.scene.device)
+
+    def _read_cpu(self) -> np.ndarray:
+        packed = self._packed
+        if packed is not None:
+            sub_scene, count, rows = packed
+            buf = sub_scene.pack_poses()
+            if len(buf) == 28 * count:  # (an entity added or removed since: find the rows again)
+                return np.frombuffer(buf, dtype=np.float32).reshape(count, 7)[rows]
+        self._packed = packed = self._locate()
+        if packed is None:
+            return self._read_each()
+        sub_scene, count, rows = packed
+        return np.frombuffer(sub_scene.pack_poses(), dtype=np.float32).reshape(count, 7)[rows]
+
+    def _locate(self):
+        """The packed rows of our objects, or None where they are not all in one sub-scene or the
+        packed layout is not the one expected (checked against the objects' own poses once)."""
+        entities = [_entity(o) for o in self.objects]
+        sub_scene = entities[0].scene if entities else None
+        if sub_scene is None or any(e.scene is not sub_scene for e in entities):
+            return None
+        order = {id(e): i for i, e in enumerate(sub_scene.entities)}
+        if any(id(e) not in order for e in entities):
+            return None
+        count = len(order)
+        rows = np.array([order[id(e)] for e in entities])[:, None]
+        rows = (rows, _PACKED_TO_OURS[None])  # (N, 1), (1, 7): each object's row, reordered to ours
+        buf = sub_scene.pack_poses()
+        if len(buf) != 28 * count:
+            return None
+        if not np.array_equal(np.frombuffer(buf, dtype=np.float32).reshape(count, 7)[rows], self._read_each()):
+            return None
+        return sub_scene, count, rows
+
+    def _read_each(self) -> np.ndarray:
+        """Every object's pose read from its own SAPIEN handle (links: the PhysX link's pose)."""
         if self._index is None:
-            # links hold PhysX link components (entity_pose), actors hold entities (pose)
             self._index = [
                 (lambda c=o._objs[0]: c.entity_pose)
                 if hasattr(o._objs[0], "entity_pose")
@@ -45,4 +89,4 @@ class PoseReader:
             pose = get()
             row[:3] = pose.p
             row[3:] = pose.q
-        return torch.from_numpy(out)[None].to(self.scene.device)
+        return out

@@ -456,3 +456,32 @@ def test_episode_layout_is_what_the_seeded_reset_places_without_touching_the_env
         assert torch.equal(xy, u._neigh_init[:, :, :2]) and torch.equal(types, u._slot_type)
         active = types[0] >= 0
         assert (xy[0, active].norm(dim=-1) > 0.09).all()  # neighbours, not the target at the origin
+
+
+def test_time_encoding_of_the_env_is_the_encoding_of_its_step_count_also_past_the_table():
+    from dexsingrasp_ms.envs import observation as ob
+
+    env = get_env("DexSinGrasp-D4")
+    env.reset(seed=0)
+    u = env.unwrapped
+    for count in (0, 5, 299, 1200, 1201, 5000):  # the table ends at 4 x 300 steps
+        u._elapsed_steps[:] = count
+        assert torch.equal(u._time_encoding(), ob.time_encoding(torch.tensor([count]))), count
+    env.reset(seed=0)
+
+
+@pytest.mark.parametrize("env_id", ["DexSinGrasp-D8", "DexSinGrasp-Irregular"])
+def test_packed_pose_reads_equal_each_body_read_alone(env_id):
+    """The CPU pose reader takes every body's pose from one ``pack_poses`` of the scene: the same
+    float32s as each SAPIEN handle's own pose, after a reset and after steps that move the bodies."""
+    env = get_env(env_id)
+    u = env.unwrapped
+    gen = torch.Generator().manual_seed(3)
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        for step in range(12):
+            for reader in (u._pose_reader, u.agent._pose_reader):
+                got = reader()
+                assert reader._packed is not None  # (the packed path, not the per-body fallback)
+                assert torch.equal(got, torch.from_numpy(reader._read_each())[None]), (seed, step)
+            env.step(torch.rand(1, 22, generator=gen) * 2 - 1)

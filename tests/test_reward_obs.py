@@ -265,3 +265,24 @@ def test_scale_joint_pos_is_the_textbook_scaling_bit_for_bit():
     expected = 2.0 * (q - lo) / (hi - lo) - 1.0
     assert torch.equal(ob.normalize_joint_pos(q, torch.stack([lo, hi], 1)), expected)
     assert torch.equal(ob.scale_joint_pos(q, lo, 0.5 * (hi - lo)), expected)
+
+
+def test_time_encoding_table_rows_are_the_single_step_encodings_bit_for_bit():
+    table = ob.time_encoding_table(1201, torch.device("cpu"))
+    assert table.shape == (1201, 29)
+    for s in (0, 1, 2, 17, 299, 300, 301, 777, 1200):
+        assert torch.equal(table[s], ob.time_encoding(torch.tensor([s]))[0]), s
+    steps = torch.tensor([3, 0, 250], dtype=torch.int32)  # (ManiSkill's elapsed steps are int32)
+    assert torch.equal(table[steps], ob.time_encoding(steps))
+
+
+def test_check_finite_names_nan_and_inf_dimensions_and_passes_large_finite_values():
+    from dexsingrasp_ms.agents.controllers import check_finite
+
+    check_finite(torch.full((2, 22), 3e38), "action")  # finite, though its sum overflows
+    check_finite(torch.zeros(1, 22) - 0.0, "action")
+    for bad in (float("nan"), float("inf"), float("-inf")):
+        a = torch.zeros(2, 22)
+        a[1, 5] = bad
+        with pytest.raises(ValueError, match=r"action has NaN/inf entries at dimensions \[5\]"):
+            check_finite(a, "action")

@@ -51,7 +51,9 @@ def check_action(action: torch.Tensor, num_envs: int, dim: int, name: str) -> to
 
 def check_finite(action: torch.Tensor, name: str) -> None:
     """Raise ValueError naming ``name`` and the action dimensions that hold NaN or inf."""
-    if not torch.isfinite(action).all():
+    # 0 x is 0 for every finite x and NaN for NaN and inf: the sum is 0 exactly when every entry is
+    # finite (two tensor ops and one read, where ``isfinite(...).all()`` takes five and one read)
+    if float((action * 0.0).sum()) != 0.0:
         bad = (~torch.isfinite(action.reshape(-1, action.shape[-1]))).nonzero()[:, -1].unique().tolist()
         raise ValueError(f"{name} has NaN/inf entries at dimensions {bad}: {action}")
 

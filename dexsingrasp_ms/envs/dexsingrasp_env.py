@@ -663,18 +663,17 @@ class DexSinGraspEnv(BaseEnv):
         return torch.clamp(f, neg_lim, lim)
 
     def _time_encoding(self) -> torch.Tensor:
-        """``ob.time_encoding(self._elapsed_steps)``; for one CPU env memoised per step count (the
-        same call, made once per count: 14 sines and cosines a step otherwise)."""
-        if self.num_envs != 1 or self.gpu_sim_enabled:
-            return ob.time_encoding(self._elapsed_steps)
-        cache = self.__dict__.setdefault("_time_cache", {})
-        step = int(self._elapsed_steps[0])
-        enc = cache.get(step)
-        if enc is None:
-            enc = ob.time_encoding(self._elapsed_steps.clone())
-            if step <= 4 * MAX_EPISODE_STEPS:  # bounded, should steps run past the time limit
-                cache[step] = enc
-        return enc
+        """``ob.time_encoding(self._elapsed_steps)``: on the CPU the rows of the step counts in
+        :func:`~dexsingrasp_ms.envs.observation.time_encoding_table` (one gather for every env, the
+        same numbers), computed for a count past the table's end; on the GPU computed (a lookup's
+        range check would cost a sync every step)."""
+        steps = self._elapsed_steps
+        if self.gpu_sim_enabled:
+            return ob.time_encoding(steps)
+        try:
+            return ob.time_encoding_table(4 * MAX_EPISODE_STEPS + 1, self.device)[steps]
+        except IndexError:  # steps run past the time limit (no TimeLimit, or a larger one)
+            return ob.time_encoding(steps)
 
     def _clip_at_flatten(self) -> bool:
         """State mode clips the flat vector once (one ``clamp``, the same numbers) instead of each piece."""

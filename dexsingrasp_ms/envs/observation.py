@@ -26,6 +26,7 @@ The robot part is the first 72 dims, the object part 16. Every piece is clipped 
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -82,6 +83,14 @@ def time_encoding(step: torch.Tensor) -> torch.Tensor:
     angles = t * TIME_FREQS.to(step.device)[None]
     sincos = torch.stack([torch.sin(angles), torch.cos(angles)], dim=-1).reshape(step.shape[0], 28)
     return torch.cat([t, sincos], dim=1)
+
+
+@functools.lru_cache(maxsize=4)
+def time_encoding_table(steps: int, device: torch.device) -> torch.Tensor:
+    """(steps, 29) :func:`time_encoding` of the step counts 0 .. steps - 1, made once per device:
+    row ``s`` is bit for bit ``time_encoding(torch.tensor([s]))`` (elementwise arithmetic), so a
+    lookup replaces the step's 14 sines and cosines. Read-only: index it (a copy), never write it."""
+    return time_encoding(torch.arange(steps, device=device))
 
 
 def normalize_joint_pos(qpos: torch.Tensor, limits: torch.Tensor) -> torch.Tensor:
