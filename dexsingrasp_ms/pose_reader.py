@@ -28,7 +28,7 @@ class PoseReader:
         self.gpu = scene.gpu_sim_enabled and not scene.parallel_in_single_scene
         self._fallback = scene.gpu_sim_enabled and not self.gpu
         self._index = None
-        self._packed = None  # CPU: (sub-scene, its entity count, the rows of our objects)
+        self._packed = None  # CPU: (sub-scene, its entity count, the rows of our objects); False: not packable
 
     def __call__(self) -> torch.Tensor:
         """(B, N) poses as [x, y, z, qw, qx, qy, qz]."""
@@ -43,12 +43,15 @@ class PoseReader:
 
     def _read_cpu(self) -> np.ndarray:
         packed = self._packed
+        if packed is False:  # (not all in one sub-scene, or a layout not the expected one)
+            return self._read_each()
         if packed is not None:
             sub_scene, count, rows = packed
             buf = sub_scene.pack_poses()
             if len(buf) == 28 * count:  # (an entity added or removed since: find the rows again)
                 return np.frombuffer(buf, dtype=np.float32).reshape(count, 7)[rows]
-        self._packed = packed = self._locate()
+        packed = self._locate()
+        self._packed = False if packed is None else packed
         if packed is None:
             return self._read_each()
         sub_scene, count, rows = packed

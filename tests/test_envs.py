@@ -485,3 +485,18 @@ def test_packed_pose_reads_equal_each_body_read_alone(env_id):
                 assert reader._packed is not None  # (the packed path, not the per-body fallback)
                 assert torch.equal(got, torch.from_numpy(reader._read_each())[None]), (seed, step)
             env.step(torch.rand(1, 22, generator=gen) * 2 - 1)
+
+
+def test_pose_reader_falls_back_to_each_body_once_the_packed_rows_cannot_be_found(monkeypatch):
+    from dexsingrasp_ms.pose_reader import PoseReader
+
+    env = get_env("DexSinGrasp-D4")
+    env.reset(seed=0)
+    u = env.unwrapped
+    reader = PoseReader(u.scene, [u.target, *u.agent.hand_links])
+    calls = []
+    monkeypatch.setattr(PoseReader, "_locate", lambda self: calls.append(1))  # (returns None: not packable)
+    for _ in range(3):
+        assert torch.equal(reader(), torch.from_numpy(reader._read_each())[None])
+        env.step(torch.zeros(1, 22))
+    assert len(calls) == 1 and reader._packed is False
