@@ -5,9 +5,9 @@
     python scripts/demo.py --policy topdown      # the straight top-down grasp, which D-8 defeats
 
 The hand runs ``--policy`` (any evaluator spec; default the shipped learned teacher
-``checkpoints/teacher_D8.pt``, a plain network on the 168-D state cloned from ``scripted-locked``, on
-the env's default hand): on D-8 it tips the +x and -x neighbours over, then
-grasps the target and lifts it to the goal. Then ``--sr-episodes`` seeded episodes
+``checkpoints/teacher_D8.pt``, on the 168-D state and the env's default hand: a clone of ``scripted-locked``,
+which tips the +x and -x neighbours over, then grasps the target and lifts it to the goal, with PPO's residual
+on top that does it in about half the steps). Then ``--sr-episodes`` seeded episodes
 (``scripts/evaluate.py``'s evaluator, seeds from 0) give the SR / AS line. The video is ManiSkill's
 RecordEpisode output (the CPU renderer works).
 """

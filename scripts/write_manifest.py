@@ -57,7 +57,8 @@ def describe(path: Path) -> dict:
         entry["spec"] = f"student:checkpoints/{path.name}"
     else:
         hand = hand_env_kwargs(ckpt)
-        task = normalize_task(ckpt["config"]["env_id"])
+        cfg = ckpt["config"]
+        task = normalize_task(cfg.get("env_id") or cfg["task"])  # (the teacher trainer: env id; the RL fine-tune: task)
         entry = dict(kind="teacher", observation="state", task=task, tasks=[task], teachers={})
         entry["spec"] = f"ckpt:checkpoints/{path.name}"
     palm = palm_of(hand)
