@@ -176,3 +176,17 @@ def test_killed_run_resumes_and_warmup_keeps_the_clone(tmp_path):
     assert torch.equal(final(obs), clone(obs))
     assert final.env_kwargs == clone.env_kwargs
     assert "ppo-residual" in load_checkpoint(run_dir / "final.pt")["algo"]
+
+
+def test_a_run_evaluates_before_any_training(tmp_path):
+    """A run resumed at (or past) its total steps evaluates and writes its final policy without training, so
+    nothing may need SB3's logger, which only ``learn()`` sets up (a killed run resumed with a smaller
+    ``--total-steps`` ended in an AttributeError)."""
+    from dexsingrasp_ms.rl.finetune import FinetuneRun
+
+    cfg = FinetuneConfig(init_from=str(CLONE), task="D4", run_dir=str(tmp_path / "run"), total_steps=64, n_steps=64,
+                         batch_size=32, n_epochs=1, eval_episodes=1)  # fmt: skip
+    run = FinetuneRun(cfg, log=lambda *a: None)
+    m = run.evaluate(0)
+    assert m["episodes"] == 1 and run.state["history"][-1]["step"] == 0
+    assert (tmp_path / "run" / "best.pt").exists()

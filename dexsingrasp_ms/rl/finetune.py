@@ -392,8 +392,9 @@ class FinetuneRun:
         m.update(step=step, wall_s=round(self._tick(), 1))
         self.state["last_eval"] = step
         self.state["history"].append(m)
-        self.model.logger.record("eval/success_rate", m["success_rate"])
-        self.model.logger.record("eval/avg_steps", m["avg_steps"])
+        if getattr(self.model, "_logger", None) is not None:  # (none before learn(): a run resumed at its end)
+            self.model.logger.record("eval/success_rate", m["success_rate"])
+            self.model.logger.record("eval/avg_steps", m["avg_steps"])
         if is_better(m, self.state["best"]):
             self.state["best"] = m
             torch_save_atomic(policy_file(self.model, self.clone, self.cfg, step, m), self.dir / "best.pt")
