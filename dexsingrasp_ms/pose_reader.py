@@ -15,6 +15,11 @@ import torch
 _PACKED_TO_OURS = np.array([4, 5, 6, 0, 1, 2, 3])
 
 
+def _unpack(buf: bytes, count: int, rows) -> np.ndarray:
+    """Our objects' rows, as [x, y, z, qw, qx, qy, qz], of a ``pack_poses`` buffer of ``count`` entities."""
+    return np.frombuffer(buf, dtype=np.float32).reshape(count, 7)[rows]
+
+
 def _entity(obj):
     """The SAPIEN entity of a one-scene ManiSkill link (a PhysX link component) or actor (an entity)."""
     handle = obj._objs[0]
@@ -42,20 +47,16 @@ class PoseReader:
         return torch.from_numpy(self._read_cpu())[None].to(self.scene.device)
 
     def _read_cpu(self) -> np.ndarray:
-        packed = self._packed
-        if packed is False:  # (not all in one sub-scene, or a layout not the expected one)
+        if self._packed is None:
+            self._packed = self._locate() or False
+        if self._packed is False:  # (not all in one sub-scene, or a layout not the expected one)
             return self._read_each()
-        if packed is not None:
-            sub_scene, count, rows = packed
-            buf = sub_scene.pack_poses()
-            if len(buf) == 28 * count:  # (an entity added or removed since: find the rows again)
-                return np.frombuffer(buf, dtype=np.float32).reshape(count, 7)[rows]
-        packed = self._locate()
-        self._packed = False if packed is None else packed
-        if packed is None:
-            return self._read_each()
-        sub_scene, count, rows = packed
-        return np.frombuffer(sub_scene.pack_poses(), dtype=np.float32).reshape(count, 7)[rows]
+        sub_scene, count, rows = self._packed
+        buf = sub_scene.pack_poses()
+        if len(buf) != 28 * count:  # an entity added or removed since: find the rows again
+            self._packed = None
+            return self._read_cpu()
+        return _unpack(buf, count, rows)
 
     def _locate(self):
         """The packed rows of our objects, or None where they are not all in one sub-scene or the
@@ -71,9 +72,7 @@ class PoseReader:
         rows = np.array([order[id(e)] for e in entities])[:, None]
         rows = (rows, _PACKED_TO_OURS[None])  # (N, 1), (1, 7): each object's row, reordered to ours
         buf = sub_scene.pack_poses()
-        if len(buf) != 28 * count:
-            return None
-        if not np.array_equal(np.frombuffer(buf, dtype=np.float32).reshape(count, 7)[rows], self._read_each()):
+        if len(buf) != 28 * count or not np.array_equal(_unpack(buf, count, rows), self._read_each()):
             return None
         return sub_scene, count, rows
 
