@@ -8,6 +8,8 @@ Examples::
     # the clone's own actor instead
     python scripts/finetune_teacher.py --init-from checkpoints/teacher_D4.pt --task D4 --method finetune \\
         --learning-rate 3e-5 --run-dir runs/ft_D4_actor
+    # an RL teacher (a residual file) trained further on another task: its clone, residual and critic carried on
+    python scripts/finetune_teacher.py --init-from checkpoints/teacher_D8.pt --task Irregular --run-dir runs/ft_Irr
     # continue a killed run where it stopped
     python scripts/finetune_teacher.py --init-from checkpoints/teacher_D4.pt --task D4 --run-dir runs/ft_D4 --resume
     # curves

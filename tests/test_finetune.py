@@ -190,3 +190,38 @@ def test_a_run_evaluates_before_any_training(tmp_path):
     m = run.evaluate(0)
     assert m["episodes"] == 1 and run.state["history"][-1]["step"] == 0
     assert (tmp_path / "run" / "best.pt").exists()
+
+
+def test_a_residual_file_is_continued_from_where_it_stands(tmp_path):
+    """Starting from an RL residual file (the D-8 teacher on another task): the run keeps the file's clone, its
+    residual (widths and scale from the file, whatever the config's defaults) and its critic, so its first policy
+    acts exactly as the file; the file it writes names the whole chain back to the clone; and the clone's own actor
+    cannot be "fine-tuned" out of a residual."""
+    from dexsingrasp_ms.rl.finetune import FinetuneRun
+
+    clone = load_checkpoint(CLONE)
+    base = model_from_checkpoint(clone)
+    net = ResidualActorCritic(base, (16, 16), (16,), scale=0.5, init_std=0.05)
+    with torch.no_grad():
+        net.residual[-1].bias.fill_(0.1)
+        net.critic[-1].bias.fill_(3.0)
+    base_cfg = dict(actor_hidden=clone["config"]["actor_hidden"], critic_hidden=clone["config"]["critic_hidden"],
+                    init_std=0.1)  # fmt: skip
+    ckpt = dict(clone, model=net.state_dict(), init_from="the_clone.pt", algo="ppo-residual",
+                network=dict(kind="residual", base=base_cfg, residual_hidden=[16, 16], critic_hidden=[16], scale=0.5,
+                             init_std=0.05))  # fmt: skip
+    torch.save(ckpt, tmp_path / "rl.pt")
+    with pytest.raises(ValueError, match="'finetune'"):
+        FinetuneRun(FinetuneConfig(init_from=str(tmp_path / "rl.pt"), method="finetune", run_dir=str(tmp_path / "f")))
+    cfg = FinetuneConfig(init_from=str(tmp_path / "rl.pt"), task="D6", run_dir=str(tmp_path / "run"), total_steps=64,
+                         n_steps=64, batch_size=32, n_epochs=1, eval_episodes=1, critic_warmup_steps=1000)
+    result = FinetuneRun(cfg, log=lambda *a: None).train()
+    assert result["steps"] == 64
+    out = load_checkpoint(tmp_path / "run" / "final.pt")
+    assert out["network"]["residual_hidden"] == [16, 16] and out["network"]["scale"] == 0.5
+    assert out["init_chain"] == [str(tmp_path / "rl.pt"), "the_clone.pt"]
+    assert "continuing an RL residual" in out["algo"]
+    obs = torch.randn(32, clone["obs_dim"])
+    assert torch.equal(load_policy(tmp_path / "run" / "final.pt")(obs), load_policy(tmp_path / "rl.pt")(obs))
+    kept = model_from_checkpoint(out)
+    assert torch.allclose(kept.critic[-1].bias, torch.tensor([3.0]), atol=0.05)  # the critic went on from the file's

@@ -8,6 +8,10 @@ Two ways to start from the clone (``FinetuneConfig.method``):
   policy is the clone itself, with exploration noise of std ``init_std``).
 * ``"finetune"``: PPO trains the clone's own actor (a copy of it, with a fresh critic), at a small learning rate.
 
+A file that is already such a residual (an earlier run's ``best.pt`` / ``final.pt``) is trained on from where it
+stands: its clone, its residual (widths and scale from the file) and its critic are kept, so the first policy is
+that file's; this is how a teacher of one task is carried to another (the D-8 teacher to irregular clutter).
+
 Both keep the clone's observation normaliser fixed and give PPO a fresh critic, which is trained alone for the
 first ``critic_warmup_steps`` env steps (the actor does not move until the critic has seen the clone's returns).
 
@@ -56,7 +60,7 @@ METHODS = ("residual", "finetune")
 @dataclass
 class FinetuneConfig:
     init_from: str
-    """the behaviour-cloned teacher to start from (a state-policy file)"""
+    """the behaviour-cloned teacher to start from (a state-policy file), or an RL residual file to train on"""
     task: str = "D4"
     method: str = "residual"
     """``residual`` (frozen clone + learned correction) or ``finetune`` (the clone's own actor trained)"""
@@ -207,9 +211,14 @@ class ClonePolicy(ActorCriticPolicy):
     def _build(self, lr_schedule) -> None:
         a = self._net_args
         base = model_from_checkpoint(a["base_state"])
-        if not isinstance(base, ActorCritic):
-            raise ValueError("the policy to start from must be a plain state network, not a residual one")
-        if a["method"] == "residual":
+        if isinstance(base, ResidualActorCritic):  # an earlier run's residual: trained on from where it stands
+            if a["method"] != "residual":
+                raise ValueError(f"a residual policy file is continued by method 'residual', not {a['method']!r}")
+            with torch.no_grad():
+                base.log_std.fill_(math.log(a["init_std"]))
+            self.net = base
+            actor_params = list(base.residual.parameters())
+        elif a["method"] == "residual":
             self.net = ResidualActorCritic(base, a["residual_hidden"], a["critic_hidden"], a["residual_scale"],
                                            a["init_std"])  # fmt: skip
             actor_params = list(self.net.residual.parameters())
@@ -272,13 +281,18 @@ class _FixedCriticLR(PPO):
 def policy_file(model: PPO, clone: dict, cfg: FinetuneConfig, step: int, eval_metrics: dict | None) -> dict:
     """The state-policy file of the current network (what :func:`load_policy` reads)."""
     net = model.policy.net
+    prev = clone.get("network") or {}
+    continued = prev.get("kind") == "residual"
+    start = "continuing an RL residual on a behaviour clone" if continued else "from a behaviour clone"
     out = dict(
-        format=FORMAT, algo=f"ppo-{cfg.method} (stable-baselines3), from a behaviour clone",
+        format=FORMAT, algo=f"ppo-{cfg.method} (stable-baselines3), {start}",
         iteration=step // cfg.n_steps, global_step=step, obs_dim=net.obs_dim, act_dim=net.act_dim,
         model={k: v.detach().clone() for k, v in net.state_dict().items()},
         hand_env_kwargs=hand_env_kwargs(clone), init_from=cfg.init_from, eval=eval_metrics,
+        # every file this one descends from, the clone last
+        init_chain=[cfg.init_from, *clone.get("init_chain", [clone.get("init_from")] if continued else [])],
     )  # fmt: skip
-    base_cfg = network_config(clone["config"])
+    base_cfg = dict(prev["base"]) if continued else network_config(clone["config"])
     out["config"] = dict(cfg.to_dict(), **base_cfg)  # the widths model_from_checkpoint rebuilds the base with
     if cfg.method == "residual":
         out["network"] = dict(kind="residual", base=base_cfg, residual_hidden=list(cfg.residual_hidden),
@@ -355,6 +369,15 @@ class FinetuneRun:
         torch.set_num_threads(cfg.torch_threads)
         self.clone = load_checkpoint(cfg.init_from)
         self.hand = hand_env_kwargs(self.clone)
+        prev = self.clone.get("network") or {}
+        if prev.get("kind") == "residual":  # continued: the file's residual and critic shapes, not the defaults
+            if cfg.method != "residual":
+                raise ValueError(f"init_from {cfg.init_from} is a residual policy: it is continued by method "
+                                 f"'residual', not {cfg.method!r}")  # fmt: skip
+            cfg.residual_hidden, cfg.critic_hidden = tuple(prev["residual_hidden"]), tuple(prev["critic_hidden"])
+            cfg.residual_scale = float(prev["scale"])
+            log(f"continuing the residual of {cfg.init_from} (residual {list(cfg.residual_hidden)}, "
+                f"scale {cfg.residual_scale}, its critic kept)")
         self.seeded = make_train_env(cfg, self.hand)
         env = self.seeded
         resumed = start_run(self.dir, self.latest, cfg.resume, [self.dir / n for n in ("best.pt", "final.pt")],
@@ -374,7 +397,7 @@ class FinetuneRun:
 
     def _new_model(self, env) -> PPO:
         cfg = self.cfg
-        base_state = {k: self.clone[k] for k in ("obs_dim", "act_dim", "config", "model")}
+        base_state = {k: self.clone[k] for k in ("obs_dim", "act_dim", "config", "model", "network") if k in self.clone}
         model = _FixedCriticLR(
             ClonePolicy, env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
             n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
