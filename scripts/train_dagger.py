@@ -3,8 +3,8 @@ dexsingrasp_ms/distill/dagger.py for the method and the run layout).
 
 Examples::
 
-    # D-4 and D-8, each labelled by its own shipped teacher: round 0 = 160 noisy teacher episodes,
-    # then 3 rounds of 120 student-driven episodes (beta 0.5, 0, 0)
+    # D-4, D-6 and D-8 (1 : 2 : 2, the paper's shares), each labelled by its own shipped teacher:
+    # round 0 = 160 noisy teacher episodes, then 3 rounds of 120 student-driven episodes (beta 0.5, 0, 0)
     python scripts/train_dagger.py --out-dir runs/student
     # killed? the same command resumes (finished chunks, the encoder and round students are kept)
     python scripts/train_dagger.py --out-dir runs/student

@@ -63,11 +63,9 @@ from dexsingrasp_ms.tasks import RANDOM_TASKS
 @dataclass
 class DaggerConfig:
     out_dir: str = os.path.join("runs", "student")
-    mix: dict = field(default_factory=lambda: {"D4": 1.0, "D8": 1.0})
-    """tasks and their share of each round's episodes."""
-    teachers: dict = field(
-        default_factory=lambda: {"D4": "ckpt:checkpoints/teacher_D4.pt", "D8": "ckpt:checkpoints/teacher_D8.pt"}
-    )
+    mix: dict = field(default_factory=lambda: {"D4": 1.0, "D6": 2.0, "D8": 2.0})
+    """tasks and their share of each round's episodes (the paper's dense shares: D-4 10%, D-6 and D-8 20% each)."""
+    teachers: dict = field(default_factory=lambda: {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in ("D4", "D6", "D8")})
     """policy spec per task (tasks not named use ``dense_teacher`` / ``random_teacher``)."""
     dense_teacher: str = "scripted"
     random_teacher: str = "scripted"
