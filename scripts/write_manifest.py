@@ -58,7 +58,9 @@ def describe(path: Path) -> dict:
     else:
         hand = hand_env_kwargs(ckpt)
         cfg = ckpt["config"]
-        task = normalize_task(cfg.get("env_id") or cfg["task"])  # (the teacher trainer: env id; the RL fine-tune: task)
+        # the task the file ships for where it says one (a policy made on another task that solves this one best),
+        # else the task it was made on (the teacher trainer: env id; the RL fine-tune: task)
+        task = normalize_task(ckpt.get("task") or cfg.get("env_id") or cfg["task"])
         entry = dict(kind="teacher", observation="state", task=task, tasks=[task], teachers={})
         entry["spec"] = f"ckpt:checkpoints/{path.name}"
     palm = palm_of(hand)

@@ -83,9 +83,10 @@ MS = "multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.16"
 STUDENT = "student:checkpoints/student.pt"
 STUDENT_R = "student:checkpoints/student_R.pt"
 _TEACHER_NOTE = (
-    "per-task teachers checkpoints/teacher_<TASK>.pt: D-4 / D-6 / D-8 on the default (locked) palm, cloned from "
-    "scripted-locked (400 / 400 / 300 + 600 demonstrations), D-6 and D-8 then improved by RL (PPO's residual on "
-    "the clone, 491k / 901k env steps); R-4 / R-6 / R-8 from scripted-random-turn with the rotation action on"
+    "per-task teachers checkpoints/teacher_<TASK>.pt on the default (locked) palm, cloned from scripted-locked "
+    "(D-6 / D-8: 400 / 300 + 600 demonstrations), then improved by RL (PPO's residual on the clone, 491k / 901k env "
+    "steps); D-4: the D-6 clone, which solves D-4 better than the D-4 clone on validation; R-4 / R-6 / R-8 from "
+    "scripted-random-turn with the rotation action on"
 )
 _COMPLIANT_NOTE = (
     "the compliant palm's curriculum, checkpoints/teacher_compliant_<TASK>.pt (D-n cloned from scripted-fast), "
