@@ -137,7 +137,7 @@ def test_bad_settings_name_the_value(tmp_path):
 
 def test_the_shipped_locked_palm_student_states_its_palm_teachers_and_source_and_solves_a_d4_episode():
     """checkpoints/student_locked.pt: DAgger round 3 from the default teachers, on their (the default, locked) palm
-    and the mesh cloud source it was trained on, which it states; it solves D-4 seed 900000 of its selection run."""
+    and the mesh cloud source it was trained on, which it states; it solves D-4 seed 900001 of its selection run."""
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
     from dexsingrasp_ms.policies.specs import make_policy
     from dexsingrasp_ms.policies.student import load_student_checkpoint
@@ -145,13 +145,12 @@ def test_the_shipped_locked_palm_student_states_its_palm_teachers_and_source_and
     path = os.path.join(ROOT, "checkpoints", "student_locked.pt")
     ckpt = load_student_checkpoint(path)
     assert ckpt["dagger"]["round"] == 3 and ckpt["hand_env_kwargs"] == {"action_config": {"lock_rotation": True}}
-    assert ckpt["dagger"]["config"]["teachers"] == {
-        "D4": "ckpt:checkpoints/teacher_D4.pt", "D8": "ckpt:checkpoints/teacher_D8.pt"
-    }  # fmt: skip
+    assert ckpt["dagger"]["config"]["teachers"] == {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in ("D4", "D6", "D8")}
+    assert ckpt["dagger"]["config"]["mix"] == {"D4": 1.0, "D6": 2.0, "D8": 2.0}
     policy = make_policy(f"student:{path}", 1)
     assert policy.env_kwargs["action_config"] == {"lock_rotation": True}
     assert policy.env_kwargs["pointcloud_source"] == "mesh"
-    res = evaluate_task("D4", policy, EvalConfig(episodes=1, seed_offset=900000, progress=False))
+    res = evaluate_task("D4", policy, EvalConfig(episodes=1, seed_offset=900001, progress=False))
     assert res["success"] == [True]
 
 

@@ -80,7 +80,7 @@ class Row:
 
 GRO = "ckpt:checkpoints/teacher_SO.pt"
 MS = "multistage:scripted-singulation,checkpoints/teacher_SO.pt,0.16"
-STUDENT = "student:checkpoints/student.pt"
+STUDENT = "student:checkpoints/student_locked.pt"
 STUDENT_R = "student:checkpoints/student_R.pt"
 _TEACHER_NOTE = (
     "per-task teachers checkpoints/teacher_<TASK>.pt on the default (locked) palm, cloned from scripted-locked "
@@ -107,8 +107,8 @@ ROWS: dict[str, list[Row]] = {
             "on D-8 (research/multi_stage_switch.py)"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in DENSE}, _TEACHER_NOTE),
         Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in DENSE},
-            "checkpoints/student.pt (point clouds), distilled from teacher_compliant_D4 / D8 and run on their "
-            "compliant palm (not yet re-made on the default palm's teachers)"),
+            "checkpoints/student_locked.pt (point clouds, the mesh source), distilled from teacher_D4 (the D-4 clone "
+            "of the time) / D6 / D8 (RL) in the paper's shares 1 : 2 : 2, on the default palm"),
         Row("Scripted controller (ours)", None, {t: "scripted" for t in DENSE}, "no training; the demonstrator"),
         Row("Scripted controller, fast (ours)", None, {t: "scripted-fast" for t in DENSE},
             "no training; SingulateGraspParams.fast(), the D-n teachers' demonstrator"),
@@ -159,7 +159,7 @@ ROWS: dict[str, list[Row]] = {
             "pinch is within the hand's forces on 37 of these 50, research/pinch_reach.py, but none is built)",
             missing="the fine-tuning on the 200 train instances"),
         Row("Ours (Student, zero-shot)", "Ours (Student, D-8 Finetuned)", {"Irregular": STUDENT},
-            "checkpoints/student.pt, distilled from the D-n teachers, not fine-tuned on irregular clutter",
+            "checkpoints/student_locked.pt, distilled from the D-n teachers, not fine-tuned on irregular clutter",
             missing="a fine-tuned teacher to distil"),
         Row("Scripted controller (ours)", None, {"Irregular": "scripted"}, "no training"),
     ],
