@@ -49,7 +49,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from dexsingrasp_ms import seeds
 from dexsingrasp_ms.io_utils import load_torch_file, torch_save_atomic, write_json_atomic
 from dexsingrasp_ms.policies.checkpoint import FORMAT, load_checkpoint, rng_state, set_rng_state
-from dexsingrasp_ms.policies.networks import ActorCritic, ResidualActorCritic, mlp
+from dexsingrasp_ms.policies.networks import ResidualActorCritic, mlp
 from dexsingrasp_ms.policies.state_policy import StatePolicy, hand_env_kwargs, model_from_checkpoint, network_config
 from dexsingrasp_ms.rl.trainer import is_better, start_run
 from dexsingrasp_ms.tasks import task_spec
