@@ -10,8 +10,8 @@
     python scripts/collect_teacher_data.py --mix D4=1 --episodes 200 --out outputs/teacher_data_d4 --ray auto
     # a DAgger round for a routed student's turn student: it drives (beta 0), its R-n teachers label,
     # only on the layouts its router turns (docs/notes/student_dagger.md)
-    python scripts/collect_teacher_data.py --mix R4=1 R6=2 R8=2 --teacher R4=ckpt:checkpoints/teacher_R4.pt \
-        R6=ckpt:checkpoints/teacher_R6.pt R8=ckpt:checkpoints/teacher_R8.pt --keep-failures \
+    python scripts/collect_teacher_data.py --mix R4=1 R6=2 R8=2 --teacher R4=ckpt:checkpoints/teacher_rotation_R4.pt \
+        R6=ckpt:checkpoints/teacher_rotation_R6.pt R8=ckpt:checkpoints/teacher_rotation_R8.pt --keep-failures \
         --learner checkpoints/student_R.pt --beta 0 --learner-route turned --episodes 100 \
         --max-attempts-factor 30 --seed-offset 520000 --out runs/student_R_turned/round_next
 

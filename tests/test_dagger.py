@@ -218,7 +218,7 @@ def test_a_student_of_the_rotation_teachers_records_and_runs_their_palm(tmp_path
     from dexsingrasp_ms.policies.student import load_student_checkpoint
 
     rot = {"action_config": {"enable_rotation": True}}
-    r4 = f"ckpt:{os.path.join(ROOT, 'checkpoints', 'teacher_R4.pt')}"
+    r4 = f"ckpt:{os.path.join(ROOT, 'checkpoints', 'teacher_rotation_R4.pt')}"
     enc = os.path.join(ROOT, "checkpoints", "student.pt")
     cfg = tiny(str(tmp_path / "r"), mix={"R4": 1.0}, teachers={"R4": r4}, rounds=0, round0_episodes=1, encoder=enc)
     result = train_dagger(cfg, log=lambda *_: None)

@@ -175,7 +175,7 @@ def test_every_shipped_policy_runs_on_the_palm_it_was_made_on():
         assert cfg.lock_rotation and cfg.finger_smoothing == 0.2
     finally:
         env.close()
-    turn = make_policy(f"ckpt:{os.path.join(root, 'teacher_R4.pt')}", 1)
+    turn = make_policy(f"ckpt:{os.path.join(root, 'teacher_rotation_R4.pt')}", 1)
     assert turn.env_kwargs == {"action_config": {"enable_rotation": True}}
     assert make_policy("scripted-xarm", 1).env_kwargs == {"robot_uids": "xarm6_leap_hand"}
 

@@ -98,6 +98,15 @@ def test_speed_reward_is_batched_and_pays_once_per_success():
     assert r3[0] == pytest.approx(9.25) and torch.all(r3[1:] == -0.75)
 
 
+def test_without_shaping_only_success_and_time_pay():
+    env = SpeedReward(_FakeManiSkill(4), bonus=100.0, shaping=False)
+    env.reset()
+    _, r, *_ = env.step(torch.tensor([[1.0], [-1.0], [1.0], [-1.0]]))
+    assert torch.equal(r, torch.tensor([99.0, -1.0, 99.0, -1.0]))  # the env's 0.25 of unified reward is not paid
+    _, r, *_ = env.step(torch.ones(4, 1))
+    assert torch.equal(r, torch.tensor([-1.0, 99.0, -1.0, 99.0]))
+
+
 def test_speed_reward_needs_normalized_dense():
     env = _FakeManiSkill(2)
     env._reward_mode = "dense"

@@ -501,17 +501,19 @@ def test_layout_side_pieces_pick_the_first_seeds_whose_reset_places_those_side_p
 
 
 def test_the_shipped_dense_teachers_are_made_on_the_default_palm_and_solve_where_the_compliant_one_fails():
-    """``teacher_D*.pt`` were made on the default (locked) palm from ``scripted-locked`` (a clone of it, or RL
-    on top of such a clone: a residual file, which carries the clone) and say so;
+    """``teacher_D*.pt`` and ``teacher_R*.pt`` were made on the default (locked) palm from ``scripted-locked`` (a
+    clone of it, or RL on top of such a clone: a residual file, which carries the clone) and say so (an R-n file
+    names the task it ships for, not the one it was made on);
     ``teacher_compliant_D4.pt`` was made on the compliant palm and, moved to the locked one, fails D-4 selection
     seed 900000, which the default D-4 teacher solves."""
     from dexsingrasp_ms.eval.runner import EvalConfig, evaluate_task
     from dexsingrasp_ms.policies.specs import make_policy
 
     root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
-    for task in ("SO", "D4", "D6", "D8"):
+    for task in ("SO", "D4", "D6", "D8", "R4", "R6", "R8"):
         ckpt = load_checkpoint(os.path.join(root, f"teacher_{task}.pt"))
         assert "scripted-locked" in ckpt["command"]
+        assert task in ("SO", "D6", "D8") or ckpt["task"] == task
         if ckpt.get("network", {}).get("kind") == "residual":  # RL-improved: PPO's residual on the clone
             assert ckpt["algo"].startswith("ppo-residual") and "finetune_teacher.py" in ckpt["command"]
         else:

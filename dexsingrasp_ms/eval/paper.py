@@ -85,8 +85,7 @@ STUDENT_R = "student:checkpoints/student_R.pt"
 _TEACHER_NOTE = (
     "per-task teachers checkpoints/teacher_<TASK>.pt on the default (locked) palm, cloned from scripted-locked "
     "(D-6 / D-8: 400 / 300 + 600 demonstrations), then improved by RL (PPO's residual on the clone, 491k / 901k env "
-    "steps); D-4: the D-6 clone, which solves D-4 better than the D-4 clone on validation; R-4 / R-6 / R-8 from "
-    "scripted-random-turn with the rotation action on"
+    "steps); D-4: the D-6 clone, which solves D-4 better than the D-4 clone on validation"
 )
 _COMPLIANT_NOTE = (
     "the compliant palm's curriculum, checkpoints/teacher_compliant_<TASK>.pt (D-n cloned from scripted-fast), "
@@ -118,11 +117,17 @@ ROWS: dict[str, list[Row]] = {
         Row("GraspReward-Only", "GraspReward-Only", {t: GRO for t in RANDOM}, "as in the dense table"),
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
+            "checkpoints/teacher_<TASK>.pt on the default (locked) palm, each the default palm's teacher that solves "
+            "its task best on 100 validation episodes: R-4 / R-6 the D-6 clone, R-8 the D-6 RL teacher "
+            "(docs/results.md, \"R-n teachers\")"),
+        Row("Ours (Teacher, rotation palm)", None, {t: f"ckpt:checkpoints/teacher_rotation_{t}.pt" for t in RANDOM},
             "the R-n stages cloned from scripted-random-turn (rotation action on; 400 demonstrations, RL off), "
             "R-8 warm-started twice from the R-8 stage before, R-4 from the first of these, R-6 from the second, all "
             "on the tight arrangements; their demonstrator is the quarter-turn row below "
             "(docs/notes/teacher_training.md, \"A quarter turn\")"),
-        Row("Ours (Student)", "Ours (Student)", {t: STUDENT_R for t in RANDOM},
+        Row("Ours (Student)", "Ours (Student)", {t: STUDENT for t in RANDOM},
+            "checkpoints/student_locked.pt, the default palm's student of the dense table, not distilled on R-n"),
+        Row("Ours (Student, rotation palm)", None, {t: STUDENT_R for t in RANDOM},
             "checkpoints/student_R.pt (point clouds): a turn classifier on the first cloud routes each episode "
             "to the teachers' quarter turn and a student distilled from the R-n teachers (with a DAgger round on "
             "the layouts it turns), or to checkpoints/student.pt (docs/notes/student_dagger.md)"),
@@ -140,10 +145,10 @@ ROWS: dict[str, list[Row]] = {
     "curriculum": [
         Row("Dense-to-random (Ours)", "Dense-to-random (Ours)",
             {**{t: f"ckpt:checkpoints/teacher_compliant_{t}.pt" for t in DENSE},
-             **{t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM}},
+             **{t: f"ckpt:checkpoints/teacher_rotation_{t}.pt" for t in RANDOM}},
             "the compliant palm's curriculum stages, as the other rows' (D-4 / D-6 / D-8: teacher_compliant_<TASK>.pt, "
-            "cloned from scripted-fast; R-4 / R-6 / R-8 from scripted-random-turn; the other rows' stages from "
-            "scripted)"),
+            "cloned from scripted-fast; R-4 / R-6 / R-8: teacher_rotation_<TASK>.pt, from scripted-random-turn; the "
+            "other rows' stages from scripted)"),
         Row("Training from scratch", "Training from scratch",
             {t: f"ckpt:checkpoints/teacher_scratch_{t}.pt" for t in DENSE + RANDOM},
             "each task by the same trainer and per-stage budget, no warm start"),

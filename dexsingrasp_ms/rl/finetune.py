@@ -18,7 +18,8 @@ first ``critic_warmup_steps`` env steps (the actor does not move until the criti
 The reward (:class:`SpeedReward`) is the task's normalised unified reward minus one per step, plus a bonus on the
 step of success: every step costs, so the sooner the target reaches the goal the higher the return. (The
 unified reward alone is positive while the target is held, and ManiSkill ends an episode at success, so on its
-own it pays for holding the target short of the goal.)
+own it pays for holding the target short of the goal.) ``shaping=False`` keeps only the success bonus and the
+step cost.
 
 A run is resumable: ``run_dir/latest.pt`` (written atomically after every rollout) holds PPO's model and
 optimizer (SB3's zip), the episode counter that picks the next episode's seed, the RNG states, the best
@@ -98,6 +99,9 @@ class FinetuneConfig:
     critic_hidden: tuple[int, ...] = (256, 256)
     critic_warmup_steps: int = 40_000
     success_bonus: float = 10.0
+    shaping: bool = True
+    """keep the task's unified reward in the reward (False: success and speed only, ``bonus`` on success and -1
+    a step: the shaping terms no longer pay a policy that fails for moving the pieces)"""
     eval_every: int = 40_000
     """env steps between evaluations (rounded up to whole rollouts)"""
     eval_episodes: int = 30
@@ -134,14 +138,16 @@ class FinetuneConfig:
 class SpeedReward(gym.Wrapper):
     """Reward ``normalized_dense - 1`` per step plus ``bonus`` on the step an env first succeeds (batched torch
     over ``num_envs``; wrap the ManiSkill env before :class:`CPUGymWrapper`). The env must use
-    ``reward_mode="normalized_dense"`` (so the unified reward is at most 1 and every step costs)."""
+    ``reward_mode="normalized_dense"`` (so the unified reward is at most 1 and every step costs).
+    ``shaping=False`` drops the unified reward: ``-1`` per step plus ``bonus`` on success."""
 
-    def __init__(self, env: gym.Env, bonus: float):
+    def __init__(self, env: gym.Env, bonus: float, shaping: bool = True):
         super().__init__(env)
         base = env.unwrapped
         if base._reward_mode != "normalized_dense":
             raise ValueError(f"SpeedReward needs reward_mode='normalized_dense', the env has {base._reward_mode!r}")
         self.bonus = float(bonus)
+        self.shaping = bool(shaping)
         self._succeeded = torch.zeros(base.num_envs, dtype=torch.bool, device=base.device)
 
     def reset(self, *, seed=None, options=None):
@@ -157,6 +163,8 @@ class SpeedReward(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         newly = info["success"] & ~self._succeeded
         self._succeeded |= info["success"]
+        if not self.shaping:
+            reward = torch.zeros_like(reward)
         reward = reward - 1.0 + self.bonus * newly.to(reward.dtype)
         return obs, reward, terminated, truncated, info
 
@@ -188,7 +196,7 @@ def make_train_env(cfg: FinetuneConfig, hand: dict) -> SeededEpisodes:
         kwargs.setdefault("split", "train")  # the test arrangements are never trained on
     env = gym.make(task_spec(cfg.task).env_id, obs_mode="state", reward_mode="normalized_dense",
                    sim_backend="physx_cpu", **kwargs)  # fmt: skip
-    env = CPUGymWrapper(SpeedReward(env, cfg.success_bonus))
+    env = CPUGymWrapper(SpeedReward(env, cfg.success_bonus, shaping=cfg.shaping))
     return SeededEpisodes(env, cfg.seed_offset)
 
 
