@@ -118,8 +118,8 @@ ROWS: dict[str, list[Row]] = {
         Row("Multi-Stage", "Multi-Stage", {t: MS for t in RANDOM}, "as in the dense table"),
         Row("Ours (Teacher)", "Ours (Teacher)", {t: f"ckpt:checkpoints/teacher_{t}.pt" for t in RANDOM},
             "checkpoints/teacher_<TASK>.pt on the default (locked) palm, each the default palm's teacher that solves "
-            "its task best on 100 validation episodes: R-4 / R-6 the D-6 clone, R-8 the D-6 RL teacher "
-            "(docs/results.md, \"R-n teachers\")"),
+            "its task best on 100 validation episodes: R-4 / R-6 PPO's residual on the D-6 clone trained on R-4 "
+            "(success and speed reward, 500k env steps), R-8 the D-6 RL teacher (docs/results.md, \"R-n teachers\")"),
         Row("Ours (Teacher, rotation palm)", None, {t: f"ckpt:checkpoints/teacher_rotation_{t}.pt" for t in RANDOM},
             "the R-n stages cloned from scripted-random-turn (rotation action on; 400 demonstrations, RL off), "
             "R-8 warm-started twice from the R-8 stage before, R-4 from the first of these, R-6 from the second, all "
