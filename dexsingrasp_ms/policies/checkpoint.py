@@ -77,8 +77,8 @@ def _tuplify(x):
 
 #: The keys a policy checkpoint keeps when exported for shipping (what ``load_policy`` reads, plus
 #: the record of how it was made and how it scored).
-POLICY_KEYS = ("format", "algo", "iteration", "global_step", "config", "obs_dim", "act_dim", "model", "eval",
-               "best", "history", "progress", "init_from", "init_chain", "hand_env_kwargs", "network", "task")  # fmt: skip
+POLICY_KEYS = ("format", "algo", "iteration", "global_step", "config", "obs_dim", "act_dim", "model", "eval", "best",
+               "history", "progress", "init_from", "init_chain", "hand_env_kwargs", "network", "task")  # fmt: skip
 
 
 def export_policy(src: str | os.PathLike, dst: str | os.PathLike, **extra) -> Path:
