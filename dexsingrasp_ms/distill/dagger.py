@@ -164,8 +164,9 @@ class DaggerConfig:
 
 #: ``scripts/train_dagger.py --preset NAME``: the D-n student (the default, ``checkpoints/student.pt``) and an
 #: R-n student (not shipped: docs/notes/student_dagger.md): R-4 / R-6 / R-8 in the paper's shares (1 : 2 : 2), each
-#: labelled by its shipped teacher, which runs with the rotation action on, so this student runs on that palm too;
-#: it starts from the D-n student's encoder (end-to-end fine-tuned on D-n clouds) instead of pre-training one.
+#: labelled by its shipped teacher (``teacher_R*.pt``, the default palm; the rotation palm's R-n students were
+#: labelled by ``teacher_rotation_R*.pt``); it starts from the D-n student's encoder (end-to-end fine-tuned on D-n
+#: clouds) instead of pre-training one.
 PRESETS = {
     "dense": DaggerConfig(),
     "random": DaggerConfig(
